@@ -1,0 +1,195 @@
+"""The MASCOT objective: every cost term of the paper, batched over time steps.
+
+Shape terms use exact EMD plans computed on detached cost matrices; by the envelope theorem
+the gradient of ``min_pi <pi, C(x)>`` is ``<pi*, dC/dx>``, so autograd through ``C`` with the plan
+held fixed is the exact gradient wherever the optimal plan is unique.
+
+State-dependent running terms are summed over the states x_1 .. x_S (x_0 is fixed and only adds a
+constant) and multiplied by the control step dt, a rectangle rule for the paper's integrals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from mascot_mj.dynamics import rollout
+from mascot_mj.geometry import surface_distances
+from mascot_mj.scenario import Scenario, Shape
+from mascot_mj.transport import exact_plans
+
+TERMS = ("terminal_shape", "terminal_velocity", "terminal_mean", "effort", "running_shape",
+         "congestion", "obstacle")
+
+#: Sharpness of the obstacle penalty, in units of 1 / obstacle_margin.
+OBSTACLE_SHARPNESS = 8.0
+
+
+def centred(points: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+    """Subtract the (weighted) mean over the point axis: (..., N, d) -> (..., N, d)."""
+    mean = points.mean(dim=-2, keepdim=True) if weights is None else (
+        weights.unsqueeze(-1) * points).sum(dim=-2, keepdim=True)
+    return points - mean
+
+
+def box_normalised(points: torch.Tensor) -> torch.Tensor:
+    """Divide (..., N, d) points by the largest side of their bounding box."""
+    extent = (points.amax(dim=-2) - points.amin(dim=-2)).amax(dim=-1)
+    return points / extent.clamp(min=torch.finfo(points.dtype).eps)[..., None, None]
+
+
+def squared_distances(points: torch.Tensor, references: torch.Tensor) -> torch.Tensor:
+    """Squared Euclidean cost matrices: (..., N, d), (..., M, d) -> (..., N, M)."""
+    return ((points.unsqueeze(-2) - references.unsqueeze(-3)) ** 2).sum(dim=-1)
+
+
+@dataclass(frozen=True)
+class ShapeMatch:
+    """Exact plans (..., N, M) and the differentiable transport cost (...)."""
+
+    plans: np.ndarray
+    cost: torch.Tensor
+
+
+class Problem:
+    """A MASCOT optimal control problem on torch tensors.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Costs, shapes, obstacles and horizon.
+    positions, velocities : np.ndarray, optional
+        Initial state (N, d); default the scenario's start at rest.
+    steps : int, optional
+        Control steps to plan over (the remaining horizon when re-solving); default S.
+    device, dtype : optional
+        Torch placement; default the scenario's optimiser options.
+    """
+
+    def __init__(self, scenario: Scenario, *, positions: np.ndarray | None = None,
+                 velocities: np.ndarray | None = None, steps: int | None = None,
+                 device: str | torch.device | None = None, dtype: torch.dtype | None = None):
+        self.scenario = scenario
+        options = scenario.optimiser
+        self.device = torch.device(device or options.device)
+        self.dtype = dtype or getattr(torch, options.dtype)
+        self.steps = scenario.horizon.steps if steps is None else steps
+        self.dt = scenario.horizon.dt
+        self.substeps = scenario.horizon.substeps
+        self.integrator = scenario.horizon.integrator
+        start = scenario.agents.start if positions is None else positions
+        self.x0 = self.tensor(start)
+        self.v0 = torch.zeros_like(self.x0) if velocities is None else self.tensor(velocities)
+        self.agent_weights = np.full(scenario.agents.count, 1.0 / scenario.agents.count)
+        self.costs = scenario.costs
+        self.obstacles = scenario.modelled_obstacles
+        self.mean_target = self.tensor(scenario.terminal.mean_target)
+        self._terminal = self._references(scenario.terminal.shape,
+                                          centre=scenario.terminal.placement == "mean")
+        self._running = self._references(scenario.running.shape, centre=True,
+                                         normalise=scenario.running.normalise == "box")
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """Shape (S, N, d) of the controls."""
+        return (self.steps, *self.x0.shape)
+
+    def tensor(self, array) -> torch.Tensor:
+        return torch.as_tensor(np.asarray(array, dtype=float), dtype=self.dtype,
+                               device=self.device)
+
+    def _references(self, shape: Shape, *, centre: bool, normalise: bool = False):
+        weights = self.tensor(shape.weights)
+        points = self.tensor(shape.points)
+        if centre:
+            points = centred(points, weights)
+        if normalise:
+            points = box_normalised(points)
+        return points, shape.weights, centre, normalise
+
+    def rollout(self, controls: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Positions and velocities (..., S + 1, N, d) under ``controls`` (..., S, N, d)."""
+        return rollout(self.x0, self.v0, controls, dt=self.dt, substeps=self.substeps,
+                       integrator=self.integrator)
+
+    def _match(self, positions: torch.Tensor, references, plans: np.ndarray | None
+               ) -> ShapeMatch:
+        points, weights, centre, normalise = references
+        if centre:
+            positions = centred(positions)
+        if normalise:
+            positions = box_normalised(positions)
+        costs = squared_distances(positions, points)
+        if plans is None:
+            plans = exact_plans(costs.detach().cpu().numpy(), self.agent_weights, weights)
+        cost = (self.tensor(plans) * costs).sum(dim=(-2, -1))
+        return ShapeMatch(plans, cost)
+
+    def terminal_match(self, positions: torch.Tensor, plans: np.ndarray | None = None
+                       ) -> ShapeMatch:
+        """EMD of positions (..., N, d) to the terminal shape, per the placement."""
+        return self._match(positions, self._terminal, plans)
+
+    def running_match(self, positions: torch.Tensor, plans: np.ndarray | None = None
+                      ) -> ShapeMatch:
+        """EMD of mean-centred (optionally box-normalised) positions to the running shape."""
+        return self._match(positions, self._running, plans)
+
+    def congestion(self, positions: torch.Tensor) -> torch.Tensor:
+        """sum_{i != j} exp(-|x_i - x_j|^2 / (2 sigma^2)) for positions (..., N, d) -> (...)."""
+        kernel = torch.exp(-squared_distances(positions, positions)
+                           / (2 * self.costs.congestion_sigma ** 2))
+        return kernel.sum(dim=(-2, -1)) - positions.shape[-2]
+
+    def obstacle_penalty(self, positions: torch.Tensor) -> torch.Tensor:
+        """Smooth penalty on surface distances below the margin, positions (..., N, d) -> (...).
+
+        ``(softplus(beta (m - g)) / beta)^2`` for surface gap g and margin m: about (m - g)^2
+        inside the margin, exponentially small outside it, and smooth everywhere.
+        """
+        gaps = surface_distances(positions, self.obstacles, self.scenario.agents.radius)
+        beta = OBSTACLE_SHARPNESS / self.costs.obstacle_margin
+        soft = torch.nn.functional.softplus(beta * (self.costs.obstacle_margin - gaps)) / beta
+        return (soft ** 2).sum(dim=(-2, -1))
+
+    def evaluate(self, controls: torch.Tensor, *, plans: dict | None = None
+                 ) -> tuple[torch.Tensor, dict[str, torch.Tensor], dict]:
+        """Total cost, each weighted term, and the plans used.
+
+        Parameters
+        ----------
+        controls : torch.Tensor
+            Accelerations (S, N, d).
+        plans : dict, optional
+            ``{"terminal": (N, M), "running": (S, N, M)}`` to hold plans fixed (as for finite
+            differences); default: fresh exact plans.
+        """
+        plans = plans or {}
+        positions, velocities = self.rollout(controls)
+        costs, dt = self.costs, self.dt
+        terms: dict[str, torch.Tensor] = {}
+        used: dict[str, np.ndarray] = {}
+        zero = controls.new_zeros(())
+        if costs.terminal_shape > 0:
+            match = self.terminal_match(positions[-1], plans.get("terminal"))
+            terms["terminal_shape"] = costs.terminal_shape * match.cost
+            used["terminal"] = match.plans
+        terms["terminal_velocity"] = costs.terminal_velocity * 0.5 * (
+            velocities[-1] ** 2).sum(dim=-1).mean()
+        if costs.terminal_mean > 0:
+            terms["terminal_mean"] = costs.terminal_mean * (
+                (positions[-1].mean(dim=0) - self.mean_target) ** 2).sum()
+        terms["effort"] = costs.effort * dt * 0.5 * (controls ** 2).sum()
+        path = positions[1:]
+        if costs.running_shape > 0:
+            match = self.running_match(path, plans.get("running"))
+            terms["running_shape"] = costs.running_shape * dt * match.cost.sum()
+            used["running"] = match.plans
+        if costs.congestion > 0:
+            terms["congestion"] = costs.congestion * dt * self.congestion(path).sum()
+        if costs.obstacle > 0 and self.obstacles:
+            terms["obstacle"] = costs.obstacle * dt * self.obstacle_penalty(path).sum()
+        terms = {name: terms.get(name, zero) for name in TERMS}
+        return sum(terms.values()), terms, used

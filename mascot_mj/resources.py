@@ -1,0 +1,47 @@
+"""Where the shipped MJCF models and scenario files live, from a checkout or an installed wheel."""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+from mascot_mj.errors import MascotError
+
+
+def _data_dir(package: str, folder: str) -> Path:
+    # An installed wheel maps models/ and pipelines/ into mascot_mj.models / mascot_mj.pipelines;
+    # a plain checkout on sys.path has them beside the package.
+    try:
+        return Path(str(resources.files(package)))
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parent.parent / folder
+
+
+def models_dir() -> Path:
+    """Folder of the shipped MJCF pieces (agent, arena)."""
+    return _data_dir("mascot_mj.models", "models")
+
+
+def pipelines_dir() -> Path:
+    """Folder of the shipped scenario files."""
+    return _data_dir("mascot_mj.pipelines", "pipelines")
+
+
+def shipped_scenarios() -> dict[str, Path]:
+    """Shipped scenario names mapped to their files, sorted by name."""
+    return {p.stem: p for p in sorted(pipelines_dir().glob("*.toml"))}
+
+
+def scenario_path(source: str | Path) -> Path:
+    """Resolve a shipped scenario name or a file path; raise a one-line error if neither."""
+    path = Path(source)
+    if path.is_file():
+        return path
+    shipped = shipped_scenarios()
+    if str(source) in shipped:
+        return shipped[str(source)]
+    if path.suffix or path.parent != Path("."):
+        raise MascotError(f"scenario file {path} does not exist; give a path to a .toml file or "
+                          "a shipped name (mascot-mj list)")
+    raise MascotError(f"unknown scenario {source!r}; shipped: {', '.join(shipped)} "
+                      "(or give a path to a .toml file)")

@@ -1,0 +1,249 @@
+"""Declarative schema of scenario files: every field with its type, unit, default and meaning.
+
+The loader (:mod:`mascot_mj.scenario`) validates against it, ``mascot-mj schema`` prints it, and
+the README's field reference is generated from it, so the three never disagree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+REQUIRED = object()
+
+
+@dataclass(frozen=True)
+class Field:
+    """One scalar, vector or matrix field.
+
+    ``kind`` is one of ``"float"``, ``"int"``, ``"str"``, ``"bool"``, ``"vector"`` (length d),
+    ``"matrix"`` (rows of length d), ``"list"`` (list of floats of any length).
+    ``default`` may be a value, :data:`REQUIRED`, ``None`` (optional, no value) or a callable
+    taking the partly resolved table and the dimension (a derived default).
+    """
+
+    kind: str
+    default: Any = REQUIRED
+    unit: str = ""
+    doc: str = ""
+    choices: tuple = ()
+    minimum: float | None = None
+    strict_minimum: bool = False
+    maximum: float | None = None
+
+    def describe_default(self) -> str:
+        if self.default is REQUIRED:
+            return "required"
+        if self.default is None:
+            return "unset"
+        if callable(self.default):
+            return getattr(self.default, "__doc__", None) or "derived"
+        return repr(self.default).replace("'", '"')
+
+
+def _zeros(_table: dict, dim: int) -> list[float]:
+    """zeros"""
+    return [0.0] * dim
+
+
+def _learning_rate(table: dict, _dim: int) -> float:
+    """gd 0.02, adam 0.05, lbfgs 1.0"""
+    return {"gd": 0.02, "adam": 0.05, "lbfgs": 1.0}[table["method"]]
+
+
+def _decay(table: dict, _dim: int) -> float:
+    """adam 0.995, else 1.0"""
+    return 0.995 if table["method"] == "adam" else 1.0
+
+
+#: Fields of each shape kind (terminal and running targets).
+SHAPE_KINDS: dict[str, dict[str, Field]] = {
+    "points": {
+        "points": Field("matrix", doc="reference points, one row of d coordinates each", unit="m"),
+        "weights": Field("list", None, doc="mass of each point, summing to 1 (never normalised); "
+                         "unset means uniform. Weighted points express splits"),
+    },
+    "circle-in-circle": {
+        "centre": Field("vector", _zeros, "m", "centre of both circles"),
+        "inner_radius": Field("float", 0.25, "m", minimum=0, strict_minimum=True),
+        "outer_radius": Field("float", 0.6, "m", minimum=0, strict_minimum=True),
+        "inner_count": Field("int", 8, doc="points on the inner circle", minimum=1),
+        "outer_count": Field("int", 17, doc="points on the outer circle", minimum=1),
+    },
+    "flying-v": {
+        "tip": Field("vector", _zeros, "m", "position of the leading point"),
+        "count": Field("int", doc="number of points (odd counts give a symmetric V)", minimum=1),
+        "spacing": Field("float", 0.2, "m", "distance between neighbours along an arm",
+                         minimum=0, strict_minimum=True),
+        "half_angle": Field("float", 35.0, "deg", "angle between each arm and the heading",
+                            minimum=0, strict_minimum=True, maximum=90),
+        "heading": Field("vector", None, doc="direction of flight; unset means +x"),
+    },
+    "line": {
+        "start": Field("vector", unit="m"),
+        "end": Field("vector", unit="m"),
+        "count": Field("int", minimum=2),
+    },
+    "grid": {
+        "centre": Field("vector", _zeros, "m"),
+        "rows": Field("int", minimum=1, doc="points along y"),
+        "cols": Field("int", minimum=1, doc="points along x"),
+        "spacing": Field("float", 0.25, "m", minimum=0, strict_minimum=True),
+    },
+    "ring": {
+        "centre": Field("vector", _zeros, "m"),
+        "radius": Field("float", unit="m", minimum=0, strict_minimum=True),
+        "count": Field("int", minimum=1),
+    },
+}
+
+#: Fields of each start layout of the agents.
+START_LAYOUTS: dict[str, dict[str, Field]] = {
+    "grid": {
+        "rows": Field("int", minimum=1, doc="agents along y"),
+        "cols": Field("int", minimum=1, doc="agents along x"),
+        "spacing": Field("float", 0.25, "m", minimum=0, strict_minimum=True),
+        "centre": Field("vector", _zeros, "m", "centre of the grid (in 3D the grid lies at z = "
+                        "centre's z)"),
+    },
+    "points": {"points": Field("matrix", unit="m", doc="one start position per agent")},
+    "random": {
+        "low": Field("vector", unit="m", doc="lower corner of the box"),
+        "high": Field("vector", unit="m", doc="upper corner of the box"),
+        "min_distance": Field("float", None, "m", "smallest centre distance between agents; "
+                              "unset means 3 radii", minimum=0),
+    },
+}
+
+#: Fields of each obstacle kind.
+OBSTACLE_KINDS: dict[str, dict[str, Field]] = {
+    "cylinder": {
+        "centre": Field("vector", unit="m", doc="centre (its axis is z; a disc in 2D)"),
+        "radius": Field("float", unit="m", minimum=0, strict_minimum=True),
+    },
+    "sphere": {
+        "centre": Field("vector", unit="m"),
+        "radius": Field("float", unit="m", minimum=0, strict_minimum=True),
+    },
+    "box": {
+        "centre": Field("vector", unit="m"),
+        "half_size": Field("vector", unit="m", doc="half extents along each axis (axis-aligned)"),
+    },
+}
+OBSTACLE_COMMON = {
+    "modelled": Field("bool", True, doc="false: present in MuJoCo only, the optimiser never sees "
+                      "it (an unmodelled obstacle)"),
+}
+
+#: Top-level fields and tables. A dict value is a sub-table.
+SCHEMA: dict[str, Any] = {
+    "name": Field("str", None, doc="scenario name; unset means the file's stem"),
+    "description": Field("str", "", doc="what the scenario demonstrates"),
+    "seed": Field("int", 0, doc="seeds random start layouts and disturbances", minimum=0),
+    "dimension": Field("int", 2, doc="spatial dimension d", choices=(2, 3)),
+    "agents": {
+        "count": Field("int", doc="number of agents N", minimum=1),
+        "radius": Field("float", 0.05, "m", "radius of each agent's sphere geom",
+                        minimum=0, strict_minimum=True),
+        "mass": Field("float", 1.0, "kg", minimum=0, strict_minimum=True),
+        "max_accel": Field("float", 10.0, "m/s^2", "actuator bound per axis: |u_k| < max_accel "
+                           "(MuJoCo ctrlrange)", minimum=0, strict_minimum=True),
+        "start": "start-layout",
+    },
+    "horizon": {
+        "duration": Field("float", unit="s", doc="horizon T", minimum=0, strict_minimum=True),
+        "steps": Field("int", doc="control steps S (controls are held over each step)",
+                       minimum=1),
+        "substeps": Field("int", 1, doc="simulator steps per control step (MuJoCo timestep = "
+                          "T / (S * substeps))", minimum=1),
+        "integrator": Field("str", "semi-implicit", doc="the optimiser's dynamics: MuJoCo's "
+                            "semi-implicit Euler, or the paper's forward Euler",
+                            choices=("semi-implicit", "forward-euler")),
+    },
+    "terminal": {
+        "placement": Field("str", "absolute", doc="absolute: agents reach the shape where it "
+                           "is; mean: shape is matched mean-centred and only the agents' mean "
+                           "must reach mean_target", choices=("absolute", "mean")),
+        "mean_target": Field("vector", None, "m", "target of the agents' mean (placement = "
+                             "mean); unset means the shape's weighted centroid"),
+        "shape": "shape",
+    },
+    "running": {
+        "normalise": Field("str", "none", doc="box: divide mean-centred positions and "
+                           "references by their bounding box's largest side",
+                           choices=("none", "box")),
+        "shape": "optional-shape",
+    },
+    "costs": {
+        "terminal_shape": Field("float", 1.0, doc="weight of sum_ij pi_ij |x_i(T) - z_j|^2",
+                                minimum=0),
+        "terminal_velocity": Field("float", 1.0, doc="weight of mean_i |v_i(T)|^2 / 2",
+                                   minimum=0),
+        "terminal_mean": Field("float", 0.0, doc="weight of |mean_i x_i(T) - mean_target|^2 "
+                               "(needs placement = mean)", minimum=0),
+        "effort": Field("float", 1.0, doc="weight of dt sum_s sum_i |u_i|^2 / 2", minimum=0),
+        "running_shape": Field("float", 0.0, doc="weight of dt sum_s EMD of mean-centred "
+                               "positions to the running shape", minimum=0),
+        "congestion": Field("float", 0.0, doc="weight of dt sum_s sum_{i!=j} "
+                            "exp(-|x_i - x_j|^2 / (2 sigma^2))", minimum=0),
+        "congestion_sigma": Field("float", 0.15, "m", "Gaussian kernel width sigma",
+                                  minimum=0, strict_minimum=True),
+        "obstacle": Field("float", 0.0, doc="weight of dt sum_s sum_i,k softplus penalty on the "
+                          "surface-to-surface distance", minimum=0),
+        "obstacle_margin": Field("float", 0.05, "m", "surface distance below which the obstacle "
+                                 "penalty grows quadratically", minimum=0, strict_minimum=True),
+    },
+    "optimiser": {
+        "method": Field("str", "adam", doc="gd (the paper's), adam (exponential decay), lbfgs "
+                        "(strong Wolfe)", choices=("gd", "adam", "lbfgs")),
+        "iterations": Field("int", 600, doc="maximum iterations", minimum=1),
+        "learning_rate": Field("float", _learning_rate, minimum=0, strict_minimum=True),
+        "decay": Field("float", _decay, doc="learning rate factor per iteration", minimum=0,
+                       strict_minimum=True, maximum=1),
+        "ftol": Field("float", 1e-9, doc="converged when |dJ| <= ftol |J| ...", minimum=0),
+        "xtol": Field("float", 1e-7, doc="... and |du| <= xtol |u|", minimum=0),
+        "history_size": Field("int", 20, doc="L-BFGS memory", minimum=1),
+        "device": Field("str", "cpu", doc="torch device (cpu, cuda, cuda:1, ...)"),
+        "dtype": Field("str", "float64", doc="torch dtype", choices=("float64", "float32")),
+    },
+    "obstacles": "obstacle-list",
+}
+
+
+def schema_rows() -> list[tuple[str, str, str, str, str]]:
+    """Rows ``(field, type, unit, default, meaning)`` for documentation."""
+    rows: list[tuple[str, str, str, str, str]] = []
+
+    def fields(prefix: str, table: dict[str, Field]) -> None:
+        for key, field in table.items():
+            doc = field.doc
+            if field.choices:
+                doc = f"{doc} (one of {', '.join(map(str, field.choices))})".strip()
+            rows.append((prefix + key, field.kind, field.unit, field.describe_default(), doc))
+
+    def walk(prefix: str, table: dict[str, Any]) -> None:
+        for key, value in table.items():
+            if isinstance(value, Field):
+                fields(prefix, {key: value})
+            elif isinstance(value, dict):
+                walk(f"{prefix}{key}.", value)
+            elif value == "start-layout":
+                rows.append((f"{prefix}{key}.layout", "str", "", "required",
+                             "one of " + ", ".join(START_LAYOUTS)))
+                for layout, sub in START_LAYOUTS.items():
+                    fields(f"{prefix}{key}.[{layout}] ", sub)
+            elif value in ("shape", "optional-shape"):
+                note = "required" if value == "shape" else "unset means the terminal shape"
+                rows.append((f"{prefix}{key}.kind", "str", "", note, "one of " +
+                             ", ".join(SHAPE_KINDS)))
+                for kind, sub in SHAPE_KINDS.items():
+                    fields(f"{prefix}{key}.[{kind}] ", sub)
+            elif value == "obstacle-list":
+                rows.append((f"[[{prefix}{key}]].kind", "str", "", "required",
+                             "one of " + ", ".join(OBSTACLE_KINDS)))
+                fields(f"[[{prefix}{key}]].", OBSTACLE_COMMON)
+                for kind, sub in OBSTACLE_KINDS.items():
+                    fields(f"[[{prefix}{key}]].[{kind}] ", sub)
+    walk("", SCHEMA)
+    return rows
+

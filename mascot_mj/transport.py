@@ -1,0 +1,55 @@
+"""Exact optimal-transport plans for batches of cost matrices.
+
+Equal sizes with uniform weights are assignment problems (``linear_sum_assignment``); every
+other case goes to POT's network simplex (``ot.emd``). Never POT's batched proximal solver: in
+POT 0.9.7 it returns near-uniform plans (PythonOT/POT#842).
+
+Examples
+--------
+>>> import numpy as np
+>>> costs = np.array([[[0.0, 1.0], [1.0, 0.0]]])
+>>> exact_plans(costs, np.full(2, 0.5), np.full(2, 0.5))
+array([[[0.5, 0. ],
+        [0. , 0.5]]])
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import ot
+from scipy.optimize import linear_sum_assignment
+
+EMD_MAX_ITERATIONS = 1_000_000
+
+
+def is_assignment(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether weights ``a`` (N,) and ``b`` (M,) make OT an assignment problem."""
+    return len(a) == len(b) and np.all(a == a[0]) and np.all(b == b[0])
+
+
+def exact_plans(costs: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Exact EMD plans for every cost matrix in the batch.
+
+    Parameters
+    ----------
+    costs : np.ndarray
+        Cost matrices, shape (..., N, M).
+    a, b : np.ndarray
+        Source weights (N,) and target weights (M,), each summing to one.
+
+    Returns
+    -------
+    np.ndarray
+        Plans of shape (..., N, M): rows sum to ``a``, columns to ``b``.
+    """
+    costs = np.asarray(costs, dtype=np.float64)
+    flat = costs.reshape(-1, *costs.shape[-2:])
+    plans = np.zeros_like(flat)
+    if is_assignment(a, b):
+        rows = np.arange(len(a))
+        for plan, cost in zip(plans, flat):
+            plan[rows, linear_sum_assignment(cost)[1]] = a[0]
+    else:
+        for index, cost in enumerate(flat):
+            plans[index] = ot.emd(a, b, cost, numItermax=EMD_MAX_ITERATIONS)
+    return plans.reshape(costs.shape)
