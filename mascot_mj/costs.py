@@ -137,6 +137,16 @@ class Problem:
         """EMD of mean-centred (optionally box-normalised) positions to the running shape."""
         return self._match(positions, self._running, plans)
 
+    def assignment(self, positions: torch.Tensor) -> np.ndarray:
+        """Reference point each agent is matched to, (T, N, d) -> (T, N) integer indices.
+
+        Matched against the running shape when it is costed (the paper's roles along the path),
+        else against the terminal shape.
+        """
+        match = self.running_match if self.costs.running_shape > 0 else self.terminal_match
+        with torch.no_grad():
+            return match(positions).plans.argmax(axis=-1)
+
     def congestion(self, positions: torch.Tensor) -> torch.Tensor:
         """sum_{i != j} exp(-|x_i - x_j|^2 / (2 sigma^2)) for positions (..., N, d) -> (...)."""
         kernel = torch.exp(-squared_distances(positions, positions)

@@ -37,6 +37,7 @@ class Solution:
     costs: dict[str, float]
     iterations: int
     converged: bool
+    stop_reason: str
     wall_seconds: float
     method: str
     evaluations: int = 0
@@ -64,6 +65,19 @@ def _make_optimiser(parameters: torch.Tensor, options):
     return optimiser, torch.optim.lr_scheduler.ExponentialLR(optimiser, gamma=options.decay)
 
 
+def _lbfgs_scale(problem: Problem, parameters: torch.Tensor, bound: float) -> float:
+    """Factor that makes the initial gradient's largest entry one.
+
+    torch's L-BFGS has absolute thresholds (it skips curvature pairs with y.s <= 1e-10 and ends
+    line searches on brackets below 1e-9), so it only behaves the same on every problem when the
+    objective it sees has a fixed gradient scale.
+    """
+    total, _, _ = problem.evaluate(_to_controls(parameters, bound))
+    (gradient,) = torch.autograd.grad(total, parameters)
+    largest = gradient.abs().max().item()
+    return 1.0 / largest if largest > 0 and np.isfinite(largest) else 1.0
+
+
 def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
           iterations: int | None = None, progress: bool = True,
           description: str = "optimise") -> Solution:
@@ -83,8 +97,11 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
     Returns
     -------
     Solution
-        Converged when both the relative change of J (``ftol``) and of u (``xtol``) fell below
-        their tolerances in one iteration.
+        ``stop_reason`` is ``"tolerance"`` when both the relative change of J (``ftol``) and of
+        u (``xtol``) fell below their tolerances in one iteration, ``"no descent"`` when a
+        restarted L-BFGS line search found no decrease (a stationary point to machine
+        precision), ``"iterations"`` at the cap, ``"non-finite cost"`` on overflow. The first
+        two count as converged.
     """
     options = problem.scenario.optimiser
     bound = problem.scenario.agents.max_accel
@@ -97,6 +114,7 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
                          f"got {tuple(controls0.shape)}")
     parameters = _to_parameters(controls0, bound).requires_grad_(True)
     optimiser, scheduler = _make_optimiser(parameters, options)
+    scale = _lbfgs_scale(problem, parameters, bound) if options.method == "lbfgs" else 1.0
     history: dict[str, list[float]] = {name: [] for name in ("total", *TERMS)}
     evaluations = 0
     first_of_step = True
@@ -108,21 +126,23 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
         evaluations += 1
         optimiser.zero_grad()
         total, terms, _ = problem.evaluate(_to_controls(parameters, bound))
-        total.backward()
+        (total * scale).backward()
         if first_of_step:
             first_of_step = False
             history["total"].append(total.item())
             for name in TERMS:
                 history[name].append(terms[name].item())
-        return total
+        return total * scale
 
-    converged = False
+    stop_reason = "iterations"
     iteration = 0
     previous_controls = None
+    stalled = False
     bar = tqdm(total=cap, desc=description, disable=not progress, leave=False)
     for iteration in range(1, cap + 1):
         first_of_step = True
         controls = _to_controls(parameters, bound).detach().clone()
+        before = parameters.detach().clone()
         optimiser.step(closure)
         if scheduler is not None:
             scheduler.step()
@@ -130,7 +150,19 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
         cost = history["total"][-1]
         bar.set_postfix(J=f"{cost:.6g}")
         if not np.isfinite(cost):
+            stop_reason = "non-finite cost"
             break
+        if torch.equal(before, parameters.detach()):
+            # A failed strong-Wolfe line search (the EMD plan switched inside the bracket) leaves
+            # L-BFGS repeating the same direction forever: restart it from steepest descent, and
+            # stop only when even that finds no decrease.
+            if stalled:
+                stop_reason = "no descent"
+                break
+            stalled = True
+            optimiser, scheduler = _make_optimiser(parameters, options)
+            continue
+        stalled = False
         if previous_controls is not None:
             previous_cost = history["total"][-2]
             cost_change = abs(cost - previous_cost) <= options.ftol * max(abs(cost), 1e-300)
@@ -138,7 +170,7 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
             control_change = step <= options.xtol * max(
                 torch.linalg.vector_norm(controls).item(), 1e-300)
             if cost_change and control_change:
-                converged = True
+                stop_reason = "tolerance"
                 break
         previous_controls = controls
     bar.close()
@@ -154,6 +186,7 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
         velocities=velocities.cpu().numpy(),
         history={name: np.asarray(values) for name, values in history.items()},
         costs={"total": total.item(), **{name: value.item() for name, value in terms.items()}},
-        iterations=iteration, converged=converged,
+        iterations=iteration, converged=stop_reason in ("tolerance", "no descent"),
+        stop_reason=stop_reason,
         wall_seconds=time.perf_counter() - start, method=options.method,
         evaluations=evaluations, plans=plans)

@@ -15,12 +15,13 @@ Examples
 from __future__ import annotations
 
 import math
-import tomllib
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from mascot_mj import shapes
 from mascot_mj.errors import ScenarioError
@@ -28,6 +29,11 @@ from mascot_mj.geometry import surface_distances_np
 from mascot_mj.resources import scenario_path
 from mascot_mj.schema import (OBSTACLE_COMMON, OBSTACLE_KINDS, REQUIRED, SCHEMA, SHAPE_KINDS,
                               START_LAYOUTS, Field)
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
 
 WEIGHT_SUM_TOLERANCE = 1e-9
 
@@ -367,6 +373,7 @@ def resolve(raw: dict, *, name: str = "scenario") -> Scenario:
         running["shape"] = _resolve_kind(running["shape"], SHAPE_KINDS, "running.shape", dim)
     costs = _resolve_fields(raw.get("costs", {}), SCHEMA["costs"], "costs", dim)
     optimiser = _resolve_fields(raw.get("optimiser", {}), SCHEMA["optimiser"], "optimiser", dim)
+    _check_device(optimiser["device"])
 
     raw_obstacles = raw.get("obstacles", [])
     if not isinstance(raw_obstacles, list):
@@ -419,8 +426,37 @@ def _build_obstacle(table: dict, path: str) -> Obstacle:
                     modelled=table["modelled"])
 
 
-def load_scenario(source: str | Path) -> Scenario:
-    """Load a scenario by shipped name (see ``mascot-mj list``) or by path to a TOML file."""
+def _check_device(device: str) -> None:
+    try:
+        parsed = torch.device(device)
+    except RuntimeError:
+        raise ScenarioError("optimiser.device", f"{device!r} is not a torch device; use cpu, "
+                                                "cuda or cuda:N") from None
+    if parsed.type == "cuda" and not torch.cuda.is_available():
+        raise ScenarioError("optimiser.device", f"{device!r} requested but this torch has no "
+                                                "usable CUDA device; use cpu")
+
+
+def apply_overrides(raw: dict, overrides: dict) -> dict:
+    """Copy of ``raw`` with dotted keys (``{"optimiser.iterations": 50}``) set."""
+    document = {key: dict(value) if isinstance(value, dict) else value
+                for key, value in raw.items()}
+    for dotted, value in overrides.items():
+        table = document
+        *parents, leaf = dotted.split(".")
+        for parent in parents:
+            table[parent] = dict(table.get(parent, {}))
+            table = table[parent]
+        table[leaf] = value
+    return document
+
+
+def load_scenario(source: str | Path, *, overrides: dict | None = None) -> Scenario:
+    """Load a scenario by shipped name (see ``mascot-mj list``) or by path to a TOML file.
+
+    ``overrides`` maps dotted field names to values applied before validation, so the resolved
+    config records them.
+    """
     path = scenario_path(source)
     try:
         raw = tomllib.loads(path.read_text(encoding="utf-8"))
@@ -428,4 +464,4 @@ def load_scenario(source: str | Path) -> Scenario:
         raise ScenarioError("", f"{path}: not valid TOML ({error})") from None
     except UnicodeDecodeError:
         raise ScenarioError("", f"{path}: not a text file; expected TOML") from None
-    return resolve(raw, name=path.stem)
+    return resolve(apply_overrides(raw, overrides or {}), name=path.stem)

@@ -47,13 +47,13 @@ def _zeros(_table: dict, dim: int) -> list[float]:
 
 
 def _learning_rate(table: dict, _dim: int) -> float:
-    """gd 0.02, adam 0.05, lbfgs 1.0"""
-    return {"gd": 0.02, "adam": 0.05, "lbfgs": 1.0}[table["method"]]
+    """gd 1.0, adam 0.05, lbfgs 1.0"""
+    return {"gd": 1.0, "adam": 0.05, "lbfgs": 1.0}[table["method"]]
 
 
 def _decay(table: dict, _dim: int) -> float:
-    """adam 0.995, else 1.0"""
-    return 0.995 if table["method"] == "adam" else 1.0
+    """adam 0.998, else 1.0"""
+    return 0.998 if table["method"] == "adam" else 1.0
 
 
 #: Fields of each shape kind (terminal and running targets).

@@ -1,0 +1,97 @@
+"""Run directories: atomic writes of npz, JSON and TOML, and reading them back with clear errors.
+
+Every file is written to a temporary name in the same folder and renamed into place, so an
+interrupted run never leaves a half-written file behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+import tomli_w
+
+from mascot_mj.errors import MascotError
+
+SCENARIO_FILE = "scenario.toml"
+REPORT_FILE = "report.json"
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
+@contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; rename it onto ``path`` only on success."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part" + path.suffix,
+                                         dir=path.parent)
+    os.close(handle)
+    temporary = Path(temporary)
+    try:
+        yield temporary
+        os.chmod(temporary, 0o666 & ~_UMASK)
+        os.replace(temporary, path)
+    finally:
+        temporary.unlink(missing_ok=True)
+
+
+def write_npz(path: Path, **arrays: Any) -> None:
+    """Write arrays to ``path`` (an .npz) atomically."""
+    with atomic_path(path) as temporary, open(temporary, "wb") as handle:
+        np.savez(handle, **arrays)
+
+
+def write_text(path: Path, text: str) -> None:
+    with atomic_path(path) as temporary:
+        temporary.write_text(text, encoding="utf-8")
+
+
+def write_toml(path: Path, document: dict) -> None:
+    write_text(path, tomli_w.dumps(document))
+
+
+def read_npz(path: Path) -> dict[str, np.ndarray]:
+    """All arrays of an .npz; a one-line error naming the file if it is missing or broken."""
+    path = Path(path)
+    if not path.is_file():
+        raise MascotError(f"{path} not found; run the stage that writes it first "
+                          "(mascot-mj optimise / simulate / track)")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {key: data[key] for key in data.files}
+    except (OSError, ValueError) as error:
+        raise MascotError(f"{path} is not a readable .npz ({error}); re-run its stage") from None
+
+
+def read_report(directory: Path) -> dict:
+    """The run's report.json, or an empty report when there is none yet."""
+    path = Path(directory) / REPORT_FILE
+    if not path.is_file():
+        return {}
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as error:
+        raise MascotError(f"{path} is not valid JSON ({error}); delete it and re-run") from None
+
+
+def update_report(directory: Path, section: str, content: dict) -> dict:
+    """Replace one section of report.json, keeping the others; returns the whole report."""
+    report = read_report(directory)
+    report[section] = content
+    write_text(Path(directory) / REPORT_FILE, json.dumps(report, indent=2, allow_nan=False,
+                                                         default=_json_default) + "\n")
+    return report
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"cannot serialise {type(value).__name__} to JSON")

@@ -1,0 +1,362 @@
+"""The MuJoCo scene of a scenario: agents, obstacles and reference markers on the arena.
+
+Each agent is ``models/agent.xml`` attached with the prefix ``agent<i>/``. Its body sits at the
+start position and every slide joint's ``ref`` is the start coordinate, so ``qpos`` is the world
+position (the plan's coordinates) and :func:`mujoco.mj_resetData` puts the agents at the start.
+A planar (d = 2) scene keeps the x and y joints and moves the agents in the plane z = radius,
+just above the visual floor. Motors have ``gear = mass``, so ``ctrl`` is an acceleration in
+m/s^2, and ``ctrlrange = +-max_accel``.
+
+Obstacles are static world geoms named ``obstacle<k>``, or ``hidden<k>`` (translucent red) for
+those the optimiser does not model, ``k`` being the index in ``scenario.obstacles``.
+
+Examples
+--------
+>>> from mascot_mj.scenario import load_scenario
+>>> scenario = load_scenario("split")
+>>> model = compile_scene(scenario)
+>>> model.nq == model.nu == scenario.agents.count * scenario.dimension
+True
+>>> model.opt.timestep == scenario.horizon.timestep
+True
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from xml.etree import ElementTree
+
+import mujoco
+import numpy as np
+
+from mascot_mj.resources import models_dir
+from mascot_mj.scenario import Obstacle, Scenario
+
+AXES = "xyz"
+
+#: Contact parameters obstacles copy from the agent geom, so agent.xml alone sets them.
+CONTACT_ATTRIBUTES = ("condim", "friction", "solref", "solimp", "solmix")
+
+#: Height of a 2D scene's cylinders and boxes, in agent radii (only their footprint matters).
+PILLAR_HEIGHT_RADII = 4.0
+
+#: Geom group of the reference markers, so a viewer can toggle them.
+MARKER_GROUP = 2
+
+OBSTACLE_RGBA = (0.45, 0.45, 0.5, 1.0)
+HIDDEN_RGBA = (0.9, 0.15, 0.1, 0.45)
+MARKER_RGBA = (0.1, 0.7, 0.3, 0.35)
+
+#: Margin around the scene's bounding box when framing the cameras.
+CAMERA_MARGIN = 1.2
+PERSPECTIVE_ELEVATION = math.radians(50.0)
+
+
+def agent_prefix(agent: int) -> str:
+    """Name prefix of agent ``agent``'s body, joints, geom and actuators."""
+    return f"agent{agent}/"
+
+
+def obstacle_name(index: int, obstacle: Obstacle) -> str:
+    """Geom name of ``scenario.obstacles[index]``: ``obstacle<k>`` or ``hidden<k>``."""
+    return f"{'obstacle' if obstacle.modelled else 'hidden'}{index}"
+
+
+def plane_height(scenario: Scenario) -> float:
+    """World z of a planar scene's agents (the floor is at z = 0)."""
+    return scenario.agents.radius
+
+
+def to_world(scenario: Scenario, points: np.ndarray) -> np.ndarray:
+    """Embed scenario coordinates (..., d) in world coordinates (..., 3)."""
+    points = np.asarray(points, dtype=float)
+    if scenario.dimension == 3:
+        return points
+    height = np.full((*points.shape[:-1], 1), plane_height(scenario))
+    return np.concatenate([points, height], axis=-1)
+
+
+def marker_points(scenario: Scenario) -> np.ndarray:
+    """Where the terminal shape is drawn, (M, d).
+
+    With ``placement = "mean"`` the shape is matched mean-centred, so it is drawn with its
+    centroid on ``mean_target``, where the agents' mean is sent.
+    """
+    terminal = scenario.terminal
+    points = terminal.shape.points
+    if terminal.placement == "mean":
+        return points - terminal.shape.centroid + terminal.mean_target
+    return points
+
+
+def _mass_scales(scenario: Scenario, mass_scale) -> np.ndarray:
+    count = scenario.agents.count
+    scales = np.ones(count) if mass_scale is None else np.asarray(mass_scale, dtype=float)
+    if scales.ndim == 0:
+        scales = np.full(count, scales)
+    if scales.shape != (count,) or not np.all(np.isfinite(scales)) or np.any(scales <= 0):
+        raise ValueError(f"mass_scale must be a positive number or {count} positive numbers "
+                         f"(one per agent), got {mass_scale!r}")
+    return scales
+
+
+def _agent_spec(scenario: Scenario, agent: int, mass_scale: float, template: str
+                ) -> mujoco.MjSpec:
+    spec = mujoco.MjSpec.from_string(template)
+    d = scenario.dimension
+    agents = scenario.agents
+    for axis in AXES[d:]:
+        spec.delete(spec.actuator(axis))
+        spec.delete(spec.joint(axis))
+    start = agents.start[agent]
+    body = spec.body("body")
+    body.pos = to_world(scenario, start)
+    # The true mass may differ from the controller's belief (mass_scale): the gear stays the
+    # nominal mass, so a mass mismatch scales the realised acceleration by 1 / mass_scale.
+    body.mass = agents.mass * mass_scale
+    spec.geom("sphere").size[0] = agents.radius
+    for k, axis in enumerate(AXES[:d]):
+        spec.joint(axis).ref = start[k]
+        motor = spec.actuator(axis)
+        motor.gear[0] = agents.mass
+        motor.ctrlrange = [-agents.max_accel, agents.max_accel]
+    return spec
+
+
+def _obstacle_geometry(scenario: Scenario, obstacle: Obstacle, span: float
+                       ) -> tuple[mujoco.mjtGeom, list[float], np.ndarray]:
+    """MuJoCo type, size and world position of an obstacle."""
+    planar = scenario.dimension == 2
+    centre = to_world(scenario, obstacle.centre)
+    pillar_half = PILLAR_HEIGHT_RADII * scenario.agents.radius / 2
+    if obstacle.kind == "sphere":
+        return mujoco.mjtGeom.mjGEOM_SPHERE, [obstacle.radius, 0, 0], centre
+    if obstacle.kind == "cylinder":
+        # The optimiser's cylinder is infinite along z: in 3D make it longer than the scene.
+        half = pillar_half if planar else span
+        centre = np.array([*centre[:2], pillar_half if planar else centre[2]])
+        return mujoco.mjtGeom.mjGEOM_CYLINDER, [obstacle.radius, half, 0], centre
+    half_size = list(obstacle.half_size)
+    if planar:
+        half_size.append(pillar_half)
+        centre = np.array([*centre[:2], pillar_half])
+    return mujoco.mjtGeom.mjGEOM_BOX, half_size, centre
+
+
+def scene_bounds(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """World bounding box, low (3,) and high (3,), of starts, markers and obstacles.
+
+    Cylinders count by their footprint: in 3D they are made longer than this box.
+    """
+    radius = scenario.agents.radius
+    points = to_world(scenario, np.concatenate([scenario.agents.start, marker_points(scenario)]))
+    lows, highs = [points.min(axis=0) - radius], [points.max(axis=0) + radius]
+    for obstacle in scenario.obstacles:
+        centre = to_world(scenario, obstacle.centre)
+        extent = (np.full(3, obstacle.radius) if obstacle.half_size is None
+                  else to_world(scenario, obstacle.half_size))
+        if obstacle.kind == "cylinder" or scenario.dimension == 2:
+            extent[2] = 0.0
+        lows.append(centre - extent)
+        highs.append(centre + extent)
+    return np.min(lows, axis=0), np.max(highs, axis=0)
+
+
+def _frame_cameras(spec: mujoco.MjSpec, low: np.ndarray, high: np.ndarray) -> None:
+    centre = (low + high) / 2
+    top, perspective = spec.camera("top"), spec.camera("perspective")
+    half = CAMERA_MARGIN * (high - low)[:2].max() / 2
+    distance = half / math.tan(math.radians(top.fovy) / 2)
+    # Orientations as quaternions, replacing the arena's xyaxes, which would take precedence.
+    for camera in (top, perspective):
+        camera.alt.type = mujoco.mjtOrientation.mjORIENTATION_QUAT
+    top.pos = [centre[0], centre[1], high[2] + distance]
+    top.quat = [1, 0, 0, 0]
+    # Looking at the centre from -y, raised by the elevation angle; the camera looks along -z.
+    cos, sin = math.cos(PERSPECTIVE_ELEVATION), math.sin(PERSPECTIVE_ELEVATION)
+    perspective.pos = centre + distance * np.array([0.0, -cos, sin])
+    rotation = np.array([[1, 0, 0], [0, sin, -cos], [0, cos, sin]], dtype=float)
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, rotation.ravel())
+    perspective.quat = quat
+
+
+def build_spec(scenario: Scenario, *, include_unmodelled: bool = True,
+               mass_scale: float | np.ndarray | None = None) -> mujoco.MjSpec:
+    """Assemble the MuJoCo scene of a scenario.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Agents, horizon (the timestep), obstacles and terminal shape.
+    include_unmodelled : bool
+        Add the obstacles the optimiser does not know about (``modelled = false``).
+    mass_scale : float or np.ndarray, optional
+        True mass / nominal mass, one number or (N,) per agent; the motors keep the nominal
+        gear, so a scale other than one is a model mismatch. Default 1.
+
+    Returns
+    -------
+    mujoco.MjSpec
+        The uncompiled scene; :func:`compile_scene` compiles it.
+    """
+    scales = _mass_scales(scenario, mass_scale)
+    spec = mujoco.MjSpec.from_file(str(models_dir() / "arena.xml"))
+    spec.modelname = scenario.name
+    spec.option.timestep = scenario.horizon.timestep
+    low, high = scene_bounds(scenario)
+    spec.geom("floor").pos = [0.0, 0.0, 0.0 if scenario.dimension == 2 else low[2]]
+    _frame_cameras(spec, low, high)
+
+    # Attaching costs O(size of the scene) in mujoco 4.0.1, so building is quadratic in N
+    # (0.4 s at N = 400, 2.3 s at N = 1000 here); the template is read once.
+    template = (models_dir() / "agent.xml").read_text(encoding="utf-8")
+    frame = spec.worldbody.add_frame()
+    for agent in range(scenario.agents.count):
+        child = _agent_spec(scenario, agent, scales[agent], template)
+        spec.attach(child, prefix=agent_prefix(agent), frame=frame)
+
+    contact = spec.geom(agent_prefix(0) + "sphere")
+    span = float(np.linalg.norm(high - low)) + scenario.agents.radius
+    for index, obstacle in enumerate(scenario.obstacles):
+        if not (obstacle.modelled or include_unmodelled):
+            continue
+        kind, size, pos = _obstacle_geometry(scenario, obstacle, span)
+        geom = spec.worldbody.add_geom(
+            name=obstacle_name(index, obstacle), type=kind, size=size, pos=pos,
+            rgba=OBSTACLE_RGBA if obstacle.modelled else HIDDEN_RGBA,
+            contype=contact.contype, conaffinity=contact.conaffinity)
+        for attribute in CONTACT_ATTRIBUTES:
+            setattr(geom, attribute, getattr(contact, attribute))
+
+    for j, point in enumerate(to_world(scenario, marker_points(scenario))):
+        spec.worldbody.add_geom(
+            name=f"marker{j}", type=mujoco.mjtGeom.mjGEOM_SPHERE,
+            size=[scenario.agents.radius, 0, 0], pos=point, rgba=MARKER_RGBA,
+            contype=0, conaffinity=0, group=MARKER_GROUP)
+    return spec
+
+
+def compile_scene(scenario: Scenario, *, include_unmodelled: bool = True,
+                  mass_scale: float | np.ndarray | None = None) -> mujoco.MjModel:
+    """Compiled :func:`build_spec` (same options)."""
+    return build_spec(scenario, include_unmodelled=include_unmodelled,
+                      mass_scale=mass_scale).compile()
+
+
+def write_scene_xml(scenario: Scenario, path: str | Path, *, include_unmodelled: bool = True,
+                    mass_scale: float | np.ndarray | None = None) -> Path:
+    """Write the scene as a self-contained MJCF file that reloads to the same model."""
+    spec = build_spec(scenario, include_unmodelled=include_unmodelled, mass_scale=mass_scale)
+    spec.compile()
+    path = Path(path)
+    path.write_text(exact_xml(spec), encoding="utf-8")
+    return path
+
+
+#: MJCF elements rewritten by :func:`exact_xml`, and the MjSpec finder of each by name.
+_FINDERS = {"body": "body", "joint": "joint", "geom": "geom", "camera": "camera",
+            "light": "light", "general": "actuator", "motor": "actuator"}
+#: Attributes of ``<inertial>`` that the spec keeps on the body under other names.
+_INERTIAL_FIELDS = {"pos": "ipos", "diaginertia": "inertia"}
+
+
+def _number(value: np.floating) -> str:
+    # str() of a numpy scalar is the shortest text that parses back to the same value.
+    text = str(value)
+    return text[:-2] if text.endswith(".0") else text
+
+
+def _refine_numbers(element: ElementTree.Element, source, renamed: dict[str, str]) -> None:
+    for attribute, text in element.attrib.items():
+        value = getattr(source, renamed.get(attribute, attribute), None)
+        if value is None or np.asarray(value).dtype.kind != "f":
+            continue
+        try:
+            written = np.array(text.split(), dtype=float)
+        except ValueError:
+            continue
+        # MuJoCo omits trailing unused entries (a sphere's size is one number).
+        exact = np.atleast_1d(value)[:len(written)]
+        # Refine only values the writer rounded; it resolves some fields (alternative
+        # orientations) itself, and those it wrote are the truth.
+        if np.allclose(exact, written, rtol=1e-5, atol=1e-6):
+            element.set(attribute, " ".join(_number(v) for v in exact))
+
+
+def exact_xml(spec: mujoco.MjSpec) -> str:
+    """``spec.to_xml()`` with the floating-point attributes written exactly.
+
+    MuJoCo's XML writer keeps 6 significant digits (no option in mujoco 4.0.1), so a random
+    start position or a timestep such as 2/300 would reload about 1e-7 off and a replay from the
+    file would differ from the plan. Every number of a named body, joint, geom, camera, light,
+    actuator, of ``<inertial>`` and of ``<option>`` is rewritten from the (compiled) spec with
+    Python's shortest round-trip representation.
+    """
+    root = ElementTree.fromstring(spec.to_xml())
+    for element in root.iter():
+        if element.tag == "option":
+            _refine_numbers(element, spec.option, {})
+        finder = _FINDERS.get(element.tag)
+        if finder is None or "name" not in element.attrib:
+            continue
+        source = getattr(spec, finder)(element.attrib["name"])
+        _refine_numbers(element, source, {})
+        for inertial in element.findall("inertial") if element.tag == "body" else ():
+            _refine_numbers(inertial, source, _INERTIAL_FIELDS)
+    ElementTree.indent(root)
+    return ElementTree.tostring(root, encoding="unicode") + "\n"
+
+
+@dataclass(frozen=True)
+class SceneIndex:
+    """Where each agent lives in a compiled scene.
+
+    Attributes
+    ----------
+    qpos : np.ndarray
+        (N, d) qpos addresses; ``data.qpos[qpos]`` is the (N, d) positions.
+    dofs : np.ndarray
+        (N, d) dof addresses (qvel, qfrc_applied).
+    actuators : np.ndarray
+        (N, d) actuator ids; ``data.ctrl[actuators] = controls``.
+    geom_agent : np.ndarray
+        (ngeom,) agent of each geom, -1 for geoms that are not agents.
+    geom_obstacle : np.ndarray
+        (ngeom,) index in ``scenario.obstacles`` of each geom, -1 for non-obstacles.
+    """
+
+    qpos: np.ndarray
+    dofs: np.ndarray
+    actuators: np.ndarray
+    geom_agent: np.ndarray
+    geom_obstacle: np.ndarray
+
+    @classmethod
+    def from_model(cls, model: mujoco.MjModel, scenario: Scenario) -> SceneIndex:
+        """Look the agents and obstacles of ``scenario`` up by name in ``model``."""
+        def lookup(kind: mujoco.mjtObj, name: str) -> int:
+            found = mujoco.mj_name2id(model, kind, name)
+            if found < 0:
+                raise ValueError(f"model has no {kind.name[6:].lower()} named {name!r}; build it "
+                                 "with mascot_mj.scene.compile_scene from the same scenario")
+            return found
+
+        count, d = scenario.agents.count, scenario.dimension
+        joints = np.array([[lookup(mujoco.mjtObj.mjOBJ_JOINT, agent_prefix(i) + axis)
+                            for axis in AXES[:d]] for i in range(count)])
+        actuators = np.array([[lookup(mujoco.mjtObj.mjOBJ_ACTUATOR, agent_prefix(i) + axis)
+                               for axis in AXES[:d]] for i in range(count)])
+        geom_agent = np.full(model.ngeom, -1)
+        for i in range(count):
+            geom_agent[lookup(mujoco.mjtObj.mjOBJ_GEOM, agent_prefix(i) + "sphere")] = i
+        geom_obstacle = np.full(model.ngeom, -1)
+        for k, obstacle in enumerate(scenario.obstacles):
+            # Absent when the scene was built without the unmodelled obstacles.
+            geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, obstacle_name(k, obstacle))
+            if geom >= 0:
+                geom_obstacle[geom] = k
+        return cls(qpos=model.jnt_qposadr[joints], dofs=model.jnt_dofadr[joints],
+                   actuators=actuators, geom_agent=geom_agent, geom_obstacle=geom_obstacle)

@@ -1,0 +1,327 @@
+"""Run plans in MuJoCo: open-loop replay, a stepping simulator, and the physics report.
+
+Both paths record contacts with :class:`ContactLog`. :func:`replay` takes the state trajectory
+from :func:`mujoco.rollout.rollout` and then collides each substep's start configuration: the
+contacts ``mj_step`` uses are computed from the configuration at the start of the step, so the
+second pass sees exactly what the stepping :class:`Simulator` sees.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import mujoco
+import mujoco.rollout
+import numpy as np
+import torch
+from scipy.spatial.distance import pdist
+
+from mascot_mj.costs import Problem
+from mascot_mj.geometry import surface_distances_np
+from mascot_mj.scenario import Scenario
+from mascot_mj.scene import SceneIndex, compile_scene
+
+FULL_PHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+
+@dataclass
+class ContactLog:
+    """Contacts seen while simulating.
+
+    Attributes
+    ----------
+    agent_pairs : dict
+        ``(i, j)`` with i < j -> time (s) of the first substep where agents i and j touched.
+    obstacle_pairs : dict
+        ``(agent, k)`` -> first time agent touched ``scenario.obstacles[k]``.
+    max_penetration : float
+        Deepest overlap of any recorded contact, m (MuJoCo's contacts are soft).
+    """
+
+    agent_pairs: dict[tuple[int, int], float] = field(default_factory=dict)
+    obstacle_pairs: dict[tuple[int, int], float] = field(default_factory=dict)
+    max_penetration: float = 0.0
+
+    def record(self, index: SceneIndex, data: mujoco.MjData, when: float) -> None:
+        """Add the contacts in ``data.contact`` (from the step that started at ``when``)."""
+        if data.ncon == 0:
+            return
+        when = float(when)
+        geoms = data.contact.geom
+        agents = index.geom_agent[geoms]
+        obstacles = index.geom_obstacle[geoms]
+        both = (agents >= 0).all(axis=1)
+        for i, j in np.sort(agents[both], axis=1):
+            self.agent_pairs.setdefault((int(i), int(j)), when)
+        # An agent against an obstacle: one column is an agent, the other an obstacle.
+        against = ((agents >= 0) & (obstacles[:, ::-1] >= 0)).any(axis=1)
+        for agent, obstacle in zip(agents[against].max(axis=1), obstacles[against].max(axis=1),
+                                   strict=True):
+            self.obstacle_pairs.setdefault((int(agent), int(obstacle)), when)
+        physical = both | against
+        if physical.any():
+            self.max_penetration = max(self.max_penetration,
+                                       float(-data.contact.dist[physical].min()))
+
+    @property
+    def first_time(self) -> float | None:
+        """Time of the first contact of any kind, s; None without contacts."""
+        times = [*self.agent_pairs.values(), *self.obstacle_pairs.values()]
+        return min(times) if times else None
+
+
+def _check_array(name: str, array, shape: tuple[int | None, ...]) -> np.ndarray:
+    """``array`` as floats, checked against ``shape`` (None: any positive length)."""
+    array = np.asarray(array, dtype=float)
+    if array.ndim != len(shape) or any(n == 0 if want is None else n != want
+                                       for n, want in zip(array.shape, shape, strict=True)):
+        wanted = ", ".join("S" if want is None else str(want) for want in shape)
+        raise ValueError(f"{name} must have shape ({wanted}), got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite")
+    return array
+
+
+def saturated_steps(model: mujoco.MjModel, index: SceneIndex, controls: np.ndarray) -> int:
+    """Control steps of ``controls`` (S, N, d) where some control reaches its ctrlrange bound."""
+    bounds = model.actuator_ctrlrange[index.actuators]
+    limited = model.actuator_ctrllimited[index.actuators].astype(bool)
+    at_bound = limited & ((controls <= bounds[..., 0]) | (controls >= bounds[..., 1]))
+    return int(at_bound.reshape(len(controls), -1).any(axis=1).sum())
+
+
+def mujoco_warnings(data: mujoco.MjData) -> dict[str, int]:
+    """MuJoCo's warning counters that are non-zero, by name (e.g. ``mjWARN_CONTACTFULL``)."""
+    return {mujoco.mjtWarning(i).name: int(data.warning[i].number)
+            for i in range(mujoco.mjtWarning.mjNWARNING.value) if data.warning[i].number}
+
+
+class Simulator:
+    """Step a scene one control step at a time, for closed-loop control and disturbances.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The problem (agents, horizon).
+    model : mujoco.MjModel, optional
+        The scene; default :func:`~mascot_mj.scene.compile_scene` of ``scenario``. Pass
+        ``compile_scene(scenario, mass_scale=...)`` for a mass mismatch.
+
+    Notes
+    -----
+    Starts at the scenario's start positions, at rest. ``contacts`` and ``saturated_steps``
+    accumulate until :meth:`reset`.
+    """
+
+    def __init__(self, scenario: Scenario, *, model: mujoco.MjModel | None = None):
+        self.scenario = scenario
+        self.model = compile_scene(scenario) if model is None else model
+        self.index = SceneIndex.from_model(self.model, scenario)
+        self.data = mujoco.MjData(self.model)
+        self.contacts = ContactLog()
+        self.saturated_steps = 0
+        self.reset()
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Shape (N, d) of positions, velocities, controls and forces."""
+        return self.index.qpos.shape
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Current positions (N, d), world coordinates."""
+        return self.data.qpos[self.index.qpos]
+
+    @property
+    def velocities(self) -> np.ndarray:
+        """Current velocities (N, d)."""
+        return self.data.qvel[self.index.dofs]
+
+    @property
+    def time(self) -> float:
+        """Simulated time, s."""
+        return float(self.data.time)
+
+    @property
+    def warnings(self) -> dict[str, int]:
+        """MuJoCo's non-zero warning counters since the last reset."""
+        return mujoco_warnings(self.data)
+
+    def reset(self, *, positions: np.ndarray | None = None,
+              velocities: np.ndarray | None = None) -> None:
+        """Go back to time 0; clear the contact log, saturation count and warnings.
+
+        Parameters
+        ----------
+        positions, velocities : np.ndarray, optional
+            New state (N, d); default the scenario's start, at rest.
+        """
+        mujoco.mj_resetData(self.model, self.data)
+        start = self.scenario.agents.start if positions is None else positions
+        self.data.qpos[self.index.qpos] = _check_array("positions", start, self.shape)
+        if velocities is not None:
+            self.data.qvel[self.index.dofs] = _check_array("velocities", velocities, self.shape)
+        self.contacts = ContactLog()
+        self.saturated_steps = 0
+
+    def step(self, controls: np.ndarray, *, forces: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """Advance one control step (``horizon.substeps`` simulator steps).
+
+        Parameters
+        ----------
+        controls : np.ndarray
+            Accelerations (N, d), m/s^2, held over the step; MuJoCo clips them to ctrlrange.
+        forces : np.ndarray, optional
+            External forces (N, d), N, on each agent, held over the step (pushes, wind).
+
+        Returns
+        -------
+        positions, velocities : np.ndarray
+            The state (N, d) at the end of the step.
+        """
+        controls = _check_array("controls", controls, self.shape)
+        self.data.ctrl[self.index.actuators] = controls
+        self.data.qfrc_applied[self.index.dofs] = (
+            0.0 if forces is None else _check_array("forces", forces, self.shape))
+        for _ in range(self.scenario.horizon.substeps):
+            started = self.data.time
+            mujoco.mj_step(self.model, self.data)
+            self.contacts.record(self.index, self.data, started)
+        self.saturated_steps += saturated_steps(self.model, self.index, controls[None])
+        return self.positions, self.velocities
+
+
+@dataclass(frozen=True)
+class Replay:
+    """An open-loop replay.
+
+    ``positions``, ``velocities`` (S + 1, N, d) at the control instants ``times`` (S + 1,);
+    ``saturated_steps`` counts control steps MuJoCo clipped (or that sat on the bound);
+    ``warnings`` holds MuJoCo's non-zero warning counters (after one, rollout freezes the state);
+    ``wall_seconds`` includes compiling the scene when no model was given.
+    """
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    times: np.ndarray
+    contacts: ContactLog
+    saturated_steps: int
+    warnings: dict[str, int]
+    wall_seconds: float
+
+
+def replay(scenario: Scenario, controls: np.ndarray, *, model: mujoco.MjModel | None = None
+           ) -> Replay:
+    """Replay open-loop accelerations in MuJoCo from the scenario's start, at rest.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The problem (start, horizon).
+    controls : np.ndarray
+        Accelerations (S, N, d), each held over ``horizon.substeps`` simulator steps.
+    model : mujoco.MjModel, optional
+        The scene; default :func:`~mascot_mj.scene.compile_scene` of ``scenario``.
+
+    Returns
+    -------
+    Replay
+    """
+    started = time.perf_counter()
+    simulator = Simulator(scenario, model=model)
+    model, data, index = simulator.model, simulator.data, simulator.index
+    count, d = simulator.shape
+    controls = _check_array("controls", controls, (None, count, d))
+    substeps = scenario.horizon.substeps
+
+    initial = np.empty(mujoco.mj_stateSize(model, FULL_PHYSICS))
+    mujoco.mj_getState(model, data, initial, FULL_PHYSICS)
+    ctrl = np.zeros((len(controls), model.nu))
+    ctrl[:, index.actuators.ravel()] = controls.reshape(len(controls), -1)
+    rollout_data = mujoco.MjData(model)
+    states, _ = mujoco.rollout.rollout(model, rollout_data, initial,
+                                       np.repeat(ctrl, substeps, axis=0)[None])
+    states = np.concatenate([initial[None], states[0]])
+
+    # Full-physics states concatenate time, qpos, qvel, ... in mjtState bit order.
+    qpos_at = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_TIME)
+    qvel_at = qpos_at + model.nq
+    times, qpos, qvel = states[:, 0], states[:, qpos_at:qvel_at], states[:, qvel_at:][:, :model.nv]
+    for step in range(len(states) - 1):
+        data.qpos[:] = qpos[step]
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_collision(model, data)
+        simulator.contacts.record(index, data, times[step])
+
+    controlled = slice(None, None, substeps)
+    return Replay(
+        positions=qpos[controlled][:, index.qpos], velocities=qvel[controlled][:, index.dofs],
+        times=times[controlled], contacts=simulator.contacts,
+        saturated_steps=saturated_steps(model, index, controls),
+        warnings=mujoco_warnings(rollout_data), wall_seconds=time.perf_counter() - started)
+
+
+def _min_pair_gap(positions: np.ndarray, radius: float) -> float | None:
+    """Smallest surface gap between two agents over positions (T, N, d); None for one agent."""
+    if positions.shape[1] < 2:
+        return None
+    # One instant at a time: all pairs at all instants at once is O(T N^2) memory.
+    return float(min(pdist(instant).min() for instant in positions) - 2 * radius)
+
+
+def simulation_report(scenario: Scenario, plan_positions: np.ndarray, replay: Replay) -> dict:
+    """How the physics departed from the plan; every value a plain JSON type.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The problem (terminal shape and placement, radius, obstacles).
+    plan_positions : np.ndarray
+        The optimiser's positions (S + 1, N, d).
+    replay : Replay
+        The MuJoCo replay of the plan's controls.
+
+    Returns
+    -------
+    dict
+        ``max_deviation`` and ``terminal_deviation`` (m, largest |p_sim - p_plan| over all
+        instants and agents, and at T); ``terminal_shape_emd`` and ``plan_terminal_shape_emd``
+        (un-weighted EMD of the final positions to the terminal shape, as the optimiser measures
+        it); ``agent_contacts`` / ``agent_contact_pairs`` (distinct agent pairs that touched,
+        ``[i, j]``) and ``obstacle_contacts`` / ``obstacle_contact_pairs`` (``[agent, k]``,
+        k indexing ``scenario.obstacles``); ``first_contact_time`` (s or None);
+        ``max_penetration`` (m); ``min_separation`` (smallest centre distance minus two radii
+        over the S + 1 instants, m, None for one agent); ``min_obstacle_clearance`` (smallest
+        surface gap to any obstacle, hidden ones included, m, None without obstacles);
+        ``saturated_steps``; ``mujoco_warnings``; ``wall_seconds`` (replay time, s).
+    """
+    plan_positions = _check_array("plan_positions", plan_positions, replay.positions.shape)
+    deviation = np.linalg.norm(replay.positions - plan_positions, axis=-1)
+    problem = Problem(scenario, device="cpu", dtype=torch.float64)
+
+    def terminal_emd(positions: np.ndarray) -> float:
+        return float(problem.terminal_match(problem.tensor(positions[-1])).cost)
+
+    radius = scenario.agents.radius
+    clearance = (float(surface_distances_np(replay.positions, scenario.obstacles, radius).min())
+                 if scenario.obstacles else None)
+    contacts = replay.contacts
+    return {
+        "max_deviation": float(deviation.max()),
+        "terminal_deviation": float(deviation[-1].max()),
+        "terminal_shape_emd": terminal_emd(replay.positions),
+        "plan_terminal_shape_emd": terminal_emd(plan_positions),
+        "agent_contacts": len(contacts.agent_pairs),
+        "agent_contact_pairs": [list(pair) for pair in sorted(contacts.agent_pairs)],
+        "obstacle_contacts": len(contacts.obstacle_pairs),
+        "obstacle_contact_pairs": [list(pair) for pair in sorted(contacts.obstacle_pairs)],
+        "first_contact_time": contacts.first_time,
+        "max_penetration": contacts.max_penetration,
+        "min_separation": _min_pair_gap(replay.positions, radius),
+        "min_obstacle_clearance": clearance,
+        "saturated_steps": replay.saturated_steps,
+        "mujoco_warnings": replay.warnings,
+        "wall_seconds": replay.wall_seconds,
+    }

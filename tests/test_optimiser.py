@@ -1,0 +1,213 @@
+"""Optimiser tests against independent references: a hand-written integrator, finite
+differences, POT's own EMD, and the analytic optimum of terminal-only problems."""
+
+from __future__ import annotations
+
+import numpy as np
+import ot
+import pytest
+import torch
+from reference import semi_implicit_loop, terminal_only_optimum
+
+from mascot_mj import pipeline
+from mascot_mj.costs import TERMS, Problem
+from mascot_mj.dynamics import rollout
+from mascot_mj.optimise import solve
+from mascot_mj.resources import shipped_scenarios
+
+
+@pytest.mark.parametrize("substeps", [1, 3])
+@pytest.mark.parametrize("dim", [2, 3])
+def test_rollout_equals_substep_loop(substeps, dim):
+    rng = np.random.default_rng(substeps + dim)
+    x0, v0 = rng.normal(size=(7, dim)), rng.normal(size=(7, dim))
+    controls = rng.normal(size=(30, 7, dim))
+    expected_x, expected_v = semi_implicit_loop(x0, v0, controls, dt=0.05, substeps=substeps)
+    x, v = rollout(torch.tensor(x0), torch.tensor(v0), torch.tensor(controls), dt=0.05,
+                   substeps=substeps)
+    np.testing.assert_allclose(x.numpy(), expected_x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(v.numpy(), expected_v, rtol=0, atol=1e-12)
+
+
+def test_rollout_batches_over_leading_dimensions():
+    rng = np.random.default_rng(0)
+    x0, v0 = torch.tensor(rng.normal(size=(5, 2))), torch.zeros(5, 2, dtype=torch.float64)
+    controls = torch.tensor(rng.normal(size=(3, 12, 5, 2)))
+    batched, _ = rollout(x0, v0, controls, dt=0.1, substeps=2)
+    for index in range(3):
+        single, _ = rollout(x0, v0, controls[index], dt=0.1, substeps=2)
+        torch.testing.assert_close(batched[index], single, rtol=0, atol=0)
+
+
+FULL_COST = {
+    "agents": {"count": 6, "start": {"layout": "grid", "rows": 2, "cols": 3, "spacing": 0.3}},
+    "horizon": {"duration": 1.0, "steps": 8, "substeps": 2},
+    "terminal": {"shape": {"kind": "points", "points": [[1.0, 0.5], [1.2, -0.4], [0.8, 0.0]],
+                           "weights": [0.2, 0.5, 0.3]}},
+    "running": {"normalise": "box",
+                "shape": {"kind": "flying-v", "tip": [0.0, 0.0], "count": 5, "spacing": 0.2}},
+    "costs": {"terminal_shape": 3.0, "terminal_velocity": 2.0, "effort": 0.5,
+              "running_shape": 4.0, "congestion": 1.5, "obstacle": 50.0,
+              "obstacle_margin": 0.3},
+    "obstacles": [{"kind": "cylinder", "centre": [0.5, 0.0], "radius": 0.1},
+                  {"kind": "box", "centre": [0.6, 0.9], "half_size": [0.2, 0.1]}],
+}
+
+
+@pytest.mark.parametrize("placement", ["absolute", "mean"])
+def test_gradient_matches_central_differences(make_scenario, placement):
+    changes = dict(FULL_COST)
+    if placement == "mean":
+        changes["terminal"] = {**FULL_COST["terminal"], "placement": "mean"}
+        changes["costs"] = {**FULL_COST["costs"], "terminal_mean": 2.0}
+    problem = Problem(make_scenario(changes))
+    rng = np.random.default_rng(1)
+    controls = torch.tensor(rng.normal(scale=0.8, size=problem.shape), requires_grad=True)
+    total, terms, plans = problem.evaluate(controls)
+    assert all(terms[name].item() > 0 for name in TERMS
+               if name != "terminal_mean" or placement == "mean")
+    (gradient,) = torch.autograd.grad(total, controls)
+    eps = 1e-6
+    with torch.no_grad():
+        for _ in range(6):
+            direction = torch.tensor(rng.normal(size=problem.shape))
+            up, _, _ = problem.evaluate(controls + eps * direction, plans=plans)
+            down, _, _ = problem.evaluate(controls - eps * direction, plans=plans)
+            numeric = ((up - down) / (2 * eps)).item()
+            analytic = (gradient * direction).sum().item()
+            assert numeric == pytest.approx(analytic, rel=1e-6)
+
+
+@pytest.mark.parametrize("count, weights", [
+    (5, None),                      # uniform, equal sizes: an assignment
+    (3, None),                      # unequal sizes, uniform
+    (2, [0.3, 0.7]),                # weighted split
+    (4, [0.1, 0.2, 0.3, 0.4]),      # weighted, more points
+])
+def test_terminal_cost_equals_pot_emd2(make_scenario, count, weights):
+    rng = np.random.default_rng(count)
+    targets = rng.normal(size=(count, 2)).tolist()
+    shape = {"kind": "points", "points": targets}
+    if weights:
+        shape["weights"] = weights
+    scenario = make_scenario({"agents": {"count": 5, "start": {
+        "layout": "random", "low": [-1.0, -1.0], "high": [1.0, 1.0]}},
+        "terminal": {"shape": shape}, "costs": {"terminal_shape": 1.0}})
+    problem = Problem(scenario)
+    positions = rng.normal(size=(5, 2))
+    cost = problem.terminal_match(problem.tensor(positions)).cost.item()
+    expected = ot.emd2(np.full(5, 0.2), scenario.terminal.shape.weights,
+                       ot.dist(positions, np.array(targets)))
+    assert cost == pytest.approx(expected, rel=1e-12)
+
+
+def _terminal_reference(scenario) -> float:
+    costs = scenario.costs
+    return terminal_only_optimum(
+        start=scenario.agents.start, targets=scenario.terminal.shape.points,
+        weights=scenario.terminal.shape.weights, duration=scenario.horizon.duration,
+        steps=scenario.horizon.steps, substeps=scenario.horizon.substeps,
+        shape_weight=costs.terminal_shape, velocity_weight=costs.terminal_velocity,
+        effort_weight=costs.effort)
+
+
+@pytest.mark.parametrize("name", ["split", "circle-in-circle"])
+def test_lbfgs_reaches_terminal_only_optimum(name):
+    scenario = pipeline.load(name, overrides={"optimiser.method": "lbfgs"})
+    solution = solve(Problem(scenario), progress=False)
+    assert solution.converged
+    assert solution.costs["total"] == pytest.approx(_terminal_reference(scenario), rel=1e-6)
+
+
+def test_lbfgs_reaches_optimum_in_3d(make_scenario):
+    scenario = make_scenario({
+        "dimension": 3,
+        "agents": {"count": 6, "start": {"layout": "random", "low": [-1, -1, -1],
+                                          "high": [1, 1, 1]}},
+        "horizon": {"steps": 20, "substeps": 3},
+        "terminal": {"shape": {"kind": "ring", "centre": [2.0, 0.0, 1.0], "radius": 0.5,
+                               "count": 6}},
+        "costs": {"terminal_shape": 50.0, "terminal_velocity": 5.0},
+        "optimiser": {"method": "lbfgs", "iterations": 300}})
+    solution = solve(Problem(scenario), progress=False)
+    assert solution.costs["total"] == pytest.approx(_terminal_reference(scenario), rel=1e-6)
+
+
+def test_adam_reaches_terminal_only_optimum(make_scenario):
+    # J(u) is a minimum over assignments, so it has local optima: on circle-in-circle Adam can
+    # settle on a neighbouring assignment ~1e-4 above the optimum. This problem has one clear
+    # assignment, so the test measures Adam's convergence, not luck.
+    scenario = make_scenario({
+        "agents": {"count": 9, "start": {"layout": "grid", "rows": 3, "cols": 3,
+                                          "spacing": 0.3}},
+        "horizon": {"duration": 2.0, "steps": 40},
+        "terminal": {"shape": {"kind": "grid", "centre": [2.0, 0.5], "rows": 3, "cols": 3,
+                               "spacing": 0.4}},
+        "costs": {"terminal_shape": 100.0, "terminal_velocity": 100.0},
+        "optimiser": {"method": "adam", "iterations": 3000, "decay": 0.999}})
+    solution = solve(Problem(scenario), progress=False)
+    assert solution.costs["total"] == pytest.approx(_terminal_reference(scenario), rel=1e-4)
+
+
+def test_reference_optimum_separates_good_from_bad_solutions():
+    """The optimum comparison can fail: an unfinished solve is measurably above it, and no
+    solve goes below it."""
+    scenario = pipeline.load("circle-in-circle")
+    optimum = _terminal_reference(scenario)
+    early = solve(Problem(scenario), iterations=3, progress=False)
+    assert early.costs["total"] > optimum * (1 + 1e-3)
+    assert min(early.history["total"]) >= optimum
+
+
+def test_split_sends_exactly_ten_up_and_fifteen_down(tmp_path):
+    scenario = pipeline.load("split")
+    pipeline.optimise(scenario, tmp_path, progress=False)
+    plan = np.load(tmp_path / "plan.npz")
+    final = plan["states"][-1, :, :2]
+    up = np.linalg.norm(final - [2.0, 1.5], axis=1) < 0.25
+    down = np.linalg.norm(final - [2.0, -1.5], axis=1) < 0.25
+    assert (up.sum(), down.sum()) == (10, 15)
+    assert np.bincount(plan["assignment"][-1], minlength=2).tolist() == [10, 15]
+    report = pipeline.io.read_report(tmp_path)["plan"]
+    assert report["split_fractions"] == [0.4, 0.6]
+
+
+@pytest.mark.parametrize("name", sorted(shipped_scenarios()))
+def test_shipped_scenario_converges(name, tmp_path):
+    scenario = pipeline.load(name)
+    solution = pipeline.optimise(scenario, tmp_path, progress=False)
+    assert solution.converged, solution.stop_reason
+    history = solution.history["total"]
+    assert np.all(np.isfinite(history)) and history[-1] < 0.5 * history[0]
+    assert solution.costs["total"] == pytest.approx(history[-1], rel=1e-12)
+    assert np.abs(solution.controls).max() < scenario.agents.max_accel
+    plan = np.load(tmp_path / "plan.npz")
+    steps, count, dim = scenario.horizon.steps, scenario.agents.count, scenario.dimension
+    assert plan["controls"].shape == (steps, count, dim)
+    assert plan["states"].shape == (steps + 1, count, 2 * dim)
+    assert plan["times"].shape == (steps + 1,)
+    assert plan["assignment"].shape == (steps + 1, count)
+    assert plan["cost_history"].shape == (len(history), len(TERMS) + 1)
+    reloaded = pipeline.load(tmp_path / "scenario.toml")
+    assert reloaded.config == scenario.config
+
+
+def test_float32_and_float64_agree(make_scenario):
+    controls = np.random.default_rng(2).normal(size=(10, 4, 2))
+    values = []
+    for dtype in ("float32", "float64"):
+        problem = Problem(make_scenario({"optimiser": {"dtype": dtype},
+                                         "costs": {"congestion": 1.0}}))
+        total, _, _ = problem.evaluate(problem.tensor(controls))
+        values.append(total.item())
+    assert values[0] == pytest.approx(values[1], rel=1e-5)
+
+
+def test_controls_never_exceed_the_bound(make_scenario):
+    scenario = make_scenario({"agents": {"max_accel": 0.5},
+                              "costs": {"terminal_shape": 1000.0},
+                              "optimiser": {"method": "adam", "iterations": 200,
+                                            "learning_rate": 0.5}})
+    solution = solve(Problem(scenario), progress=False)
+    assert np.abs(solution.controls).max() < 0.5
+    assert np.abs(solution.controls).max() > 0.45  # the bound is active, not trivially met
