@@ -125,19 +125,21 @@ def _agent_spec(scenario: Scenario, agent: int, mass_scale: float, template: str
     return spec
 
 
-def _obstacle_geometry(scenario: Scenario, obstacle: Obstacle, span: float
+def _obstacle_geometry(scenario: Scenario, obstacle: Obstacle, heights: tuple[float, float]
                        ) -> tuple[mujoco.mjtGeom, list[float], np.ndarray]:
-    """MuJoCo type, size and world position of an obstacle."""
+    """MuJoCo type, size and world position of an obstacle; ``heights`` is the scene's z range."""
     planar = scenario.dimension == 2
     centre = to_world(scenario, obstacle.centre)
     pillar_half = PILLAR_HEIGHT_RADII * scenario.agents.radius / 2
     if obstacle.kind == "sphere":
         return mujoco.mjtGeom.mjGEOM_SPHERE, [obstacle.radius, 0, 0], centre
     if obstacle.kind == "cylinder":
-        # The optimiser's cylinder is infinite along z: in 3D make it longer than the scene.
-        half = pillar_half if planar else span
-        centre = np.array([*centre[:2], pillar_half if planar else centre[2]])
-        return mujoco.mjtGeom.mjGEOM_CYLINDER, [obstacle.radius, half, 0], centre
+        # The optimiser's cylinder is infinite along z. In 3D it spans the scene's height, floor
+        # to the top of the bounding box, so cameras stay outside it; only an agent pushed
+        # above every start, target and obstacle could pass over it.
+        bottom, top = (0.0, 2 * pillar_half) if planar else heights
+        centre = np.array([*centre[:2], (bottom + top) / 2])
+        return mujoco.mjtGeom.mjGEOM_CYLINDER, [obstacle.radius, (top - bottom) / 2, 0], centre
     half_size = list(obstacle.half_size)
     if planar:
         half_size.append(pillar_half)
@@ -148,7 +150,7 @@ def _obstacle_geometry(scenario: Scenario, obstacle: Obstacle, span: float
 def scene_bounds(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
     """World bounding box, low (3,) and high (3,), of starts, markers and obstacles.
 
-    Cylinders count by their footprint: in 3D they are made longer than this box.
+    Cylinders count by their footprint: in 3D they are made as tall as this box.
     """
     radius = scenario.agents.radius
     points = to_world(scenario, np.concatenate([scenario.agents.start, marker_points(scenario)]))
@@ -219,11 +221,10 @@ def build_spec(scenario: Scenario, *, include_unmodelled: bool = True,
         spec.attach(child, prefix=agent_prefix(agent), frame=frame)
 
     contact = spec.geom(agent_prefix(0) + "sphere")
-    span = float(np.linalg.norm(high - low)) + scenario.agents.radius
     for index, obstacle in enumerate(scenario.obstacles):
         if not (obstacle.modelled or include_unmodelled):
             continue
-        kind, size, pos = _obstacle_geometry(scenario, obstacle, span)
+        kind, size, pos = _obstacle_geometry(scenario, obstacle, (low[2], high[2]))
         geom = spec.worldbody.add_geom(
             name=obstacle_name(index, obstacle), type=kind, size=size, pos=pos,
             rgba=OBSTACLE_RGBA if obstacle.modelled else HIDDEN_RGBA,

@@ -1,0 +1,36 @@
+<!--
+One MASCOT agent: a point mass (double integrator) with one slide joint and one motor per axis.
+
+mascot_mj.scene loads this file once per agent, drops the z joint and motor in a planar scene, and
+sets the mass, radius, start position, gear and control range from the scenario; the values below
+are placeholders. Joint damping, armature and frictionloss are 0 so that qacc = qfrc / mass
+exactly, as the optimiser's dynamics assume.
+-->
+<mujoco model="agent">
+  <compiler angle="radian"/>
+
+  <worldbody>
+    <body name="body">
+      <!-- Explicit inertia so that the mass does not depend on the geom's size. Only translation
+           is free, so the rotational inertia never enters the dynamics. -->
+      <inertial pos="0 0 0" mass="1" diaginertia="1e-3 1e-3 1e-3"/>
+      <joint name="x" type="slide" axis="1 0 0" damping="0" armature="0" frictionloss="0"/>
+      <joint name="y" type="slide" axis="0 1 0" damping="0" armature="0" frictionloss="0"/>
+      <joint name="z" type="slide" axis="0 0 1" damping="0" armature="0" frictionloss="0"/>
+      <!-- contype/conaffinity bit 0 is the physical layer shared with obstacles; the floor and
+           reference markers use neither bit. condim 1 (frictionless): a point mass cannot roll,
+           so tangential friction would only act as an unmodelled brake between agents.
+           solref is MuJoCo's default, written out because obstacles copy it: a critically
+           damped soft contact of time constant 0.02 s, so an impact at speed v overlaps by up
+           to about v * 0.02 s / e before the agents separate or come to rest. -->
+      <geom name="sphere" type="sphere" size="0.05" contype="1" conaffinity="1" condim="1"
+            solref="0.02 1" rgba="0.15 0.4 0.85 1"/>
+    </body>
+  </worldbody>
+
+  <actuator>
+    <motor name="x" joint="x" gear="1" ctrllimited="true" ctrlrange="-1 1"/>
+    <motor name="y" joint="y" gear="1" ctrllimited="true" ctrlrange="-1 1"/>
+    <motor name="z" joint="z" gear="1" ctrllimited="true" ctrlrange="-1 1"/>
+  </actuator>
+</mujoco>

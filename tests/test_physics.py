@@ -1,0 +1,371 @@
+"""MuJoCo scene, replay and stepping simulator against independent references.
+
+Soft-contact tolerance used below: agent.xml's contacts are critically damped with time
+constant tc = geom_solref[0] (0.02 s), and a critically damped spring-damper hit at speed v
+overlaps by at most v tc / e. Measured overlaps are about 0.6 of that bound.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from mascot_mj.costs import Problem
+from mascot_mj.dynamics import rollout
+from mascot_mj.optimise import solve
+from mascot_mj.scenario import resolve
+from mascot_mj.scene import (
+    SceneIndex,
+    build_spec,
+    compile_scene,
+    obstacle_name,
+    plane_height,
+    write_scene_xml,
+)
+from mascot_mj.simulate import Simulator, replay, simulation_report
+
+STATE_TOLERANCE = 1e-9
+
+
+def point_scenario(start, *, duration=1.0, steps=20, substeps=1, mass=1.0, max_accel=10.0,
+                   obstacles=(), targets=None, costs=None, optimiser=None):
+    """A scenario with agents at ``start`` (N, d); d follows from the points."""
+    start = np.asarray(start, dtype=float)
+    raw = {
+        "dimension": start.shape[1],
+        "agents": {"count": len(start), "mass": mass, "max_accel": max_accel,
+                   "start": {"layout": "points", "points": start.tolist()}},
+        "horizon": {"duration": duration, "steps": steps, "substeps": substeps},
+        "terminal": {"shape": {"kind": "points",
+                               "points": targets or [[0.0] * start.shape[1]]}},
+        "obstacles": list(obstacles),
+        "costs": costs or {},
+        "optimiser": optimiser or {},
+    }
+    return resolve(raw)
+
+
+def plan_states(scenario, controls, integrator="semi-implicit"):
+    """The optimiser's (contact-free) states (S + 1, N, d) under ``controls``."""
+    start = torch.from_numpy(scenario.agents.start)
+    x, v = rollout(start, torch.zeros_like(start), torch.from_numpy(controls),
+                   dt=scenario.horizon.dt, substeps=scenario.horizon.substeps,
+                   integrator=integrator)
+    return x.numpy(), v.numpy()
+
+
+def overlap_bound(model, speed):
+    """Largest overlap a soft contact allows for an impact at ``speed`` (m/s)."""
+    return speed * model.geom_solref[:, 0].max() / math.e
+
+
+def lattice(count, dim, spacing):
+    """``count`` points of a cubic lattice with the given spacing, (count, dim)."""
+    side = math.ceil(count ** (1 / dim))
+    grid = np.stack(np.meshgrid(*[np.arange(side)] * dim, indexing="ij"), -1).reshape(-1, dim)
+    return spacing * grid[:count].astype(float)
+
+
+@pytest.mark.parametrize(("count", "dim", "substeps", "mass", "seed"), [
+    (1, 2, 1, 1.0, 0), (4, 2, 3, 2.5, 1), (7, 2, 1, 0.3, 2), (3, 3, 1, 1.7, 3), (8, 3, 4, 0.8, 4),
+])
+def test_contact_free_replay_equals_dynamics(count, dim, substeps, mass, seed):
+    rng = np.random.default_rng(seed)
+    # 2 m apart, and |u| <= 1 m/s^2 over 1 s moves an agent at most 0.5 m per axis: no contact.
+    start = lattice(count, dim, 2.0) + rng.uniform(-0.1, 0.1, (count, dim))
+    scenario = point_scenario(start, steps=25, substeps=substeps, mass=mass)
+    controls = rng.uniform(-1.0, 1.0, (25, count, dim))
+    result = replay(scenario, controls)
+    positions, velocities = plan_states(scenario, controls)
+    assert not result.contacts.agent_pairs
+    assert np.abs(result.positions - positions).max() <= STATE_TOLERANCE
+    assert np.abs(result.velocities - velocities).max() <= STATE_TOLERANCE
+    np.testing.assert_allclose(result.times, scenario.horizon.times, rtol=0, atol=1e-12)
+
+
+def contact_scenario():
+    """Two agents driven head-on and a third into a box: contacts and the constraint solver."""
+    start = [[-0.5, 0.0], [0.5, 0.02], [0.0, 0.6]]
+    obstacles = [{"kind": "box", "centre": [0.0, 1.0], "half_size": [0.3, 0.1]}]
+    scenario = point_scenario(start, steps=30, substeps=3, obstacles=obstacles)
+    rng = np.random.default_rng(7)
+    controls = rng.uniform(-1.0, 1.0, (30, 3, 2))
+    controls[:, 0, 0] += 5.0
+    controls[:, 1, 0] -= 5.0
+    controls[:, 2, 1] += 5.0
+    return scenario, controls
+
+
+def test_mj_step_loop_equals_rollout_exactly():
+    scenario, controls = contact_scenario()
+    model = compile_scene(scenario)
+    result = replay(scenario, controls, model=model)
+    assert result.contacts.agent_pairs and result.contacts.obstacle_pairs
+
+    data = mujoco.MjData(model)
+    # Joint refs are the start, so the default state is the start and qpos is world position.
+    positions, velocities = [data.qpos.reshape(3, 2).copy()], [data.qvel.reshape(3, 2).copy()]
+    for step in controls:
+        data.ctrl[:] = step.ravel()
+        for _ in range(scenario.horizon.substeps):
+            mujoco.mj_step(model, data)
+        positions.append(data.qpos.reshape(3, 2).copy())
+        velocities.append(data.qvel.reshape(3, 2).copy())
+    assert np.array_equal(positions[0], scenario.agents.start)
+    assert np.array_equal(np.array(positions), result.positions)
+    assert np.array_equal(np.array(velocities), result.velocities)
+
+    simulator = Simulator(scenario, model=model)
+    stepped = [simulator.positions] + [simulator.step(step)[0] for step in controls]
+    assert np.array_equal(np.array(stepped), result.positions)
+    assert simulator.contacts == result.contacts
+
+
+def test_forward_euler_drift_is_first_order():
+    def drift(steps):
+        times = (np.arange(steps) + 0.5) * 2.0 / steps
+        # A smooth control law sampled on each grid, so halving h refines the same problem.
+        law = np.stack([np.cos(2 * times), np.sin(3 * times)], axis=-1)
+        controls = np.stack([law, -0.5 * law], axis=1)
+        scenario = point_scenario([[0.0, 0.0], [3.0, 0.0]], duration=2.0, steps=steps)
+        forward, _ = plan_states(scenario, controls, integrator="forward-euler")
+        return np.abs(replay(scenario, controls).positions - forward).max()
+
+    coarse, fine = drift(40), drift(80)
+    assert coarse > 1e-3
+    assert 1.7 <= coarse / fine <= 2.3
+
+
+@pytest.mark.parametrize("obstacle", [
+    {"kind": "cylinder", "centre": [0.0, 0.0], "radius": 0.2},
+    {"kind": "box", "centre": [0.0, 0.0], "half_size": [0.2, 0.3]},
+    {"kind": "cylinder", "centre": [0.0, 0.0], "radius": 0.2, "modelled": False},
+    {"kind": "box", "centre": [0.0, 0.0, 0.1], "half_size": [0.2, 0.3, 0.25]},
+    {"kind": "sphere", "centre": [0.0, 0.0, 0.0], "radius": 0.2},
+], ids=["cylinder", "box", "hidden-cylinder", "box-3d", "sphere-3d"])
+def test_obstacles_stop_agents(obstacle):
+    dim = len(obstacle["centre"])
+    start = np.zeros((1, dim))
+    start[0, 0] = -1.0
+    scenario = point_scenario(start, duration=1.5, steps=60, substeps=4, obstacles=[obstacle])
+    controls = np.zeros((60, 1, dim))
+    controls[:, 0, 0] = 3.0
+    model = compile_scene(scenario)
+    result = replay(scenario, controls, model=model)
+    plan, plan_velocities = plan_states(scenario, controls)
+    report = simulation_report(scenario, plan, result)
+
+    # Driven straight at the obstacle's centre, the agent's x must stay left of its face.
+    face = -(obstacle.get("radius") or obstacle["half_size"][0]) - scenario.agents.radius
+    contact = result.contacts.obstacle_pairs[(0, 0)]
+    speed = np.linalg.norm(plan_velocities[np.searchsorted(scenario.horizon.times, contact)])
+    tolerance = overlap_bound(model, speed)
+    assert result.positions[:, 0, 0].max() <= face + tolerance
+    assert 0 < result.contacts.max_penetration <= tolerance
+    assert report["obstacle_contact_pairs"] == [[0, 0]] and report["agent_contacts"] == 0
+    assert report["min_obstacle_clearance"] >= -tolerance
+    assert report["max_deviation"] > 1.0
+    # The plan itself passes straight through.
+    assert plan[-1, 0, 0] > -face
+
+
+def test_unmodelled_obstacles_are_hidden_and_optional():
+    obstacles = [{"kind": "cylinder", "centre": [0.0, 0.0], "radius": 0.2},
+                 {"kind": "box", "centre": [0.0, 1.0], "half_size": [0.2, 0.2],
+                  "modelled": False}]
+    scenario = point_scenario([[-1.0, 1.0]], duration=1.5, steps=60, obstacles=obstacles)
+    full, without = compile_scene(scenario), compile_scene(scenario, include_unmodelled=False)
+    names = [obstacle_name(k, o) for k, o in enumerate(scenario.obstacles)]
+    assert names == ["obstacle0", "hidden1"]
+    hidden = mujoco.mj_name2id(full, mujoco.mjtObj.mjOBJ_GEOM, "hidden1")
+    assert full.geom_rgba[hidden, 3] < 1 and not np.array_equal(
+        full.geom_rgba[hidden], full.geom_rgba[mujoco.mj_name2id(full, mujoco.mjtObj.mjOBJ_GEOM,
+                                                                 "obstacle0")])
+    assert mujoco.mj_name2id(without, mujoco.mjtObj.mjOBJ_GEOM, "hidden1") == -1
+    assert SceneIndex.from_model(without, scenario).geom_obstacle.max() == 0
+
+    controls = np.zeros((60, 1, 2))
+    controls[:, 0, 0] = 3.0
+    assert replay(scenario, controls, model=full).contacts.obstacle_pairs.keys() == {(0, 1)}
+    assert not replay(scenario, controls, model=without).contacts.obstacle_pairs
+
+
+def test_head_on_agents_touch_without_interpenetrating():
+    scenario = point_scenario([[-0.5, 0.0], [0.5, 0.0]], steps=50, substeps=4)
+    controls = np.zeros((50, 2, 2))
+    controls[:, 0, 0], controls[:, 1, 0] = 4.0, -4.0
+    model = compile_scene(scenario)
+    result = replay(scenario, controls, model=model)
+    plan, plan_velocities = plan_states(scenario, controls)
+    report = simulation_report(scenario, plan, result)
+
+    contact = result.contacts.agent_pairs[(0, 1)]
+    closing = 2 * np.abs(plan_velocities[np.searchsorted(scenario.horizon.times, contact), 0, 0])
+    tolerance = overlap_bound(model, closing)
+    assert report["agent_contact_pairs"] == [[0, 1]]
+    assert report["first_contact_time"] == contact
+    assert -tolerance <= report["min_separation"] < 0
+    assert result.contacts.max_penetration <= tolerance
+    # Contact forces are internal: the mean velocity is the contact-free one.
+    np.testing.assert_allclose(result.velocities.mean(axis=1), plan_velocities.mean(axis=1),
+                               rtol=0, atol=STATE_TOLERANCE)
+
+
+def test_mujoco_clips_controls_beyond_ctrlrange():
+    scenario = point_scenario([[0.0, 0.0], [2.0, 0.0]], steps=10, max_accel=2.0)
+    bound = np.full((10, 2, 2), 2.0)
+    beyond = replay(scenario, 3.0 * bound)
+    at_bound = replay(scenario, bound)
+    inside = replay(scenario, 0.999 * bound)
+    assert np.array_equal(beyond.positions, at_bound.positions)
+    assert not np.array_equal(inside.positions, at_bound.positions)
+    assert (beyond.saturated_steps, at_bound.saturated_steps, inside.saturated_steps) == (10, 10, 0)
+
+
+def test_optimised_plans_never_reach_the_clip():
+    # Far targets, a tight bound and cheap effort: the plan presses against the bound.
+    start = [[0.0, 0.0], [0.0, 0.5], [0.0, 1.0]]
+    targets = [[3.0, 0.0], [3.0, 0.5], [3.0, 1.0]]
+    scenario = point_scenario(start, steps=20, substeps=2, max_accel=2.0, targets=targets,
+                             costs={"terminal_shape": 100.0, "terminal_velocity": 0.0,
+                                    "effort": 0.01},
+                             optimiser={"method": "lbfgs"})
+    solution = solve(Problem(scenario), iterations=15, progress=False)
+    result = replay(scenario, solution.controls)
+    assert np.abs(solution.controls).max() > 0.99 * scenario.agents.max_accel
+    assert result.saturated_steps == 0
+    report = simulation_report(scenario, solution.positions, result)
+    assert report["saturated_steps"] == 0 and report["max_deviation"] <= STATE_TOLERANCE
+
+
+def roundtrip_scenario():
+    obstacles = [
+        {"kind": "cylinder", "centre": [1.0, 1.0, 0.3], "radius": 0.15},
+        {"kind": "sphere", "centre": [-1.0, 1.0, 0.2], "radius": 0.2, "modelled": False},
+        {"kind": "box", "centre": [0.0, -1.0, 0.0], "half_size": [0.3, 0.1, 0.2]},
+    ]
+    raw = {"dimension": 3, "seed": 5,
+           "agents": {"count": 4, "mass": 0.7, "max_accel": 3.3,
+                      "start": {"layout": "random", "low": [-0.5, -0.5, 0.0],
+                                "high": [0.5, 0.5, 0.4]}},
+           # timestep = 1 / 210: not representable in the writer's 6 digits.
+           "horizon": {"duration": 1.0, "steps": 30, "substeps": 7},
+           "terminal": {"shape": {"kind": "ring", "radius": 1 / 3, "count": 5}},
+           "obstacles": obstacles}
+    return resolve(raw)
+
+
+def test_scene_xml_reloads_to_the_same_model(tmp_path):
+    scenario = roundtrip_scenario()
+    scale = [1.0, 1 / 3, 2.0, 0.9]
+    compiled = compile_scene(scenario, mass_scale=scale)
+    path = write_scene_xml(scenario, tmp_path / "scene.xml", mass_scale=scale)
+    reloaded = mujoco.MjModel.from_xml_path(str(path))
+
+    for size in ("nq", "nv", "nu", "nbody", "ngeom", "ncam", "nlight"):
+        assert getattr(reloaded, size) == getattr(compiled, size), size
+    for kind, count in ((mujoco.mjtObj.mjOBJ_GEOM, compiled.ngeom),
+                        (mujoco.mjtObj.mjOBJ_JOINT, compiled.njnt),
+                        (mujoco.mjtObj.mjOBJ_ACTUATOR, compiled.nu)):
+        names = [mujoco.mj_id2name(compiled, kind, i) for i in range(count)]
+        assert names == [mujoco.mj_id2name(reloaded, kind, i) for i in range(count)]
+    assert reloaded.opt.timestep == compiled.opt.timestep == scenario.horizon.timestep
+    assert reloaded.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+    for array in ("body_mass", "body_pos", "geom_size", "geom_pos", "geom_type", "geom_rgba",
+                  "geom_contype", "geom_conaffinity", "geom_condim", "geom_solref", "qpos0",
+                  "jnt_axis", "actuator_gear", "actuator_ctrlrange", "actuator_ctrllimited",
+                  "cam_pos", "cam_quat"):
+        assert np.array_equal(getattr(reloaded, array), getattr(compiled, array)), array
+
+    rng = np.random.default_rng(0)
+    controls = rng.uniform(-1.0, 1.0, (30, 4, 3))
+    assert np.array_equal(replay(scenario, controls, model=reloaded).positions,
+                          replay(scenario, controls, model=compiled).positions)
+
+
+def test_scene_layout_follows_the_scenario():
+    scenario = roundtrip_scenario()
+    model = compile_scene(scenario, mass_scale=2.0)
+    index = SceneIndex.from_model(model, scenario)
+    agents = scenario.agents
+    bodies = model.geom_bodyid[index.geom_agent >= 0]
+    np.testing.assert_array_equal(model.body_mass[bodies], 2.0 * agents.mass)
+    np.testing.assert_array_equal(model.geom_size[index.geom_agent >= 0, 0], agents.radius)
+    np.testing.assert_array_equal(model.actuator_gear[index.actuators, 0], agents.mass)
+    np.testing.assert_array_equal(model.actuator_ctrlrange[index.actuators],
+                                  np.broadcast_to([-agents.max_accel, agents.max_accel],
+                                                  (*index.actuators.shape, 2)))
+    assert model.opt.gravity.tolist() == [0.0, 0.0, 0.0]
+    assert model.vis.global_.offwidth == 1920 and model.vis.global_.offheight == 1080
+    for camera in ("top", "perspective"):
+        assert mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera) >= 0
+    # Floor and markers never collide; agents and obstacles share a contact bit.
+    visual = (index.geom_agent < 0) & (index.geom_obstacle < 0)
+    assert visual.sum() == 1 + len(scenario.terminal.shape.points)
+    assert not (model.geom_contype[visual] | model.geom_conaffinity[visual]).any()
+    physical = ~visual
+    assert (model.geom_contype[physical] & model.geom_conaffinity[physical]).all()
+
+    planar = point_scenario([[0.3, -0.2], [1.0, 1.0]])
+    data = mujoco.MjData(compile_scene(planar))
+    mujoco.mj_forward(data.model, data)
+    geoms = SceneIndex.from_model(data.model, planar).geom_agent >= 0
+    np.testing.assert_array_equal(data.geom_xpos[geoms][:, :2], planar.agents.start)
+    np.testing.assert_array_equal(data.geom_xpos[geoms][:, 2], plane_height(planar))
+
+
+def test_simulator_forces_and_mass_mismatch():
+    scenario = point_scenario([[0.0, 0.0], [2.0, 0.0]], steps=10, substeps=3, mass=0.5)
+    dt = scenario.horizon.dt
+    controls = np.array([[1.0, -2.0], [0.5, 0.0]])
+    forces = np.array([[0.0, 0.25], [-0.1, 0.0]])
+    nominal = Simulator(scenario)
+    _, velocities = nominal.step(controls, forces=forces)
+    np.testing.assert_allclose(velocities, dt * (controls + forces / 0.5), rtol=0, atol=1e-12)
+    assert nominal.time == pytest.approx(dt)
+
+    # The motors keep the nominal gear: twice the mass, half the acceleration.
+    heavy = Simulator(scenario, model=compile_scene(scenario, mass_scale=[2.0, 1.0]))
+    _, velocities = heavy.step(controls)
+    np.testing.assert_allclose(velocities, dt * controls * [[0.5], [1.0]], rtol=0, atol=1e-12)
+
+    heavy.reset(positions=[[1.0, 1.0], [3.0, 1.0]], velocities=[[0.1, 0.0], [0.0, 0.0]])
+    assert heavy.time == 0.0
+    np.testing.assert_array_equal(heavy.positions, [[1.0, 1.0], [3.0, 1.0]])
+    np.testing.assert_array_equal(heavy.velocities, [[0.1, 0.0], [0.0, 0.0]])
+
+
+def test_report_is_json_and_uses_the_plan_measure():
+    scenario, controls = contact_scenario()
+    plan, _ = plan_states(scenario, controls)
+    result = replay(scenario, controls)
+    report = simulation_report(scenario, plan, result)
+    assert json.loads(json.dumps(report, allow_nan=False)) == report
+    problem = Problem(scenario)
+    expected = problem.terminal_match(problem.tensor(result.positions[-1])).cost.item()
+    assert report["terminal_shape_emd"] == pytest.approx(expected, rel=1e-12)
+    deviation = np.linalg.norm(result.positions - plan, axis=-1).max()
+    assert report["max_deviation"] == pytest.approx(deviation, rel=1e-12)
+    assert report["agent_contacts"] == 1 and report["obstacle_contacts"] == 1
+    assert report["wall_seconds"] > 0
+
+
+@pytest.mark.parametrize(("call", "argument"), [
+    (lambda s: replay(s, np.zeros((5, 2, 3))), "controls"),
+    (lambda s: replay(s, np.full((5, 2, 2), np.nan)), "controls"),
+    (lambda s: replay(s, np.zeros((0, 2, 2))), "controls"),
+    (lambda s: Simulator(s).step(np.zeros((2, 2)), forces=np.zeros(2)), "forces"),
+    (lambda s: Simulator(s).reset(positions=np.zeros((3, 2))), "positions"),
+    (lambda s: build_spec(s, mass_scale=[1.0, -1.0]), "mass_scale"),
+    (lambda s: simulation_report(s, np.zeros((3, 2, 2)), replay(s, np.zeros((5, 2, 2)))),
+     "plan_positions"),
+])
+def test_bad_input_names_the_argument(call, argument):
+    scenario = point_scenario([[0.0, 0.0], [1.0, 0.0]], steps=5)
+    with pytest.raises(ValueError, match=argument):
+        call(scenario)

@@ -1,0 +1,185 @@
+"""Scenario loading: shapes, defaults, round trips, and every bad input through the CLI."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tomli_w
+from conftest import BASE, merged
+
+from mascot_mj import shapes
+from mascot_mj.cli import main
+from mascot_mj.resources import shipped_scenarios
+from mascot_mj.scenario import load_scenario
+
+PAPER_SCENARIOS = {"circle-in-circle", "split", "flying-v", "pincer", "pincer-congestion",
+                   "flying-v-obstacle"}
+
+
+def test_the_six_paper_scenarios_are_shipped():
+    assert PAPER_SCENARIOS <= set(shipped_scenarios())
+
+
+def test_list_prints_one_line_per_scenario(capsys):
+    assert main(["list"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == len(shipped_scenarios())
+    assert {line.split()[0] for line in lines} == set(shipped_scenarios())
+
+
+def test_split_reference_points_and_weights():
+    scenario = load_scenario("split")
+    np.testing.assert_array_equal(scenario.terminal.shape.points, [[2, 1.5], [2, -1.5]])
+    np.testing.assert_array_equal(scenario.terminal.shape.weights, [0.4, 0.6])
+
+
+def test_flying_v_tip_and_arms():
+    points = shapes.flying_v(tip=np.array([2.0, 0.0]), count=5, spacing=0.2, half_angle=30.0,
+                             heading=None)
+    np.testing.assert_allclose(points[0], [2, 0])
+    arm = 0.2 * np.array([np.cos(np.pi / 6), np.sin(np.pi / 6)])
+    np.testing.assert_allclose(points[1], [2 - arm[0], arm[1]])
+    np.testing.assert_allclose(points[2], [2 - arm[0], -arm[1]])
+    np.testing.assert_allclose(points[4], [2 - 2 * arm[0], -2 * arm[1]])
+
+
+def test_circle_in_circle_radii():
+    points = shapes.circle_in_circle(centre=np.array([2.0, 0.0, 1.0]), inner_radius=0.3,
+                                     outer_radius=0.7, inner_count=8, outer_count=17)
+    radii = np.linalg.norm(points[:, :2] - [2.0, 0.0], axis=1)
+    np.testing.assert_allclose(np.sort(radii), [0.3] * 8 + [0.7] * 17)
+    np.testing.assert_allclose(points[:, 2], 1.0)
+
+
+def test_random_start_is_reproducible_and_apart(make_scenario):
+    changes = {"agents": {"count": 30, "start": {"layout": "random", "low": [-1.0, -1.0],
+                                                 "high": [1.0, 1.0], "min_distance": 0.2}}}
+    first, second = make_scenario(changes), make_scenario(changes)
+    np.testing.assert_array_equal(first.agents.start, second.agents.start)
+    gaps = np.linalg.norm(first.agents.start[:, None] - first.agents.start[None], axis=-1)
+    assert gaps[np.triu_indices(30, 1)].min() >= 0.2
+    other = make_scenario(merged(changes, {"seed": 1}))
+    assert not np.array_equal(first.agents.start, other.agents.start)
+
+
+def _write(tmp_path: Path, document: dict | str) -> Path:
+    path = tmp_path / "bad.toml"
+    if isinstance(document, str):
+        path.write_text(document)
+    else:
+        path.write_text(tomli_w.dumps(document))
+    return path
+
+
+BAD_INPUTS = {
+    "unknown key": ({"agents": {"colour": "red"}}, "agents.colour"),
+    "wrong type": ({"agents": {"count": "many"}}, "agents.count"),
+    "float count": ({"agents": {"count": 4.0}}, "agents.count"),
+    "negative weight": ({"costs": {"effort": -1.0}}, "costs.effort"),
+    "weights not one": ({"terminal": {"shape": {"kind": "points", "points": [[1, 0], [1, 1]],
+                                                "weights": [0.5, 0.6]}}},
+                        "terminal.shape.weights"),
+    "negative split": ({"terminal": {"shape": {"kind": "points", "points": [[1, 0], [1, 1]],
+                                               "weights": [1.5, -0.5]}}},
+                       "terminal.shape.weights"),
+    "weights count": ({"terminal": {"shape": {"kind": "points", "points": [[1, 0], [1, 1]],
+                                              "weights": [1.0]}}}, "terminal.shape.weights"),
+    "grid count": ({"agents": {"count": 5}}, "agents.start.rows"),
+    "points count": ({"agents": {"start": {"layout": "points", "points": [[0, 0], [1, 1]]}}},
+                     "agents.start.points"),
+    "wrong dimension": ({"terminal": {"shape": {"kind": "points", "points": [[1, 0, 0]]}}},
+                        "terminal.shape.points[0]"),
+    "zero duration": ({"horizon": {"duration": 0.0}}, "horizon.duration"),
+    "negative duration": ({"horizon": {"duration": -1.0}}, "horizon.duration"),
+    "no steps": ({"horizon": {"steps": 0}}, "horizon.steps"),
+    "overlap": ({"agents": {"radius": 0.3}}, "agents.start"),
+    "inside obstacle": ({"obstacles": [{"kind": "cylinder", "centre": [0.25, 0.25],
+                                        "radius": 0.1}]}, "obstacles[0]"),
+    "bad obstacle kind": ({"obstacles": [{"kind": "cone", "centre": [3.0, 3.0]}]},
+                          "obstacles[0].kind"),
+    "missing shape": ({"terminal": {"shape": None}}, "terminal.shape"),
+    "bad method": ({"optimiser": {"method": "newton"}}, "optimiser.method"),
+    "bad device": ({"optimiser": {"device": "tpu:banana"}}, "optimiser.device"),
+    "mean needs weight": ({"terminal": {"placement": "mean"}}, "costs.terminal_mean"),
+}
+
+
+def _document(changes: dict) -> dict:
+    document = merged(BASE, changes)
+    if document["terminal"].get("shape") is None:
+        del document["terminal"]["shape"]
+    return document
+
+
+@pytest.mark.parametrize("case", sorted(BAD_INPUTS))
+def test_bad_input_gives_one_line_naming_the_field(case, tmp_path, capsys):
+    changes, field = BAD_INPUTS[case]
+    path = _write(tmp_path, _document(changes))
+    out = tmp_path / "out"
+    assert main(["optimise", str(path), "--out", str(out), "--quiet"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1
+    assert error.startswith(f"mascot-mj: error: {field}:"), error
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("changes, field", [
+    ({"agents": {"radius": float("nan")}}, "agents.radius"),
+    ({"horizon": {"duration": float("inf")}}, "horizon.duration"),
+    ({"terminal": {"shape": {"kind": "points", "points": [[1.0, float("nan")]]}}},
+     "terminal.shape.points[0][1]"),
+])
+def test_non_finite_numbers_are_rejected(changes, field, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["optimise", str(_write(tmp_path, _document(changes))), "--out", str(out)]) == 2
+    error = capsys.readouterr().err.strip()
+    assert error.startswith(f"mascot-mj: error: {field}: must be finite"), error
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("content, message", [
+    ("this is = = not toml", "not valid TOML"),
+    (b"\xff\xfe\x00binary", "not a text file"),
+])
+def test_files_that_are_not_toml(tmp_path, capsys, content, message):
+    path = tmp_path / "bad.toml"
+    path.write_bytes(content.encode() if isinstance(content, str) else content)
+    assert main(["optimise", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("source, message", [
+    ("missing/file.toml", "does not exist"),
+    ("no-such-scenario", "unknown scenario"),
+])
+def test_missing_files_and_names(tmp_path, capsys, source, message):
+    assert main(["optimise", source, "--out", str(tmp_path / "out")]) == 2
+    error = capsys.readouterr().err
+    assert message in error and len(error.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_real_process_prints_no_traceback(tmp_path):
+    path = _write(tmp_path, _document({"agents": {"count": "many"}}))
+    result = subprocess.run([sys.executable, "-m", "mascot_mj", "optimise", str(path), "--out",
+                             str(tmp_path / "out")], capture_output=True, text=True)
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr
+    assert result.stderr.strip() == ("mascot-mj: error: agents.count: expected an integer, "
+                                     "got 'many'")
+
+
+def test_resolved_config_round_trips(tmp_path, make_scenario):
+    scenario = make_scenario({"obstacles": [{"kind": "box", "centre": [3.0, 3.0],
+                                             "half_size": [0.2, 0.3]}]})
+    path = tmp_path / "resolved.toml"
+    path.write_text(tomli_w.dumps(scenario.config))
+    again = load_scenario(path)
+    assert again.config == scenario.config
+    np.testing.assert_array_equal(again.agents.start, scenario.agents.start)
+    assert again.optimiser.learning_rate == scenario.optimiser.learning_rate
