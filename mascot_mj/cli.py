@@ -56,6 +56,23 @@ def _cmd_optimise(args) -> int:
     return 0
 
 
+def _cmd_simulate(args) -> int:
+    report = pipeline.replay_plan(args.directory)
+    print(f"open-loop replay in MuJoCo: max deviation {report['max_deviation']:.3g} m, "
+          f"terminal shape EMD {report['terminal_shape_emd']:.4g} (plan "
+          f"{report['plan_terminal_shape_emd']:.4g}), {report['agent_contacts']} agent pairs and "
+          f"{report['obstacle_contacts']} agent-obstacle pairs touched, "
+          f"{report['saturated_steps']} saturated steps")
+    print(f"  wrote {args.directory}/sim.npz, report.json")
+    return 0
+
+
+def _cmd_model(args) -> int:
+    path = pipeline.write_model(pipeline.load(args.scenario), args.out)
+    print(f"wrote {path}; view it with: python -m mujoco.viewer --mjcf {path}")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mascot-mj", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -73,6 +90,13 @@ def _parser() -> argparse.ArgumentParser:
     optimise.add_argument("--seed", type=int, help="override seed")
     optimise.add_argument("--quiet", action="store_true", help="no progress bar")
     optimise.set_defaults(run=_cmd_optimise)
+    simulate = commands.add_parser("simulate", help="replay a run's plan open-loop in MuJoCo")
+    simulate.add_argument("directory", type=Path, help="run directory written by optimise")
+    simulate.set_defaults(run=_cmd_simulate)
+    model = commands.add_parser("model", help="write a scenario's MuJoCo scene as MJCF")
+    model.add_argument("scenario", help="shipped name or path to a .toml")
+    model.add_argument("--out", required=True, type=Path, help="scene.xml to write")
+    model.set_defaults(run=_cmd_model)
     return parser
 
 

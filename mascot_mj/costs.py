@@ -41,8 +41,14 @@ def box_normalised(points: torch.Tensor) -> torch.Tensor:
 
 
 def squared_distances(points: torch.Tensor, references: torch.Tensor) -> torch.Tensor:
-    """Squared Euclidean cost matrices: (..., N, d), (..., M, d) -> (..., N, M)."""
-    return ((points.unsqueeze(-2) - references.unsqueeze(-3)) ** 2).sum(dim=-1)
+    """Squared Euclidean cost matrices: (..., N, d), (..., M, d) -> (..., N, M).
+
+    Expanded as |p|^2 + |r|^2 - 2 p.r so that no (..., N, M, d) temporary is built; clamped at
+    zero against the expansion's rounding.
+    """
+    cross = points @ references.transpose(-1, -2)
+    norms = (points ** 2).sum(dim=-1).unsqueeze(-1) + (references ** 2).sum(dim=-1).unsqueeze(-2)
+    return (norms - 2 * cross).clamp(min=0)
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from scipy.spatial.distance import pdist
 
 from mascot_mj.costs import Problem
 from mascot_mj.geometry import surface_distances_np
@@ -42,10 +43,8 @@ def min_separation(positions: np.ndarray, radius: float) -> float | None:
     """
     if positions.shape[1] < 2:
         return None
-    gaps = np.linalg.norm(positions[:, :, None] - positions[:, None], axis=-1)
-    index = np.arange(positions.shape[1])
-    gaps[:, index, index] = np.inf
-    return float(gaps.min() - 2.0 * radius)
+    # One instant at a time: all pairs at all instants at once is O(T N^2) memory.
+    return float(min(pdist(instant).min() for instant in positions) - 2.0 * radius)
 
 
 def obstacle_clearance(positions: np.ndarray, obstacles: tuple[Obstacle, ...],

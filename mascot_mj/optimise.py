@@ -139,7 +139,8 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
     previous_controls = None
     stalled = False
     bar = tqdm(total=cap, desc=description, disable=not progress, leave=False)
-    for iteration in range(1, cap + 1):
+    while iteration < cap:
+        iteration += 1
         first_of_step = True
         controls = _to_controls(parameters, bound).detach().clone()
         before = parameters.detach().clone()

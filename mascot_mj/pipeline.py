@@ -11,13 +11,14 @@ from pathlib import Path
 
 import numpy as np
 
-from mascot_mj import io, metrics
+from mascot_mj import io, metrics, scene, simulate
 from mascot_mj.costs import TERMS, Problem
 from mascot_mj.errors import MascotError
 from mascot_mj.optimise import Solution, solve
 from mascot_mj.scenario import Scenario, load_scenario
 
 PLAN_FILE = "plan.npz"
+SIM_FILE = "sim.npz"
 
 
 def load(source: str | Path, *, overrides: dict | None = None) -> Scenario:
@@ -97,3 +98,39 @@ def load_run(directory: str | Path) -> tuple[Scenario, dict[str, np.ndarray]]:
         raise MascotError(f"{scenario_file} not found; {directory} is not a run directory "
                           "(mascot-mj optimise writes one)")
     return load_scenario(scenario_file), io.read_npz(directory / PLAN_FILE)
+
+
+def positions_of(states_array: np.ndarray) -> np.ndarray:
+    """Positions (T, N, d) of states in the plan layout (T, N, 2d)."""
+    return states_array[..., : states_array.shape[-1] // 2]
+
+
+def replay_plan(directory: str | Path) -> dict:
+    """Replay a run's plan open-loop in MuJoCo; write sim.npz and the ``simulation`` section.
+
+    The scene is the scenario's physical world: agents, every obstacle (unmodelled ones too),
+    nominal masses. Disturbances act only in the tracking stage.
+    """
+    scenario, plan = load_run(directory)
+    result = simulate.replay(scenario, plan["controls"])
+    report = simulate.simulation_report(scenario, positions_of(plan["states"]), result)
+    contacts = result.contacts
+    io.write_npz(
+        Path(directory) / SIM_FILE,
+        states=states(result.positions, result.velocities),
+        times=result.times,
+        deviation=np.linalg.norm(result.positions - positions_of(plan["states"]), axis=-1),
+        agent_contact_pairs=np.array(sorted(contacts.agent_pairs), dtype=np.int64).reshape(-1, 2),
+        obstacle_contact_pairs=np.array(sorted(contacts.obstacle_pairs),
+                                        dtype=np.int64).reshape(-1, 2),
+    )
+    io.update_report(directory, "simulation", report)
+    return report
+
+
+def write_model(scenario: Scenario, path: str | Path) -> Path:
+    """Write the compiled MuJoCo scene of a scenario as MJCF (viewable in MuJoCo's viewer)."""
+    path = Path(path)
+    with io.atomic_path(path) as temporary:
+        scene.write_scene_xml(scenario, temporary)
+    return path

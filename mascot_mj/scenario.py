@@ -27,8 +27,7 @@ from mascot_mj import shapes
 from mascot_mj.errors import ScenarioError
 from mascot_mj.geometry import surface_distances_np
 from mascot_mj.resources import scenario_path
-from mascot_mj.schema import (OBSTACLE_COMMON, OBSTACLE_KINDS, REQUIRED, SCHEMA, SHAPE_KINDS,
-                              START_LAYOUTS, Field)
+from mascot_mj.schema import REQUIRED, SCHEMA, SHAPE_KINDS, START_LAYOUTS, TAGGED_LISTS, Field
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -60,6 +59,23 @@ class Obstacle:
     radius: float | None = None
     half_size: np.ndarray | None = None
     modelled: bool = True
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """A simulation-only disturbance (see :mod:`mascot_mj.disturbances`).
+
+    ``agents`` (K,) are the indices it acts on; ``force`` (d,), N, for push and wind; ``start``
+    and ``duration``, s, for push; ``factor`` for mass; ``std``, m/s^2, for actuator_noise.
+    """
+
+    kind: str
+    agents: np.ndarray
+    force: np.ndarray | None = None
+    start: float | None = None
+    duration: float | None = None
+    factor: float | None = None
+    std: float | None = None
 
 
 @dataclass(frozen=True)
@@ -136,6 +152,20 @@ class OptimiserOptions:
 
 
 @dataclass(frozen=True)
+class TrackingOptions:
+    """The closed loop of :mod:`mascot_mj.track`; gains in 1/s^2 and 1/s, threshold in m."""
+
+    mode: str
+    threshold: float
+    min_interval: int
+    max_resolves: int
+    every: int
+    iterations: int
+    position_gain: float
+    velocity_gain: float
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A resolved MASCOT problem."""
 
@@ -150,6 +180,8 @@ class Scenario:
     costs: Costs
     obstacles: tuple[Obstacle, ...]
     optimiser: OptimiserOptions
+    tracking: TrackingOptions
+    disturbances: tuple[Disturbance, ...]
     config: dict
 
     @property
@@ -181,6 +213,17 @@ def _vector(value: Any, path: str, length: int | None) -> list[float]:
     return [float(_number(v, f"{path}[{i}]")) for i, v in enumerate(value)]
 
 
+def _indices(value: Any, path: str) -> list[int]:
+    if not isinstance(value, list) or not value:
+        raise ScenarioError(path, f"expected a non-empty list of indices, got {value!r}")
+    for i, index in enumerate(value):
+        if _number(index, f"{path}[{i}]", integer=True) < 0:
+            raise ScenarioError(f"{path}[{i}]", f"must be >= 0, got {index}")
+        if index in value[:i]:
+            raise ScenarioError(f"{path}[{i}]", f"{index} is listed twice")
+    return list(value)
+
+
 def _check_field(field: Field, value: Any, path: str, dim: int) -> Any:
     if field.kind == "str":
         if not isinstance(value, str):
@@ -201,6 +244,8 @@ def _check_field(field: Field, value: Any, path: str, dim: int) -> Any:
         value = _vector(value, path, dim)
     elif field.kind == "list":
         value = _vector(value, path, None)
+    elif field.kind == "indices":
+        value = _indices(value, path)
     elif field.kind == "matrix":
         if not isinstance(value, list) or not value:
             raise ScenarioError(path, "expected a non-empty list of points, e.g. [[0, 0], [1, 0]]")
@@ -212,8 +257,11 @@ def _check_field(field: Field, value: Any, path: str, dim: int) -> Any:
 
 
 def _resolve_fields(raw: Any, fields: dict[str, Field], path: str, dim: int,
-                    *, extra: tuple[str, ...] = ()) -> dict:
-    """Validate a table against ``fields``; returns it with defaults filled (unset omitted)."""
+                    *, extra: tuple[str, ...] = (), context: dict | None = None) -> dict:
+    """Validate a table against ``fields``; returns it with defaults filled (unset omitted).
+
+    ``context`` holds values of other tables under dotted keys, for derived defaults.
+    """
     if not isinstance(raw, dict):
         raise ScenarioError(path, f"expected a table, got {raw!r}")
     unknown = sorted(set(raw) - set(fields) - set(extra))
@@ -229,7 +277,7 @@ def _resolve_fields(raw: Any, fields: dict[str, Field], path: str, dim: int,
         elif field.default is REQUIRED:
             raise ScenarioError(where, "required field is missing")
         elif callable(field.default):
-            resolved[key] = field.default(resolved, dim)
+            resolved[key] = field.default({**(context or {}), **resolved}, dim)
         elif field.default is not None:
             resolved[key] = field.default
     return resolved
@@ -244,6 +292,16 @@ def _resolve_kind(raw: Any, kinds: dict[str, dict[str, Field]], path: str, dim: 
         raise ScenarioError(f"{path}.{key}", f"must be one of {', '.join(kinds)}; got {kind!r}")
     resolved = _resolve_fields(raw, {**kinds[kind], **(common or {})}, path, dim, extra=(key,))
     return resolved
+
+
+def _resolve_list(raw: dict, name: str, dim: int) -> list[dict]:
+    """The tables of the tagged list ``[[name]]``, each validated against its kind."""
+    tables = raw.get(name, [])
+    if not isinstance(tables, list):
+        raise ScenarioError(name, f"expected an array of tables: [[{name}]]")
+    kinds, common = TAGGED_LISTS[SCHEMA[name]]
+    return [_resolve_kind(table, kinds, f"{name}[{i}]", dim, common=common)
+            for i, table in enumerate(tables)]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -375,12 +433,7 @@ def resolve(raw: dict, *, name: str = "scenario") -> Scenario:
     optimiser = _resolve_fields(raw.get("optimiser", {}), SCHEMA["optimiser"], "optimiser", dim)
     _check_device(optimiser["device"])
 
-    raw_obstacles = raw.get("obstacles", [])
-    if not isinstance(raw_obstacles, list):
-        raise ScenarioError("obstacles", "expected an array of tables: [[obstacles]]")
-    obstacle_tables = [_resolve_kind(o, OBSTACLE_KINDS, f"obstacles[{i}]", dim,
-                                     common=OBSTACLE_COMMON)
-                       for i, o in enumerate(raw_obstacles)]
+    obstacle_tables = _resolve_list(raw, "obstacles", dim)
 
     obstacles = tuple(_build_obstacle(o, f"obstacles[{i}]") for i, o in
                       enumerate(obstacle_tables))
@@ -397,10 +450,21 @@ def resolve(raw: dict, *, name: str = "scenario") -> Scenario:
     running_shape = (_build_shape(running["shape"], "running.shape") if "shape" in running
                      else terminal_shape)
 
+    context = {"horizon.dt": horizon["duration"] / horizon["steps"],
+               "agents.max_accel": agents["max_accel"], "agents.radius": agents["radius"]}
+    tracking = _resolve_fields(raw.get("tracking", {}), SCHEMA["tracking"], "tracking", dim,
+                               context=context)
+    disturbance_tables = _resolve_list(raw, "disturbances", dim)
+    disturbances = tuple(_build_disturbance(table, f"disturbances[{i}]", agents["count"],
+                                            horizon["duration"])
+                         for i, table in enumerate(disturbance_tables))
+
     config.update(agents=agents, horizon=horizon, terminal=terminal, running=running,
-                  costs=costs, optimiser=optimiser)
+                  costs=costs, optimiser=optimiser, tracking=tracking)
     if obstacle_tables:
         config["obstacles"] = obstacle_tables
+    if disturbance_tables:
+        config["disturbances"] = disturbance_tables
     return Scenario(
         name=config["name"], description=config["description"], seed=config["seed"],
         dimension=dim,
@@ -412,8 +476,26 @@ def resolve(raw: dict, *, name: str = "scenario") -> Scenario:
         costs=Costs(**costs),
         obstacles=obstacles,
         optimiser=OptimiserOptions(**optimiser),
+        tracking=TrackingOptions(**tracking),
+        disturbances=disturbances,
         config=config,
     )
+
+
+def _build_disturbance(table: dict, path: str, count: int, duration: float) -> Disturbance:
+    agents = table.get("agents", list(range(count)))
+    for i, agent in enumerate(agents):
+        if agent >= count:
+            raise ScenarioError(f"{path}.agents[{i}]", f"agent {agent} does not exist "
+                                                       f"(agents.count = {count})")
+    if table.get("start", 0.0) >= duration:
+        raise ScenarioError(f"{path}.start", f"must be < horizon.duration = {duration:g} s, "
+                                             f"got {table['start']:g}")
+    force = table.get("force")
+    return Disturbance(kind=table["kind"], agents=np.asarray(agents, dtype=int),
+                       force=None if force is None else np.asarray(force, dtype=float),
+                       start=table.get("start"), duration=table.get("duration"),
+                       factor=table.get("factor"), std=table.get("std"))
 
 
 def _build_obstacle(table: dict, path: str) -> Obstacle:

@@ -6,6 +6,7 @@ the README's field reference is generated from it, so the three never disagree.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -17,9 +18,12 @@ class Field:
     """One scalar, vector or matrix field.
 
     ``kind`` is one of ``"float"``, ``"int"``, ``"str"``, ``"bool"``, ``"vector"`` (length d),
-    ``"matrix"`` (rows of length d), ``"list"`` (list of floats of any length).
+    ``"matrix"`` (rows of length d), ``"list"`` (list of floats of any length), ``"indices"``
+    (non-empty list of distinct integers >= 0).
     ``default`` may be a value, :data:`REQUIRED`, ``None`` (optional, no value) or a callable
-    taking the partly resolved table and the dimension (a derived default).
+    taking the partly resolved table and the dimension (a derived default). The loader may put
+    values of other tables into that table under dotted keys (``"horizon.dt"``), so a default
+    can be derived from them.
     """
 
     kind: str
@@ -135,6 +139,59 @@ OBSTACLE_COMMON = {
                       "it (an unmodelled obstacle)"),
 }
 
+#: Fields of each disturbance kind. Disturbances act in MuJoCo only; the optimiser never sees
+#: them.
+DISTURBANCE_KINDS: dict[str, dict[str, Field]] = {
+    "push": {
+        "force": Field("vector", unit="N", doc="force on each pushed agent"),
+        "start": Field("float", unit="s", doc="when the push begins (< horizon.duration)",
+                       minimum=0),
+        "duration": Field("float", unit="s", doc="how long it lasts (the impulse force x "
+                          "duration is kept exactly however it falls on the control steps)",
+                          minimum=0, strict_minimum=True),
+    },
+    "wind": {
+        "force": Field("vector", unit="N", doc="constant force on each agent over the whole "
+                       "horizon"),
+    },
+    "mass": {
+        "factor": Field("float", doc="true mass / nominal mass (1.3: 30 % heavier); the motors "
+                        "keep the nominal gear, so the agents fall short of the plan",
+                        minimum=0, strict_minimum=True),
+    },
+    "actuator_noise": {
+        "std": Field("float", unit="m/s^2", doc="standard deviation of Gaussian noise added to "
+                     "every control component at every control step (drawn from seed)",
+                     minimum=0, strict_minimum=True),
+    },
+}
+DISTURBANCE_COMMON = {
+    "agents": Field("indices", None, doc="agents it acts on (0-based); unset means all"),
+}
+
+
+def _threshold(table: dict, _dim: int) -> float:
+    """agents.radius"""
+    return table["agents.radius"]
+
+
+def _natural_frequency(table: dict) -> float:
+    # A deviation of one threshold may take at most half the actuator bound, and the loop stays
+    # well resolved by the control step (omega dt <= 1/4).
+    return min(0.25 / table["horizon.dt"],
+               math.sqrt(table["agents.max_accel"] / (2.0 * table["threshold"])))
+
+
+def _position_gain(table: dict, _dim: int) -> float:
+    """omega^2, omega = min(1 / (4 dt), sqrt(max_accel / (2 threshold)))"""
+    return _natural_frequency(table) ** 2
+
+
+def _velocity_gain(table: dict, _dim: int) -> float:
+    """2 omega (critically damped)"""
+    return 2.0 * _natural_frequency(table)
+
+
 #: Top-level fields and tables. A dict value is a sub-table.
 SCHEMA: dict[str, Any] = {
     "name": Field("str", None, doc="scenario name; unset means the file's stem"),
@@ -206,7 +263,35 @@ SCHEMA: dict[str, Any] = {
         "device": Field("str", "cpu", doc="torch device (cpu, cuda, cuda:1, ...)"),
         "dtype": Field("str", "float64", doc="torch dtype", choices=("float64", "float32")),
     },
+    "tracking": {
+        "mode": Field("str", "divergence", doc="divergence: re-solve when the simulation "
+                      "drifts from the plan; receding: re-solve every `every` steps; "
+                      "open-loop: apply the plan unchanged, no feedback (the comparison run)",
+                      choices=("divergence", "receding", "open-loop")),
+        "threshold": Field("float", _threshold, "m", "divergence: re-solve when some agent is "
+                           "farther than this from the plan", minimum=0, strict_minimum=True),
+        "min_interval": Field("int", 10, "steps", "divergence: fewest control steps between "
+                              "two re-solves", minimum=1),
+        "max_resolves": Field("int", 10, doc="most re-solves in one run (0: feedback only)",
+                              minimum=0),
+        "every": Field("int", 10, "steps", "receding: re-solve every this many control steps",
+                       minimum=1),
+        "iterations": Field("int", 200, doc="optimiser iteration cap of each re-solve (warm-"
+                            "started from the remaining controls)", minimum=1),
+        "position_gain": Field("float", _position_gain, "1/s^2", "feedback on position error: "
+                               "u = u_plan + kp (x_plan - x) + kv (v_plan - v), clipped to "
+                               "max_accel", minimum=0),
+        "velocity_gain": Field("float", _velocity_gain, "1/s", "feedback on velocity error kv",
+                               minimum=0),
+    },
     "obstacles": "obstacle-list",
+    "disturbances": "disturbance-list",
+}
+
+#: Lists of tagged tables (``[[obstacles]]``): the kinds and the fields every kind shares.
+TAGGED_LISTS: dict[str, tuple[dict[str, dict[str, Field]], dict[str, Field]]] = {
+    "obstacle-list": (OBSTACLE_KINDS, OBSTACLE_COMMON),
+    "disturbance-list": (DISTURBANCE_KINDS, DISTURBANCE_COMMON),
 }
 
 
@@ -238,11 +323,12 @@ def schema_rows() -> list[tuple[str, str, str, str, str]]:
                              ", ".join(SHAPE_KINDS)))
                 for kind, sub in SHAPE_KINDS.items():
                     fields(f"{prefix}{key}.[{kind}] ", sub)
-            elif value == "obstacle-list":
+            elif value in TAGGED_LISTS:
+                kinds, common = TAGGED_LISTS[value]
                 rows.append((f"[[{prefix}{key}]].kind", "str", "", "required",
-                             "one of " + ", ".join(OBSTACLE_KINDS)))
-                fields(f"[[{prefix}{key}]].", OBSTACLE_COMMON)
-                for kind, sub in OBSTACLE_KINDS.items():
+                             "one of " + ", ".join(kinds)))
+                fields(f"[[{prefix}{key}]].", common)
+                for kind, sub in kinds.items():
                     fields(f"[[{prefix}{key}]].[{kind}] ", sub)
     walk("", SCHEMA)
     return rows

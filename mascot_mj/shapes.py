@@ -57,7 +57,8 @@ def flying_v(*, tip: np.ndarray, count: int, spacing: float, half_angle: float,
     for index in range(1, count):
         rank = (index + 1) // 2
         sign = 1.0 if index % 2 else -1.0
-        points.append(tip - rank * spacing * (np.cos(angle) * forward - sign * np.sin(angle) * side))
+        arm = np.cos(angle) * forward - sign * np.sin(angle) * side
+        points.append(tip - rank * spacing * arm)
     return np.array(points)
 
 

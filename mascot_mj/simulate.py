@@ -15,10 +15,9 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 import torch
-from scipy.spatial.distance import pdist
 
+from mascot_mj import metrics
 from mascot_mj.costs import Problem
-from mascot_mj.geometry import surface_distances_np
 from mascot_mj.scenario import Scenario
 from mascot_mj.scene import SceneIndex, compile_scene
 
@@ -263,14 +262,6 @@ def replay(scenario: Scenario, controls: np.ndarray, *, model: mujoco.MjModel | 
         warnings=mujoco_warnings(rollout_data), wall_seconds=time.perf_counter() - started)
 
 
-def _min_pair_gap(positions: np.ndarray, radius: float) -> float | None:
-    """Smallest surface gap between two agents over positions (T, N, d); None for one agent."""
-    if positions.shape[1] < 2:
-        return None
-    # One instant at a time: all pairs at all instants at once is O(T N^2) memory.
-    return float(min(pdist(instant).min() for instant in positions) - 2 * radius)
-
-
 def simulation_report(scenario: Scenario, plan_positions: np.ndarray, replay: Replay) -> dict:
     """How the physics departed from the plan; every value a plain JSON type.
 
@@ -293,34 +284,31 @@ def simulation_report(scenario: Scenario, plan_positions: np.ndarray, replay: Re
         ``[i, j]``) and ``obstacle_contacts`` / ``obstacle_contact_pairs`` (``[agent, k]``,
         k indexing ``scenario.obstacles``); ``first_contact_time`` (s or None);
         ``max_penetration`` (m); ``min_separation`` (smallest centre distance minus two radii
-        over the S + 1 instants, m, None for one agent); ``min_obstacle_clearance`` (smallest
+        over the S + 1 instants, m, None for one agent); ``obstacle_clearance`` (smallest
         surface gap to any obstacle, hidden ones included, m, None without obstacles);
         ``saturated_steps``; ``mujoco_warnings``; ``wall_seconds`` (replay time, s).
     """
     plan_positions = _check_array("plan_positions", plan_positions, replay.positions.shape)
     deviation = np.linalg.norm(replay.positions - plan_positions, axis=-1)
     problem = Problem(scenario, device="cpu", dtype=torch.float64)
-
-    def terminal_emd(positions: np.ndarray) -> float:
-        return float(problem.terminal_match(problem.tensor(positions[-1])).cost)
-
     radius = scenario.agents.radius
-    clearance = (float(surface_distances_np(replay.positions, scenario.obstacles, radius).min())
-                 if scenario.obstacles else None)
     contacts = replay.contacts
     return {
         "max_deviation": float(deviation.max()),
         "terminal_deviation": float(deviation[-1].max()),
-        "terminal_shape_emd": terminal_emd(replay.positions),
-        "plan_terminal_shape_emd": terminal_emd(plan_positions),
+        "terminal_shape_emd": metrics.terminal_shape_emd(problem, replay.positions[-1]),
+        "plan_terminal_shape_emd": metrics.terminal_shape_emd(problem, plan_positions[-1]),
+        "split_fractions": metrics.split_fractions(replay.positions[-1],
+                                                   scenario.terminal.shape),
         "agent_contacts": len(contacts.agent_pairs),
         "agent_contact_pairs": [list(pair) for pair in sorted(contacts.agent_pairs)],
         "obstacle_contacts": len(contacts.obstacle_pairs),
         "obstacle_contact_pairs": [list(pair) for pair in sorted(contacts.obstacle_pairs)],
         "first_contact_time": contacts.first_time,
         "max_penetration": contacts.max_penetration,
-        "min_separation": _min_pair_gap(replay.positions, radius),
-        "min_obstacle_clearance": clearance,
+        "min_separation": metrics.min_separation(replay.positions, radius),
+        "obstacle_clearance": metrics.obstacle_clearance(replay.positions, scenario.obstacles,
+                                                         radius),
         "saturated_steps": replay.saturated_steps,
         "mujoco_warnings": replay.warnings,
         "wall_seconds": replay.wall_seconds,

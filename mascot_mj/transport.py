@@ -46,9 +46,8 @@ def exact_plans(costs: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     flat = costs.reshape(-1, *costs.shape[-2:])
     plans = np.zeros_like(flat)
     if is_assignment(a, b):
-        rows = np.arange(len(a))
-        for plan, cost in zip(plans, flat):
-            plan[rows, linear_sum_assignment(cost)[1]] = a[0]
+        columns = np.array([linear_sum_assignment(cost)[1] for cost in flat])
+        plans[np.arange(len(flat))[:, None], np.arange(len(a)), columns] = a[0]
     else:
         for index, cost in enumerate(flat):
             plans[index] = ot.emd(a, b, cost, numItermax=EMD_MAX_ITERATIONS)

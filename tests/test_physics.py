@@ -168,7 +168,7 @@ def test_obstacles_stop_agents(obstacle):
     assert result.positions[:, 0, 0].max() <= face + tolerance
     assert 0 < result.contacts.max_penetration <= tolerance
     assert report["obstacle_contact_pairs"] == [[0, 0]] and report["agent_contacts"] == 0
-    assert report["min_obstacle_clearance"] >= -tolerance
+    assert report["obstacle_clearance"] >= -tolerance
     assert report["max_deviation"] > 1.0
     # The plan itself passes straight through.
     assert plan[-1, 0, 0] > -face

@@ -1,0 +1,134 @@
+"""Benchmark: one optimiser iteration (cost, gradient, step) against a paper-style baseline.
+
+The baseline is written here, independently of the package: a Python loop over control steps
+and substeps, ``ot.emd2`` on torch tensors once per step for the running shape, and the
+congestion kernel per step (vectorised over agent pairs within the step). Both are timed in the
+same run on the full cost of ``flying-v-obstacle`` (N = 25, S = 100: terminal shape with mean placement, terminal mean,
+terminal velocity, effort, running shape, congestion, obstacle), after checking that they give
+the same J at the same controls. Then the time to a converged plan for every shipped scenario.
+
+    python benchmarks/bench_optimiser.py [--repeats 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+import ot
+import torch
+
+from mascot_mj import pipeline
+from mascot_mj.costs import OBSTACLE_SHARPNESS, Problem
+from mascot_mj.optimise import solve
+from mascot_mj.resources import shipped_scenarios
+
+SCENARIO = "flying-v-obstacle"
+
+
+def paper_style_cost(scenario, controls: torch.Tensor) -> torch.Tensor:
+    """The full MASCOT cost the way the paper's loop computes it, one step at a time."""
+    horizon, costs, agents = scenario.horizon, scenario.costs, scenario.agents
+    h = horizon.timestep
+    count = agents.count
+    a = torch.full((count,), 1.0 / count, dtype=torch.float64)
+
+    def centred_references(shape):
+        points = torch.tensor(shape.points)
+        weights = torch.tensor(shape.weights)
+        return points - weights @ points, weights
+
+    running_points, running_weights = centred_references(scenario.running.shape)
+    terminal_points, terminal_weights = centred_references(scenario.terminal.shape)
+    x = torch.tensor(agents.start)
+    v = torch.zeros_like(x)
+    total = torch.zeros((), dtype=torch.float64)
+    for step in range(horizon.steps):
+        u = controls[step]
+        total = total + costs.effort * horizon.dt * 0.5 * (u ** 2).sum()
+        for _ in range(horizon.substeps):
+            v = v + h * u
+            x = x + h * v
+        y = x - x.mean(dim=0)
+        running = ot.emd2(a, running_weights, ot.dist(y, running_points))
+        total = total + costs.running_shape * horizon.dt * running
+        gaps = ((x[:, None] - x[None]) ** 2).sum(dim=-1)
+        congestion = torch.exp(-gaps / (2 * costs.congestion_sigma ** 2)).sum() - count
+        total = total + costs.congestion * horizon.dt * congestion
+        beta = OBSTACLE_SHARPNESS / costs.obstacle_margin
+        for obstacle in scenario.obstacles:
+            gap = torch.linalg.vector_norm(x - torch.tensor(obstacle.centre), dim=1) \
+                - obstacle.radius - agents.radius
+            soft = torch.nn.functional.softplus(beta * (costs.obstacle_margin - gap)) / beta
+            total = total + costs.obstacle * horizon.dt * (soft ** 2).sum()
+    y = x - x.mean(dim=0)
+    total = total + costs.terminal_shape * ot.emd2(a, terminal_weights,
+                                                   ot.dist(y, terminal_points))
+    total = total + costs.terminal_mean * ((x.mean(dim=0) - torch.tensor(
+        scenario.terminal.mean_target)) ** 2).sum()
+    total = total + costs.terminal_velocity * 0.5 * (v ** 2).sum(dim=1).mean()
+    return total
+
+
+def time_iterations(step, repeats: int) -> float:
+    """Median seconds of ``step()`` over ``repeats`` calls after two warm-up calls."""
+    step(), step()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        step()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=30)
+    args = parser.parse_args()
+
+    scenario = pipeline.load(SCENARIO)
+    problem = Problem(scenario)
+    controls = torch.tensor(np.random.default_rng(0).normal(scale=1.0, size=problem.shape),
+                            requires_grad=True)
+    ours, _, _ = problem.evaluate(controls)
+    baseline = paper_style_cost(scenario, controls)
+    relative = abs(ours.item() - baseline.item()) / abs(baseline.item())
+    print(f"{SCENARIO}: N = {scenario.agents.count}, S = {scenario.horizon.steps}, "
+          f"substeps = {scenario.horizon.substeps}")
+    print(f"J at the same controls: ours {ours.item():.12g}, baseline {baseline.item():.12g}, "
+          f"relative difference {relative:.1e} ({'ok' if relative < 1e-9 else 'MISMATCH'})")
+    if relative >= 1e-9:
+        raise SystemExit("the two costs disagree; the timing comparison would be meaningless")
+
+    def iteration(cost_function):
+        optimiser = torch.optim.Adam([controls], lr=1e-3)
+
+        def step():
+            optimiser.zero_grad()
+            cost_function().backward()
+            optimiser.step()
+        return step
+
+    ours_seconds = time_iterations(iteration(lambda: problem.evaluate(controls)[0]), args.repeats)
+    baseline_seconds = time_iterations(iteration(lambda: paper_style_cost(scenario, controls)),
+                                       max(3, args.repeats // 10))
+    print(f"one iteration (cost + gradient + Adam step), median: ours {ours_seconds * 1e3:.2f} "
+          f"ms, paper-style {baseline_seconds * 1e3:.1f} ms, ratio "
+          f"{baseline_seconds / ours_seconds:.1f}x (target >= 30x)")
+
+    print("\ntime to a converged plan (shipped settings):")
+    print(f"{'scenario':24s} {'method':7s} {'iters':>6s} {'seconds':>8s} {'ms/iter':>8s} "
+          f"{'stop':12s} {'J':>12s}")
+    for name in shipped_scenarios():
+        scenario = pipeline.load(name)
+        solution = solve(Problem(scenario), progress=False)
+        print(f"{name:24s} {solution.method:7s} {solution.iterations:6d} "
+              f"{solution.wall_seconds:8.2f} "
+              f"{solution.wall_seconds / solution.iterations * 1e3:8.2f} "
+              f"{solution.stop_reason:12s} {solution.costs['total']:12.6g}")
+
+
+if __name__ == "__main__":
+    main()
