@@ -5,7 +5,8 @@ and substeps, ``ot.emd2`` on torch tensors once per step for the running shape, 
 congestion kernel per step (vectorised over agent pairs within the step). Both are timed in the
 same run on the full cost of ``flying-v-obstacle`` (N = 25, S = 100: terminal shape with mean
 placement, terminal mean, terminal velocity, effort, running shape, congestion, obstacle), after
-checking that they give the same J at the same controls. Then the time to a converged plan for every shipped scenario.
+checking that they give the same J at the same controls. Then the time to a converged plan for
+every shipped scenario.
 
     python benchmarks/bench_optimiser.py [--repeats 30]
 """
