@@ -1,6 +1,7 @@
 """``mascot-mj``: optimise, simulate, track and render MASCOT scenarios from the shell.
 
 Exit status: 0 on success, 2 for a user mistake (one line on stderr naming what to fix),
+3 when every output but the videos was written because no OpenGL context could be created,
 130 when interrupted.
 """
 
@@ -8,14 +9,16 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 from mascot_mj import pipeline
 from mascot_mj.errors import MascotError
 from mascot_mj.resources import shipped_scenarios
-from mascot_mj.schema import schema_rows
+from mascot_mj.schema import schema_markdown, schema_rows
 
 EXIT_USAGE = 2
+EXIT_NO_VIDEO = 3
 EXIT_INTERRUPTED = 130
 
 
@@ -30,7 +33,10 @@ def _cmd_list(_args) -> int:
     return 0
 
 
-def _cmd_schema(_args) -> int:
+def _cmd_schema(args) -> int:
+    if args.markdown:
+        print(schema_markdown(), end="")
+        return 0
     for field, kind, unit, default, doc in schema_rows():
         print(f"{field:48s} {kind:7s} {unit:6s} {default:24s} {doc}")
     return 0
@@ -73,22 +79,94 @@ def _cmd_model(args) -> int:
     return 0
 
 
+def _cmd_track(args) -> int:
+    report = pipeline.track_plan(args.directory, mode=args.mode, progress=not args.quiet)
+    print(f"tracking ({report['mode']}): {report['resolves']} re-solves taking "
+          f"{report['solve_seconds']['total']:.2f} s for {report['simulated_seconds']:.2f} s "
+          f"simulated; terminal shape EMD {report['terminal_shape_emd']:.4g} (open loop under "
+          f"the same disturbances {report['open_loop_terminal_shape_emd']:.4g}), max deviation "
+          f"{report['max_deviation']:.3g} m, {report['agent_contacts']} agent pairs touched")
+    print(f"  wrote {args.directory}/track.npz, report.json")
+    return 0
+
+
+def _video_options(args) -> pipeline.VideoOptions | None:
+    if args.no_video:
+        return None
+    return pipeline.VideoOptions(fps=args.fps, width=args.width, height=args.height,
+                                 camera=args.camera, side_by_side=args.side_by_side)
+
+
+def _report_render(outcome: pipeline.RenderOutcome) -> int:
+    for path in outcome.files:
+        print(f"  wrote {path}")
+    if outcome.video_error:
+        print(f"mascot-mj: warning: videos skipped: {outcome.video_error}", file=sys.stderr)
+        return EXIT_NO_VIDEO
+    return 0
+
+
+def _cmd_render(args) -> int:
+    return _report_render(pipeline.render_run(args.directory, video=_video_options(args),
+                                              progress=not args.quiet))
+
+
+def _print_table(rows: list[tuple[str, ...]]) -> None:
+    table = [pipeline.SUMMARY_COLUMNS, *rows]
+    widths = [max(len(row[i]) for row in table) for i in range(len(table[0]))]
+    for row in table:
+        print("  ".join(cell.ljust(width) if i == 0 else cell.rjust(width)
+                        for i, (cell, width) in enumerate(zip(row, widths))))
+
+
+def _cmd_run(args) -> int:
+    names = list(shipped_scenarios()) if args.scenario == "all" else [args.scenario]
+    # Every scenario is validated before anything is written.
+    scenarios = [pipeline.load(name, overrides=_overrides(args)) for name in names]
+    rows, status = [], 0
+    for scenario in scenarios:
+        out = args.out / scenario.name if args.scenario == "all" else args.out
+        started = time.perf_counter()
+        report, outcome = pipeline.run(scenario, out, video=_video_options(args),
+                                       progress=not args.quiet)
+        rows.append(pipeline.summary_row(scenario.name, report, time.perf_counter() - started))
+        status = max(status, _report_render(outcome) if outcome.video_error else 0)
+        print(f"{scenario.name}: wrote {out}/")
+    _print_table(rows)
+    return status
+
+
+def _add_solve_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--iterations", type=int, help="override optimiser.iterations")
+    parser.add_argument("--method", choices=("gd", "adam", "lbfgs"),
+                        help="override optimiser.method")
+    parser.add_argument("--device", help="override optimiser.device (cpu, cuda, ...)")
+    parser.add_argument("--seed", type=int, help="override seed")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _add_video_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--no-video", action="store_true", help="figures only")
+    parser.add_argument("--fps", type=float, default=30.0, help="frames per second (30)")
+    parser.add_argument("--width", type=int, default=640, help="frame width, pixels (640)")
+    parser.add_argument("--height", type=int, default=480, help="frame height, pixels (480)")
+    parser.add_argument("--camera", choices=("top", "perspective"), default="top")
+    parser.add_argument("--side-by-side", action="store_true",
+                        help="also plan_vs_physics.mp4: the plan and the physics side by side")
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mascot-mj", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
     commands.add_parser("list", help="shipped scenarios, one line each").set_defaults(
         run=_cmd_list)
-    commands.add_parser("schema", help="every scenario field with unit and default"
-                        ).set_defaults(run=_cmd_schema)
+    schema = commands.add_parser("schema", help="every scenario field with unit and default")
+    schema.add_argument("--markdown", action="store_true", help="as the README's Markdown table")
+    schema.set_defaults(run=_cmd_schema)
     optimise = commands.add_parser("optimise", help="solve a scenario into a run directory")
     optimise.add_argument("scenario", help="shipped name (mascot-mj list) or path to a .toml")
     optimise.add_argument("--out", required=True, type=Path, help="run directory to write")
-    optimise.add_argument("--iterations", type=int, help="override optimiser.iterations")
-    optimise.add_argument("--method", choices=("gd", "adam", "lbfgs"),
-                          help="override optimiser.method")
-    optimise.add_argument("--device", help="override optimiser.device (cpu, cuda, ...)")
-    optimise.add_argument("--seed", type=int, help="override seed")
-    optimise.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_solve_options(optimise)
     optimise.set_defaults(run=_cmd_optimise)
     simulate = commands.add_parser("simulate", help="replay a run's plan open-loop in MuJoCo")
     simulate.add_argument("directory", type=Path, help="run directory written by optimise")
@@ -97,6 +175,25 @@ def _parser() -> argparse.ArgumentParser:
     model.add_argument("scenario", help="shipped name or path to a .toml")
     model.add_argument("--out", required=True, type=Path, help="scene.xml to write")
     model.set_defaults(run=_cmd_model)
+    track = commands.add_parser("track", help="follow a run's plan in MuJoCo, re-solving when "
+                                "the simulation diverges")
+    track.add_argument("directory", type=Path, help="run directory written by optimise")
+    track.add_argument("--mode", choices=("divergence", "receding", "open-loop"),
+                       help="override tracking.mode")
+    track.add_argument("--quiet", action="store_true", help="no progress bar")
+    track.set_defaults(run=_cmd_track)
+    render = commands.add_parser("render", help="figures and videos of a run directory")
+    render.add_argument("directory", type=Path, help="run directory")
+    render.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_video_options(render)
+    render.set_defaults(run=_cmd_render)
+    run = commands.add_parser("run", help="optimise, simulate, track and render a scenario")
+    run.add_argument("scenario", help="shipped name, path to a .toml, or all (every shipped "
+                     "scenario into OUT/NAME)")
+    run.add_argument("--out", required=True, type=Path, help="run directory to write")
+    _add_solve_options(run)
+    _add_video_options(run)
+    run.set_defaults(run=_cmd_run)
     return parser
 
 

@@ -7,11 +7,13 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from tqdm.auto import tqdm
 
-from mascot_mj import io, metrics, scene, simulate
+from mascot_mj import io, metrics, scene, simulate, track
 from mascot_mj.costs import TERMS, Problem
 from mascot_mj.errors import MascotError
 from mascot_mj.optimise import Solution, solve
@@ -19,6 +21,7 @@ from mascot_mj.scenario import Scenario, load_scenario
 
 PLAN_FILE = "plan.npz"
 SIM_FILE = "sim.npz"
+TRACK_FILE = "track.npz"
 
 
 def load(source: str | Path, *, overrides: dict | None = None) -> Scenario:
@@ -134,3 +137,151 @@ def write_model(scenario: Scenario, path: str | Path) -> Path:
     with io.atomic_path(path) as temporary:
         scene.write_scene_xml(scenario, temporary)
     return path
+
+
+def track_plan(directory: str | Path, *, mode: str | None = None, progress: bool = True) -> dict:
+    """Track a run's plan in MuJoCo under the scenario's disturbances; write track.npz and the
+    ``tracking`` section.
+
+    The same plan is also run open loop under the same disturbances, for comparison
+    (``open_loop_terminal_shape_emd``; its states are ``open_loop_states`` in track.npz).
+    """
+    scenario, plan = load_run(directory)
+    positions = positions_of(plan["states"])
+    velocities = plan["states"][..., positions.shape[-1]:]
+    arguments = (scenario, plan["controls"], positions, velocities)
+    open_loop = track.track(*arguments, mode="open-loop", progress=False)
+    tracked = track.track(*arguments, mode=mode, progress=progress)
+    report = track.tracking_report(
+        scenario, tracked,
+        open_loop_terminal_shape_emd=track.terminal_shape_emd(scenario, open_loop))
+    io.write_npz(Path(directory) / TRACK_FILE, **track.track_arrays(tracked),
+                 open_loop_states=open_loop.states)
+    io.update_report(directory, "tracking", report)
+    return report
+
+
+@dataclass(frozen=True)
+class VideoOptions:
+    """How videos are rendered: frames per second, frame size (pixels), camera (``"top"`` or
+    ``"perspective"``), and whether to add ``plan_vs_physics.mp4``."""
+
+    fps: float = 30.0
+    width: int = 640
+    height: int = 480
+    camera: str = "top"
+    side_by_side: bool = False
+
+
+@dataclass
+class RenderOutcome:
+    """Files a render stage wrote, and why videos are missing if they are."""
+
+    files: list[Path] = field(default_factory=list)
+    video_error: str | None = None
+
+
+def _optional_npz(directory: Path, name: str) -> dict[str, np.ndarray] | None:
+    return io.read_npz(directory / name) if (directory / name).is_file() else None
+
+
+def render_run(directory: str | Path, *, video: VideoOptions | None = VideoOptions(),
+               progress: bool = True) -> RenderOutcome:
+    """Figures and videos of every stage a run directory holds.
+
+    Figures (matplotlib): ``trajectories.png`` (the plan, in the paper's style),
+    ``trajectories_physics.png`` (the tracked run, else the replay), ``cost_history.png``,
+    ``deviation.png`` (distance from the plan over time: open loop, disturbed open loop,
+    tracked). Videos (``video=None`` skips them): ``plan.mp4`` (kinematic playback of the plan),
+    ``open_loop.mp4`` (the MuJoCo replay), ``video.mp4`` (the tracked run, else the replay) and,
+    with ``side_by_side``, ``plan_vs_physics.mp4``. When no OpenGL context can be created, the
+    figures are still written and ``video_error`` says why the videos are not.
+    """
+    from mascot_mj import figures, render  # matplotlib and GL only when rendering
+
+    directory = Path(directory)
+    scenario, plan = load_run(directory)
+    sim = _optional_npz(directory, SIM_FILE)
+    tracked = _optional_npz(directory, TRACK_FILE)
+    times = plan["times"]
+    plan_positions = positions_of(plan["states"])
+    physics = tracked if tracked is not None else sim
+    outcome = RenderOutcome()
+    files = outcome.files
+    files.append(figures.trajectories_png(scenario, plan_positions, directory /
+                                          "trajectories.png", title=f"{scenario.name}: plan"))
+    if physics is not None:
+        label = "tracked" if tracked is not None else "open-loop replay"
+        files.append(figures.trajectories_png(
+            scenario, positions_of(physics["states"]), directory / "trajectories_physics.png",
+            title=f"{scenario.name}: MuJoCo, {label}"))
+    files.append(figures.cost_history_png(plan["cost_history"], list(plan["cost_terms"]),
+                                          directory / "cost_history.png",
+                                          title=f"{scenario.name}: cost history"))
+    curves = {}
+    if sim is not None:
+        curves["open loop"] = sim["deviation"].max(axis=1)
+    if tracked is not None:
+        curves["open loop, disturbed"] = np.linalg.norm(
+            positions_of(tracked["open_loop_states"]) - plan_positions, axis=-1).max(axis=1)
+        curves["tracked"] = tracked["deviations"]
+    if curves:
+        files.append(figures.deviation_png(times, curves, directory / "deviation.png",
+                                           title=f"{scenario.name}: distance from the plan"))
+    if video is None:
+        return outcome
+
+    problem = Problem(scenario)
+    options = dict(fps=video.fps, width=video.width, height=video.height, camera=video.camera)
+    jobs = [("plan.mp4", plan_positions, "plan", plan["assignment"], ())]
+    if sim is not None:
+        jobs.append(("open_loop.mp4", positions_of(sim["states"]), "open loop", None, ()))
+    if physics is not None:
+        stage = "tracking" if tracked is not None else "open loop"
+        resolves = tuple(tracked["resolve_times"]) if tracked is not None else ()
+        jobs.append(("video.mp4", positions_of(physics["states"]), stage, None, resolves))
+    try:
+        render.check_gl()
+        for name, positions, stage, assignment, resolves in tqdm(
+                jobs, desc=f"render {scenario.name}", disable=not progress, leave=False):
+            if assignment is None:
+                assignment = problem.assignment(problem.tensor(positions))
+            files.append(render.render_trajectory(
+                scenario, positions, times, path=directory / name, stage=stage,
+                assignment=assignment, resolve_times=resolves, **options))
+        if video.side_by_side and physics is not None:
+            files.append(render.render_side_by_side(
+                scenario, plan_positions, positions_of(physics["states"]), times,
+                path=directory / "plan_vs_physics.mp4", labels=("plan", jobs[-1][2]),
+                assignments=(plan["assignment"], None), **options))
+    except render.RenderUnavailable as error:
+        outcome.video_error = str(error)
+    return outcome
+
+
+SUMMARY_COLUMNS = ("scenario", "plan EMD", "replay EMD", "tracked EMD", "open-loop EMD",
+                   "resolves", "contacts", "min sep (m)", "seconds")
+
+
+def summary_row(name: str, report: dict, seconds: float) -> tuple[str, ...]:
+    """One line of the end-of-run table from a run's report."""
+    plan, sim, tracked = (report.get(key, {}) for key in ("plan", "simulation", "tracking"))
+
+    def number(section: dict, key: str, fmt: str = ".3g") -> str:
+        value = section.get(key)
+        return "-" if value is None else format(value, fmt)
+
+    return (name, number(plan, "terminal_shape_emd"), number(sim, "terminal_shape_emd"),
+            number(tracked, "terminal_shape_emd"), number(tracked, "open_loop_terminal_shape_emd"),
+            number(tracked, "resolves", "d"), number(tracked or sim, "agent_contacts", "d"),
+            number(tracked or sim, "min_separation", ".3f"), f"{seconds:.1f}")
+
+
+def run(scenario: Scenario, out: str | Path, *, video: VideoOptions | None = VideoOptions(),
+        progress: bool = True) -> tuple[dict, RenderOutcome]:
+    """Every stage into ``out``: optimise, simulate, track, render; returns the report."""
+    optimise(scenario, out, progress=progress)
+    replay_plan(out)
+    track_plan(out, progress=progress)
+    outcome = render_run(out, video=video, progress=progress)
+    return io.read_report(Path(out)), outcome

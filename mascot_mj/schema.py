@@ -333,3 +333,12 @@ def schema_rows() -> list[tuple[str, str, str, str, str]]:
     walk("", SCHEMA)
     return rows
 
+
+
+def schema_markdown() -> str:
+    """The field reference as a Markdown table (the README embeds it)."""
+    lines = ["| field | type | unit | default | meaning |", "| --- | --- | --- | --- | --- |"]
+    for field, kind, unit, default, doc in schema_rows():
+        lines.append(f"| `{field}` | {kind} | {unit} | {default.replace('|', '/')} | "
+                     f"{doc.replace('|', '/')} |")
+    return "\n".join(lines) + "\n"
