@@ -7,10 +7,9 @@ way whatever produced it. Agents are coloured by the reference point they are as
 qualitative palette, so a split shows as two colours) and leave fading trails; a caption gives
 the time, the stage and the number of re-solves so far.
 
-MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` once, when it is first imported. This module
-defaults it to EGL (headless; Mesa's software renderer on machines without a GPU) before it
-imports mujoco itself, but only that first import counts: call :func:`ensure_gl_backend` before
-anything else imports mujoco (``mascot_mj/__init__.py`` should do it first thing).
+MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` once, when it is first imported; importing
+``mascot_mj`` first defaults it to headless EGL (:mod:`mascot_mj.glbackend`). When no context can
+be created, :class:`RenderUnavailable` says why in one line.
 
 Examples
 --------
@@ -32,42 +31,25 @@ from pathlib import Path
 import imageio_ffmpeg
 import matplotlib
 import mediapy
+import mujoco
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from mascot_mj import glbackend
 from mascot_mj.errors import MascotError
 from mascot_mj.io import atomic_path
 from mascot_mj.scenario import Scenario
-
-GL_VARIABLE = "MUJOCO_GL"
-DEFAULT_GL = "egl"
-
-
-def ensure_gl_backend() -> str:
-    """Default MuJoCo's OpenGL backend to EGL unless the user chose one; return the backend.
-
-    Must run before the first ``import mujoco`` of the process (mujoco reads ``MUJOCO_GL``
-    only then): mujoco's own default on Linux is GLFW, which needs a display. A value the user
-    set (``osmesa``, ``glfw``, ...) is kept.
-    """
-    return os.environ.setdefault(GL_VARIABLE, DEFAULT_GL)
-
-
-ensure_gl_backend()
-
-# Imported after the backend is chosen, on purpose (see ensure_gl_backend).
-import mujoco  # noqa: E402
-
-from mascot_mj.scene import SceneIndex, compile_scene, to_world  # noqa: E402
+from mascot_mj.scene import SceneIndex, compile_scene, to_world
 
 #: Qualitative palette (RGBA rows) of the reference groups; group j gets row j modulo its length.
 GROUP_COLOURS = np.array([[*rgb, 1.0] for rgb in matplotlib.colormaps["tab10"].colors])
 
-#: A trail is this many capsules, fading from TRAIL_ALPHA (newest) to transparent.
+#: A trail is this many line segments, fading from TRAIL_ALPHA (newest) to transparent.
 TRAIL_SEGMENTS = 10
 TRAIL_ALPHA = 0.6
-#: Trail thickness, in agent radii.
-TRAIL_WIDTH_RADII = 0.35
+#: Trail line width in pixels per pixel of frame height (3 px at 480). Lines, not capsules:
+#: 250 translucent capsules made a 640 x 480 frame 5x dearer in software rendering.
+TRAIL_WIDTH = 1 / 160
 
 #: Caption text height, as a fraction of the frame height (at least CAPTION_MIN_PIXELS).
 CAPTION_HEIGHT = 1 / 28
@@ -76,19 +58,35 @@ CAPTION_BACKGROUND = (0, 0, 0, 150)
 
 #: Fix offered whenever no OpenGL context can be created.
 GL_FIX = ("install EGL/Mesa (apt install libegl1 libgl1-mesa-dri) and set MUJOCO_GL=egl, or set "
-          "MUJOCO_GL=osmesa (libosmesa6) or MUJOCO_GL=glfw (needs a display); MUJOCO_GL is read "
-          "when mujoco is first imported")
+          "MUJOCO_GL=osmesa (libosmesa6) or MUJOCO_GL=glfw (needs a display)")
 
 
 class RenderUnavailable(MascotError):
     """No OpenGL context could be created, so nothing can be rendered."""
 
 
+def _loaded_backend() -> str | None:
+    """The backend mujoco loaded when it was imported ("egl", "glfw", ...), None if unknown."""
+    # mujoco exports the backend's GLContext class, defined in mujoco.<backend>; it exports
+    # none when MUJOCO_GL disables rendering.
+    module = getattr(getattr(mujoco, "GLContext", None), "__module__", "")
+    package, _, backend = module.rpartition(".")
+    return backend if package == "mujoco" else None
+
+
 def _gl_error(error: BaseException) -> RenderUnavailable:
-    backend = os.environ.get(GL_VARIABLE, "")
+    chosen = os.environ.get(glbackend.VARIABLE, "")
+    loaded = _loaded_backend()
+    if glbackend.rejected is not None:
+        setting = f"{glbackend.rejected!r}, which mujoco does not know, so rendering is disabled"
+    elif loaded and loaded != chosen.lower().strip():
+        setting = (f"{chosen!r}, but mujoco was imported before that and loaded {loaded}: import "
+                   "mascot_mj before mujoco")
+    else:
+        setting = repr(chosen)
     reason = " ".join(str(error).split()) or type(error).__name__
-    return RenderUnavailable(f"cannot create an OpenGL context for rendering with "
-                             f"MUJOCO_GL={backend!r} ({type(error).__name__}: {reason}); {GL_FIX}")
+    return RenderUnavailable(f"cannot create an OpenGL context for rendering (MUJOCO_GL="
+                             f"{setting}; {type(error).__name__}: {reason}); {GL_FIX}")
 
 
 def _open_renderer(model: mujoco.MjModel, *, width: int, height: int, max_geom: int
@@ -118,11 +116,6 @@ def check_gl() -> None:
     _open_renderer(model, width=8, height=8, max_geom=1).close()
 
 
-def group_colour(group: int) -> np.ndarray:
-    """RGBA (4,) of reference group ``group``: a row of :data:`GROUP_COLOURS`."""
-    return GROUP_COLOURS[group % len(GROUP_COLOURS)]
-
-
 def frame_times(times: np.ndarray, *, fps: float) -> np.ndarray:
     """Instants of the frames of a video of a trajectory sampled at ``times`` (T,).
 
@@ -130,6 +123,8 @@ def frame_times(times: np.ndarray, *, fps: float) -> np.ndarray:
     the first and last frames show the first and last states exactly and the video plays at real
     speed to within half a frame.
     """
+    if not fps > 0:
+        raise ValueError(f"fps must be > 0, got {fps!r}")
     start, end = float(times[0]), float(times[-1])
     return np.linspace(start, end, round((end - start) * fps) + 1)
 
@@ -165,39 +160,45 @@ def _check_trajectory(scenario: Scenario, positions, times, assignment
 
 @dataclass(frozen=True)
 class _Panel:
-    """One trajectory sampled at the frame instants (F frames).
+    """One trajectory to draw: positions (T, N, d) at ``times`` (T,), sampled frame by frame."""
 
-    ``positions`` (F, N, d); ``trails`` (F, TRAIL_SEGMENTS + 1, N, 3) world, newest
-    first; ``colours`` (F, N, 4) or None for the scene's own; ``captions`` (F,) text.
-    """
-
+    scenario: Scenario
     positions: np.ndarray
-    trails: np.ndarray
+    times: np.ndarray
+    #: (T, N, 4) colour of each agent at each state, or None for the scene's own.
     colours: np.ndarray | None
-    captions: list[str]
+    label: str
+    resolve_times: np.ndarray
+    trail: float
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, str]:
+        """Positions (N, d), trail (K + 1, N, 3) world, newest first, colours (N, 4) or None,
+        and the caption at instant ``t``."""
+        lags = np.linspace(0.0, self.trail, TRAIL_SEGMENTS + 1)
+        samples = interpolate(self.positions, self.times, t - lags)
+        colours = None
+        if self.colours is not None:
+            # Roles are held from the last state at or before the instant.
+            colours = self.colours[np.searchsorted(self.times, t, side="right") - 1]
+        resolves = np.searchsorted(self.resolve_times, t, side="right")
+        caption = f"{self.label}   t = {t:5.2f} s   re-solves {resolves}"
+        return samples[0], to_world(self.scenario, samples), colours, caption
 
 
-def _panel(scenario: Scenario, positions, times, at: np.ndarray, *, label: str, assignment,
+def _panel(scenario: Scenario, positions, times, *, label: str, assignment,
            resolve_times: Sequence[float], trail: float) -> _Panel:
     positions, times, assignment = _check_trajectory(scenario, positions, times, assignment)
-    lags = np.linspace(0.0, trail, TRAIL_SEGMENTS + 1)
-    trails = interpolate(positions, times, (at[:, None] - lags).ravel())
-    trails = trails.reshape(len(at), len(lags), *positions.shape[1:])
-    colours = None
-    if assignment is not None:
-        # Roles are held from the last state at or before the frame instant.
-        state = np.searchsorted(times, at, side="right") - 1
-        colours = GROUP_COLOURS[assignment[state] % len(GROUP_COLOURS)]
-    resolves = np.sort(np.asarray(resolve_times, dtype=float))
-    captions = [f"{label}   t = {t:5.2f} s   re-solves {np.searchsorted(resolves, t, 'right')}"
-                for t in at]
-    return _Panel(interpolate(positions, times, at), to_world(scenario, trails), colours,
-                  captions)
+    colours = None if assignment is None else GROUP_COLOURS[assignment % len(GROUP_COLOURS)]
+    return _Panel(scenario, positions, times, colours, label,
+                  np.sort(np.asarray(resolve_times, dtype=float)), trail)
 
 
 def _add_trails(scene: mujoco.MjvScene, trails: np.ndarray, colours: np.ndarray,
                 width: float) -> None:
-    """Append fading capsules along ``trails`` (K + 1, N, 3), newest first, coloured (N, 4)."""
+    """Append fading lines ``width`` pixels wide along ``trails`` (K + 1, N, 3), newest first.
+
+    Each agent's line has its colour from ``colours`` (N, 4), alpha replaced by the fade.
+    """
     identity = np.eye(3).ravel()
     for segment in range(len(trails) - 1):
         alpha = TRAIL_ALPHA * (1 - segment / (len(trails) - 1))
@@ -208,9 +209,9 @@ def _add_trails(scene: mujoco.MjvScene, trails: np.ndarray, colours: np.ndarray,
                 continue
             geom = scene.geoms[scene.ngeom]
             rgba = np.array([*colours[agent, :3], alpha], dtype=np.float32)
-            mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3),
+            mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3),
                                 identity, rgba)
-            mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, width, near, far)
+            mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_LINE, width, near, far)
             scene.ngeom += 1
 
 
@@ -225,15 +226,17 @@ def _caption(frame: np.ndarray, text: str) -> np.ndarray:
     draw = ImageDraw.Draw(image, "RGBA")
     font = _font(frame.shape[0])
     margin = max(2, frame.shape[0] // 80)
-    left, top, right, bottom = draw.textbbox((2 * margin, 2 * margin), text, font=font)
+    *_, right, bottom = draw.textbbox((2 * margin, 2 * margin), text, font=font)
     draw.rectangle((margin, margin, right + margin, bottom + margin), fill=CAPTION_BACKGROUND)
     draw.text((2 * margin, 2 * margin), text, font=font, fill=(255, 255, 255))
     return np.asarray(image)
 
 
-def _frames(scenario: Scenario, panels: Sequence[_Panel], *, width: int, height: int,
-            camera: str) -> Iterator[np.ndarray]:
-    """Frames (height, width * len(panels), 3) uint8, the panels side by side."""
+def _frames(scenario: Scenario, panels: Sequence[_Panel], *, fps: float, width: int,
+            height: int, camera: str) -> Iterator[np.ndarray]:
+    """Frames (height, width * len(panels), 3) uint8 at :func:`frame_times` of the first panel's
+    times, the panels side by side."""
+    at = frame_times(panels[0].times, fps=fps)
     model = compile_scene(scenario)
     if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera) < 0:
         raise ValueError(f"camera must be 'top' or 'perspective', got {camera!r}")
@@ -243,19 +246,20 @@ def _frames(scenario: Scenario, panels: Sequence[_Panel], *, width: int, height:
     agent_geoms[index.geom_agent[is_agent]] = np.flatnonzero(is_agent)
     own_colours = model.geom_rgba[agent_geoms].copy()
     data = mujoco.MjData(model)
-    trail_width = TRAIL_WIDTH_RADII * scenario.agents.radius
+    trail_width = max(1.0, TRAIL_WIDTH * height)
     with _open_renderer(model, width=width, height=height,
                         max_geom=model.ngeom + scenario.agents.count * TRAIL_SEGMENTS) as renderer:
-        for frame in range(len(panels[0].captions)):
+        for t in at:
             images = []
             for panel in panels:
-                colours = own_colours if panel.colours is None else panel.colours[frame]
+                positions, trail, colours, caption = panel.sample(t)
+                colours = own_colours if colours is None else colours
                 model.geom_rgba[agent_geoms] = colours
-                data.qpos[index.qpos] = panel.positions[frame]
+                data.qpos[index.qpos] = positions
                 mujoco.mj_forward(model, data)
                 renderer.update_scene(data, camera)
-                _add_trails(renderer.scene, panel.trails[frame], colours, trail_width)
-                images.append(_caption(renderer.render(), panel.captions[frame]))
+                _add_trails(renderer.scene, trail, colours, trail_width)
+                images.append(_caption(renderer.render(), caption))
             yield np.concatenate(images, axis=1)
 
 
@@ -276,11 +280,9 @@ def render_frames(scenario: Scenario, positions: np.ndarray, times: np.ndarray, 
     RenderUnavailable
         When no OpenGL context can be created (on the first frame).
     """
-    times = np.asarray(times, dtype=float)
-    at = frame_times(times, fps=fps)
-    panel = _panel(scenario, positions, times, at, label=stage, assignment=assignment,
+    panel = _panel(scenario, positions, times, label=stage, assignment=assignment,
                    resolve_times=resolve_times, trail=trail)
-    return _frames(scenario, [panel], width=width, height=height, camera=camera)
+    return _frames(scenario, [panel], fps=fps, width=width, height=height, camera=camera)
 
 
 def write_video(path: str | Path, frames: Iterable[np.ndarray], *, fps: float = 30) -> Path:
@@ -294,6 +296,9 @@ def write_video(path: str | Path, frames: Iterable[np.ndarray], *, fps: float = 
     first = next(frames, None)
     if first is None:
         raise ValueError("write_video needs at least one frame")
+    if first.shape[0] % 2 or first.shape[1] % 2:
+        raise ValueError(f"H.264 needs an even frame width and height, got "
+                         f"{first.shape[1]} x {first.shape[0]}")
     mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
     with atomic_path(path) as temporary, mediapy.VideoWriter(
             temporary, shape=first.shape[:2], fps=fps) as writer:
@@ -322,9 +327,9 @@ def render_trajectory(scenario: Scenario, positions: np.ndarray, times: np.ndarr
     stage : str
         Caption label, e.g. ``"plan"``, ``"open loop"``, ``"tracking"``.
     assignment : np.ndarray, optional
-        Reference index of each agent at each state (T, N); agents take its group colour
-        (:func:`group_colour`), held from the last state at or before each frame. Default: the
-        agents' own colour.
+        Reference index j of each agent at each state (T, N); the agent takes colour
+        ``GROUP_COLOURS[j % len(GROUP_COLOURS)]``, held from the last state at or before each
+        frame. Default: the agents' own colour.
     resolve_times : sequence of float
         Instants of re-solves; the caption counts those at or before the frame.
     fps : float
@@ -367,12 +372,10 @@ def render_side_by_side(scenario: Scenario, left_positions: np.ndarray,
     panel is ``width`` x ``height``, so frames are (height, 2 * width, 3). Other options as in
     :func:`render_trajectory`.
     """
-    times = np.asarray(times, dtype=float)
-    at = frame_times(times, fps=fps)
-    panels = [_panel(scenario, positions, times, at, label=label, assignment=assignment,
+    panels = [_panel(scenario, positions, times, label=label, assignment=assignment,
                      resolve_times=resolves, trail=trail)
               for positions, label, assignment, resolves in zip(
                   (left_positions, right_positions), labels, assignments, resolve_times,
                   strict=True)]
-    frames = _frames(scenario, panels, width=width, height=height, camera=camera)
+    frames = _frames(scenario, panels, fps=fps, width=width, height=height, camera=camera)
     return write_video(path, frames, fps=fps)

@@ -1,0 +1,135 @@
+"""The one-command pipeline end to end: files, report sections, GL failure, interruption."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import ot
+import pytest
+from scipy.spatial.distance import pdist
+
+from mascot_mj import pipeline
+from mascot_mj.cli import main
+from mascot_mj.resources import shipped_scenarios
+
+SMALL_VIDEO = ["--fps", "10", "--width", "160", "--height", "120"]
+RUN_FILES = {"scenario.toml", "plan.npz", "sim.npz", "track.npz", "report.json", "video.mp4",
+             "plan.mp4", "open_loop.mp4", "trajectories.png", "trajectories_physics.png",
+             "cost_history.png", "deviation.png"}
+
+
+def _cli(*args: str, env: dict | None = None, **kwargs) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "mascot_mj", *args], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
+
+
+def _assert_complete(directory: Path) -> None:
+    """No temporary file left, and every file there reads back whole."""
+    names = {p.name for p in directory.iterdir()}
+    assert not [n for n in names if ".part" in n or n.startswith(".")], names
+    for name in names:
+        path = directory / name
+        if name.endswith(".npz"):
+            with np.load(path) as data:
+                [data[key] for key in data.files]
+        elif name.endswith(".json"):
+            json.loads(path.read_text())
+
+
+def test_run_writes_every_file_and_section(tmp_path, capsys):
+    out = tmp_path / "run"
+    status = main(["run", "circle-in-circle", "--out", str(out), "--iterations", "15",
+                   "--quiet", *SMALL_VIDEO])
+    captured = capsys.readouterr()
+    if status == 3:
+        pytest.skip(f"no OpenGL context here: {captured.err.strip()}")
+    assert status == 0, captured.err
+    assert RUN_FILES <= {p.name for p in out.iterdir()}
+    report = json.loads((out / "report.json").read_text())
+    assert {"plan", "simulation", "tracking"} <= set(report)
+    assert report["plan"]["iterations"] == 15
+    assert "circle-in-circle" in captured.out.splitlines()[-1]  # the summary table's row
+    _assert_complete(out)
+
+
+def test_stages_work_alone_on_a_directory(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["optimise", "split", "--out", str(out), "--iterations", "5", "--quiet"]) == 0
+    assert main(["simulate", str(out)]) == 0
+    assert main(["track", str(out), "--quiet", "--mode", "open-loop"]) == 0
+    assert main(["render", str(out), "--no-video", "--quiet"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["tracking"]["mode"] == "open-loop"
+    assert {"trajectories.png", "cost_history.png", "deviation.png"} <= {
+        p.name for p in out.iterdir()}
+    capsys.readouterr()
+
+
+def test_stage_on_a_directory_that_is_not_a_run(tmp_path, capsys):
+    assert main(["simulate", str(tmp_path)]) == 2
+    error = capsys.readouterr().err.strip()
+    assert "scenario.toml not found" in error and len(error.splitlines()) == 1
+
+
+def test_unusable_gl_still_delivers_everything_else(tmp_path):
+    out = tmp_path / "run"
+    env = {**os.environ, "MUJOCO_GL": "bogus"}
+    process = _cli("run", "circle-in-circle", "--out", str(out), "--iterations", "5", "--quiet",
+                   *SMALL_VIDEO, env=env)
+    _, err = process.communicate(timeout=300)
+    assert process.returncode == 3, err
+    warning = [line for line in err.splitlines() if line.startswith("mascot-mj: warning")]
+    assert len(warning) == 1 and "MUJOCO_GL" in warning[0] and "Traceback" not in err
+    names = {p.name for p in out.iterdir()}
+    assert RUN_FILES - {"video.mp4", "plan.mp4", "open_loop.mp4"} <= names
+    assert not names & {"video.mp4", "plan.mp4", "open_loop.mp4"}
+
+
+def test_interrupted_run_leaves_no_partial_file(tmp_path):
+    out = tmp_path / "run"
+    process = _cli("run", "flying-v-obstacle", "--out", str(out), "--quiet", "--no-video")
+    deadline = time.monotonic() + 240
+    while not (out / "plan.npz").exists() and time.monotonic() < deadline:
+        assert process.poll() is None, process.communicate()[1]
+        time.sleep(0.05)
+    process.send_signal(signal.SIGINT)
+    _, err = process.communicate(timeout=120)
+    assert process.returncode in (130, 0), err
+    assert "Traceback" not in err
+    _assert_complete(out)
+    assert (out / "plan.npz").exists()
+
+
+@pytest.mark.parametrize("name", sorted(shipped_scenarios()))
+def test_shipped_replay_report_matches_sim_npz(name, tmp_path):
+    """Every shipped scenario replays, and its report is what sim.npz recomputes to."""
+    scenario = pipeline.load(name, overrides={"optimiser.iterations": 20})
+    pipeline.optimise(scenario, tmp_path, progress=False)
+    report = pipeline.replay_plan(tmp_path)
+    sim, plan = np.load(tmp_path / "sim.npz"), np.load(tmp_path / "plan.npz")
+    d = scenario.dimension
+    positions, plan_positions = sim["states"][..., :d], plan["states"][..., :d]
+    assert positions.shape == plan_positions.shape
+    np.testing.assert_allclose(sim["times"], plan["times"], rtol=0, atol=1e-12)
+    deviation = np.linalg.norm(positions - plan_positions, axis=-1)
+    assert report["max_deviation"] == pytest.approx(deviation.max(), rel=1e-12, abs=1e-15)
+    final = positions[-1]
+    weights = scenario.terminal.shape.weights
+    targets = scenario.terminal.shape.points
+    if scenario.terminal.placement == "mean":
+        final, targets = final - final.mean(axis=0), targets - weights @ targets
+    emd = ot.emd2(np.full(len(final), 1 / len(final)), weights, ot.dist(final, targets))
+    assert report["terminal_shape_emd"] == pytest.approx(emd, rel=1e-9, abs=1e-15)
+    gaps = [pdist(instant).min() for instant in positions]
+    assert report["min_separation"] == pytest.approx(min(gaps) - 2 * scenario.agents.radius,
+                                                     rel=1e-12)
+    assert report["agent_contacts"] == len(sim["agent_contact_pairs"])
+    assert report["obstacle_contacts"] == len(sim["obstacle_contact_pairs"])
+    assert report["saturated_steps"] == 0
