@@ -51,6 +51,41 @@ def squared_distances(points: torch.Tensor, references: torch.Tensor) -> torch.T
     return (norms - 2 * cross).clamp(min=0)
 
 
+class GaussianCongestion(torch.autograd.Function):
+    """Pairwise Gaussian kernel sum with its gradient in closed form.
+
+    For K_ij = exp(-|x_i - x_j|^2 / (2 sigma^2)), d/dx_i sum_{k != l} K_kl
+    = -(2 / sigma^2) (x_i sum_j K_ij - sum_j K_ij x_j): two (N, N) products instead of autograd
+    through every elementwise step of the (..., N, N) kernel.
+    """
+
+    @staticmethod
+    def forward(ctx, positions: torch.Tensor, sigma: float) -> torch.Tensor:
+        kernel = torch.exp(squared_distances(positions, positions) * (-0.5 / sigma ** 2))
+        ctx.save_for_backward(positions, kernel)
+        ctx.sigma = sigma
+        return kernel.sum(dim=(-2, -1)) - positions.shape[-2]
+
+    @staticmethod
+    def backward(ctx, grad_output: torch.Tensor):
+        positions, kernel = ctx.saved_tensors
+        gradient = (positions * kernel.sum(dim=-1, keepdim=True) - kernel @ positions) * (
+            -2.0 / ctx.sigma ** 2)
+        return grad_output[..., None, None] * gradient, None
+
+
+@dataclass(frozen=True)
+class References:
+    """A shape as the matching sees it: ``points`` (M, d) tensor, possibly centred and
+    normalised; ``weights`` (M,); ``spread`` = sum_j b_j |z_j|^2."""
+
+    points: torch.Tensor
+    weights: np.ndarray
+    centre: bool
+    normalise: bool
+    spread: float
+
+
 @dataclass(frozen=True)
 class ShapeMatch:
     """Exact plans (..., N, M) and the differentiable transport cost (...)."""
@@ -106,31 +141,37 @@ class Problem:
         return torch.as_tensor(np.asarray(array, dtype=float), dtype=self.dtype,
                                device=self.device)
 
-    def _references(self, shape: Shape, *, centre: bool, normalise: bool = False):
-        weights = self.tensor(shape.weights)
+    def _references(self, shape: Shape, *, centre: bool, normalise: bool = False
+                    ) -> References:
         points = self.tensor(shape.points)
         if centre:
-            points = centred(points, weights)
+            points = centred(points, self.tensor(shape.weights))
         if normalise:
             points = box_normalised(points)
-        return points, shape.weights, centre, normalise
+        return References(points, shape.weights, centre, normalise,
+                          spread=float(shape.weights @ (points ** 2).sum(dim=-1).cpu().numpy()))
 
     def rollout(self, controls: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Positions and velocities (..., S + 1, N, d) under ``controls`` (..., S, N, d)."""
         return rollout(self.x0, self.v0, controls, dt=self.dt, substeps=self.substeps,
                        integrator=self.integrator)
 
-    def _match(self, positions: torch.Tensor, references, plans: np.ndarray | None
-               ) -> ShapeMatch:
-        points, weights, centre, normalise = references
-        if centre:
+    def _match(self, positions: torch.Tensor, references: References,
+               plans: np.ndarray | None) -> ShapeMatch:
+        if references.centre:
             positions = centred(positions)
-        if normalise:
+        if references.normalise:
             positions = box_normalised(positions)
-        costs = squared_distances(positions, points)
         if plans is None:
-            plans = exact_plans(costs.detach().cpu().numpy(), self.agent_weights, weights)
-        cost = (self.tensor(plans) * costs).sum(dim=(-2, -1))
+            with torch.no_grad():
+                costs = squared_distances(positions, references.points)
+            plans = exact_plans(costs.cpu().numpy(), self.agent_weights, references.weights)
+        # <pi, C> expanded with the plan's marginals (rows sum to a, columns to b):
+        # sum_i a_i |x_i|^2 + sum_j b_j |z_j|^2 - 2 sum_i x_i . (pi z)_i. Equal to the matrix
+        # form, but autograd only sees (..., N, d) tensors instead of (..., N, M) ones.
+        targets = self.tensor(plans) @ references.points
+        cost = ((positions ** 2).sum(dim=(-2, -1)) / positions.shape[-2] + references.spread
+                - 2 * (positions * targets).sum(dim=(-2, -1)))
         return ShapeMatch(plans, cost)
 
     def terminal_match(self, positions: torch.Tensor, plans: np.ndarray | None = None
@@ -155,9 +196,7 @@ class Problem:
 
     def congestion(self, positions: torch.Tensor) -> torch.Tensor:
         """sum_{i != j} exp(-|x_i - x_j|^2 / (2 sigma^2)) for positions (..., N, d) -> (...)."""
-        kernel = torch.exp(-squared_distances(positions, positions)
-                           / (2 * self.costs.congestion_sigma ** 2))
-        return kernel.sum(dim=(-2, -1)) - positions.shape[-2]
+        return GaussianCongestion.apply(positions, self.costs.congestion_sigma)
 
     def obstacle_penalty(self, positions: torch.Tensor) -> torch.Tensor:
         """Smooth penalty on surface distances below the margin, positions (..., N, d) -> (...).
