@@ -22,7 +22,6 @@ from matplotlib.patches import Circle, Patch, Rectangle
 
 from mascot_mj.io import atomic_path
 from mascot_mj.scenario import Obstacle, Scenario
-from mascot_mj.scene import marker_points
 
 FIGURE_SIZE = (6.4, 4.8)
 DPI = 100
@@ -121,7 +120,7 @@ def trajectories_figure(scenario: Scenario, positions: np.ndarray, *, title: str
     _discs(axes, positions[0], radius, START_COLOUR, 1.0)
     _discs(axes, positions[-1], radius, FINAL_COLOUR, 1.0)
 
-    references = marker_points(scenario)[:, :2]
+    references = scenario.terminal.placed_shape.points[:, :2]
     axes.scatter(*references.T, marker="x", color=REFERENCE_COLOUR, s=30, zorder=3)
     for obstacle in scenario.obstacles:
         axes.add_patch(_obstacle_patch(obstacle))

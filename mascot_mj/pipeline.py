@@ -40,7 +40,7 @@ def plan_report(scenario: Scenario, solution: Solution, problem: Problem,
     final = solution.positions[-1]
     report = {
         "terminal_shape_emd": metrics.terminal_shape_emd(problem, final),
-        "split_fractions": metrics.split_fractions(final, scenario.terminal.shape),
+        "split_fractions": metrics.split_fractions(final, scenario.terminal.placed_shape),
         "terminal_weights": scenario.terminal.shape.weights.tolist(),
         "min_separation": metrics.min_separation(solution.positions, scenario.agents.radius),
         "obstacle_clearance": metrics.obstacle_clearance(

@@ -118,6 +118,15 @@ class Terminal:
     placement: str
     mean_target: np.ndarray
 
+    @property
+    def placed_shape(self) -> Shape:
+        """The shape where the agents must end: with ``placement = "mean"`` it is matched
+        mean-centred, so it is placed with its weighted centroid on ``mean_target``."""
+        if self.placement == "mean":
+            return Shape(self.shape.points - self.shape.centroid + self.mean_target,
+                         self.shape.weights)
+        return self.shape
+
 
 @dataclass(frozen=True)
 class Running:

@@ -78,19 +78,6 @@ def to_world(scenario: Scenario, points: np.ndarray) -> np.ndarray:
     return np.concatenate([points, height], axis=-1)
 
 
-def marker_points(scenario: Scenario) -> np.ndarray:
-    """Where the terminal shape is drawn, (M, d).
-
-    With ``placement = "mean"`` the shape is matched mean-centred, so it is drawn with its
-    centroid on ``mean_target``, where the agents' mean is sent.
-    """
-    terminal = scenario.terminal
-    points = terminal.shape.points
-    if terminal.placement == "mean":
-        return points - terminal.shape.centroid + terminal.mean_target
-    return points
-
-
 def _mass_scales(scenario: Scenario, mass_scale) -> np.ndarray:
     count = scenario.agents.count
     scales = np.ones(count) if mass_scale is None else np.asarray(mass_scale, dtype=float)
@@ -153,7 +140,8 @@ def scene_bounds(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
     Cylinders count by their footprint: in 3D they are made as tall as this box.
     """
     radius = scenario.agents.radius
-    points = to_world(scenario, np.concatenate([scenario.agents.start, marker_points(scenario)]))
+    points = to_world(scenario, np.concatenate([scenario.agents.start,
+                                                scenario.terminal.placed_shape.points]))
     lows, highs = [points.min(axis=0) - radius], [points.max(axis=0) + radius]
     for obstacle in scenario.obstacles:
         centre = to_world(scenario, obstacle.centre)
@@ -232,7 +220,7 @@ def build_spec(scenario: Scenario, *, include_unmodelled: bool = True,
         for attribute in CONTACT_ATTRIBUTES:
             setattr(geom, attribute, getattr(contact, attribute))
 
-    for j, point in enumerate(to_world(scenario, marker_points(scenario))):
+    for j, point in enumerate(to_world(scenario, scenario.terminal.placed_shape.points)):
         spec.worldbody.add_geom(
             name=f"marker{j}", type=mujoco.mjtGeom.mjGEOM_SPHERE,
             size=[scenario.agents.radius, 0, 0], pos=point, rgba=MARKER_RGBA,

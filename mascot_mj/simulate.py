@@ -70,7 +70,7 @@ class ContactLog:
         return min(times) if times else None
 
 
-def _check_array(name: str, array, shape: tuple[int | None, ...]) -> np.ndarray:
+def check_array(name: str, array, shape: tuple[int | None, ...]) -> np.ndarray:
     """``array`` as floats, checked against ``shape`` (None: any positive length)."""
     array = np.asarray(array, dtype=float)
     if array.ndim != len(shape) or any(n == 0 if want is None else n != want
@@ -158,9 +158,9 @@ class Simulator:
         """
         mujoco.mj_resetData(self.model, self.data)
         start = self.scenario.agents.start if positions is None else positions
-        self.data.qpos[self.index.qpos] = _check_array("positions", start, self.shape)
+        self.data.qpos[self.index.qpos] = check_array("positions", start, self.shape)
         if velocities is not None:
-            self.data.qvel[self.index.dofs] = _check_array("velocities", velocities, self.shape)
+            self.data.qvel[self.index.dofs] = check_array("velocities", velocities, self.shape)
         self.contacts = ContactLog()
         self.saturated_steps = 0
 
@@ -180,10 +180,10 @@ class Simulator:
         positions, velocities : np.ndarray
             The state (N, d) at the end of the step.
         """
-        controls = _check_array("controls", controls, self.shape)
+        controls = check_array("controls", controls, self.shape)
         self.data.ctrl[self.index.actuators] = controls
         self.data.qfrc_applied[self.index.dofs] = (
-            0.0 if forces is None else _check_array("forces", forces, self.shape))
+            0.0 if forces is None else check_array("forces", forces, self.shape))
         for _ in range(self.scenario.horizon.substeps):
             started = self.data.time
             mujoco.mj_step(self.model, self.data)
@@ -232,7 +232,7 @@ def replay(scenario: Scenario, controls: np.ndarray, *, model: mujoco.MjModel | 
     simulator = Simulator(scenario, model=model)
     model, data, index = simulator.model, simulator.data, simulator.index
     count, d = simulator.shape
-    controls = _check_array("controls", controls, (None, count, d))
+    controls = check_array("controls", controls, (None, count, d))
     substeps = scenario.horizon.substeps
 
     initial = np.empty(mujoco.mj_stateSize(model, FULL_PHYSICS))
@@ -288,7 +288,7 @@ def simulation_report(scenario: Scenario, plan_positions: np.ndarray, replay: Re
         surface gap to any obstacle, hidden ones included, m, None without obstacles);
         ``saturated_steps``; ``mujoco_warnings``; ``wall_seconds`` (replay time, s).
     """
-    plan_positions = _check_array("plan_positions", plan_positions, replay.positions.shape)
+    plan_positions = check_array("plan_positions", plan_positions, replay.positions.shape)
     deviation = np.linalg.norm(replay.positions - plan_positions, axis=-1)
     problem = Problem(scenario, device="cpu", dtype=torch.float64)
     radius = scenario.agents.radius
@@ -299,7 +299,7 @@ def simulation_report(scenario: Scenario, plan_positions: np.ndarray, replay: Re
         "terminal_shape_emd": metrics.terminal_shape_emd(problem, replay.positions[-1]),
         "plan_terminal_shape_emd": metrics.terminal_shape_emd(problem, plan_positions[-1]),
         "split_fractions": metrics.split_fractions(replay.positions[-1],
-                                                   scenario.terminal.shape),
+                                                   scenario.terminal.placed_shape),
         "agent_contacts": len(contacts.agent_pairs),
         "agent_contact_pairs": [list(pair) for pair in sorted(contacts.agent_pairs)],
         "obstacle_contacts": len(contacts.obstacle_pairs),

@@ -34,9 +34,8 @@ from mascot_mj import metrics
 from mascot_mj.costs import Problem
 from mascot_mj.disturbances import Disturbances
 from mascot_mj.optimise import solve
-from mascot_mj.scenario import Scenario, Shape, TrackingOptions
-from mascot_mj.scene import marker_points
-from mascot_mj.simulate import ContactLog, Simulator, _check_array
+from mascot_mj.scenario import Scenario, TrackingOptions
+from mascot_mj.simulate import ContactLog, Simulator, check_array
 
 MODES = ("divergence", "receding", "open-loop")
 
@@ -189,9 +188,9 @@ def track(scenario: Scenario, plan_controls: np.ndarray, plan_positions: np.ndar
     started = time.perf_counter()
     options = scenario.tracking
     steps, count, d = scenario.horizon.steps, scenario.agents.count, scenario.dimension
-    controls = _check_array("plan_controls", plan_controls, (steps, count, d)).copy()
-    plan_x = _check_array("plan_positions", plan_positions, (steps + 1, count, d)).copy()
-    plan_v = _check_array("plan_velocities", plan_velocities, (steps + 1, count, d)).copy()
+    controls = check_array("plan_controls", plan_controls, (steps, count, d)).copy()
+    plan_x = check_array("plan_positions", plan_positions, (steps + 1, count, d)).copy()
+    plan_v = check_array("plan_velocities", plan_velocities, (steps + 1, count, d)).copy()
     kp, kv = ((0.0, 0.0) if mode == "open-loop"
               else (options.position_gain, options.velocity_gain))
     bound = scenario.agents.max_accel
@@ -234,12 +233,6 @@ def terminal_shape_emd(scenario: Scenario, result: TrackResult) -> float:
     """Terminal EMD of a run's final positions, as the plan measures it (m^2)."""
     problem = Problem(scenario, device="cpu", dtype=torch.float64)
     return metrics.terminal_shape_emd(problem, result.positions[-1])
-
-
-def placed_terminal_shape(scenario: Scenario) -> Shape:
-    """The terminal shape where the agents must end: shifted onto ``mean_target`` when
-    ``placement = "mean"`` (see :func:`~mascot_mj.scene.marker_points`)."""
-    return Shape(marker_points(scenario), scenario.terminal.shape.weights)
 
 
 def tracking_report(scenario: Scenario, result: TrackResult, *,
@@ -295,7 +288,7 @@ def tracking_report(scenario: Scenario, result: TrackResult, *,
         "terminal_deviation": float(result.deviations[-1]),
         "terminal_shape_emd": terminal_shape_emd(scenario, result),
         "open_loop_terminal_shape_emd": float(open_loop_terminal_shape_emd),
-        "split_fractions": metrics.split_fractions(final, placed_terminal_shape(scenario)),
+        "split_fractions": metrics.split_fractions(final, scenario.terminal.placed_shape),
         "terminal_weights": scenario.terminal.shape.weights.tolist(),
         "agent_contacts": len(contacts.agent_pairs),
         "agent_contact_pairs": [list(pair) for pair in sorted(contacts.agent_pairs)],

@@ -26,7 +26,6 @@ from mascot_mj.schema import schema_rows
 from mascot_mj.simulate import replay
 from mascot_mj.track import (
     TrackResult,
-    placed_terminal_shape,
     terminal_shape_emd,
     track,
     track_arrays,
@@ -85,7 +84,7 @@ def runs(request) -> Runs:
 
 
 def fractions(scenario: Scenario, positions: np.ndarray) -> list[float]:
-    return metrics.split_fractions(positions[-1], placed_terminal_shape(scenario))
+    return metrics.split_fractions(positions[-1], scenario.terminal.placed_shape)
 
 
 def test_scenarios_are_disturbed_and_plan_without_the_disturbances(runs):
