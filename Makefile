@@ -8,7 +8,7 @@ VENV ?= .venv
 #   make TORCH_SPEC="torch==2.13.0" TORCH_INDEX=https://download.pytorch.org/whl/cu126
 TORCH_SPEC ?= torch==2.13.0
 TORCH_INDEX ?=
-DEMO ?= pincer-congestion
+DEMO ?= pincer-hidden-obstacle
 OUT ?= runs
 
 BIN := $(VENV)/bin
