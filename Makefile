@@ -31,8 +31,10 @@ demo: $(STAMP)
 all: $(STAMP)
 	$(BIN)/mascot-mj run all --out $(OUT)/all
 
+# One torch thread per test process: the problems in the suite are small, and two processes
+# spinning two OpenMP threads each on two cores were measured 10x slower.
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} $(BIN)/python -m pytest
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_optimiser.py

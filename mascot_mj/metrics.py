@@ -12,7 +12,7 @@ from scipy.spatial.distance import pdist
 
 from mascot_mj.costs import Problem
 from mascot_mj.geometry import surface_distances_np
-from mascot_mj.scenario import Obstacle, Shape
+from mascot_mj.scenario import Obstacle, Scenario, Shape
 
 
 def terminal_shape_emd(problem: Problem, final_positions: np.ndarray) -> float:
@@ -63,3 +63,28 @@ def role_switches(assignment: np.ndarray) -> int:
 def final_speed(velocities: np.ndarray) -> float:
     """Largest final speed, (T, N, d) -> m/s."""
     return float(np.linalg.norm(velocities[-1], axis=-1).max())
+
+
+def outcome(scenario: Scenario, positions: np.ndarray, *,
+            obstacles: tuple[Obstacle, ...] | None = None) -> dict:
+    """The figures every stage reports about a trajectory (T, N, d).
+
+    ``terminal_shape_emd`` (m^2, as the plan measures it), ``split_fractions`` (against the
+    shape placed where the agents must end), ``terminal_weights``, ``min_separation`` (m),
+    ``obstacle_clearance`` (m, over ``obstacles``, default all of the scenario's) and, with
+    ``placement = "mean"``, ``terminal_mean_error`` (m).
+    """
+    final = positions[-1]
+    problem = Problem(scenario, device="cpu", dtype=torch.float64)
+    radius = scenario.agents.radius
+    figures = {
+        "terminal_shape_emd": terminal_shape_emd(problem, final),
+        "split_fractions": split_fractions(final, scenario.terminal.placed_shape),
+        "terminal_weights": scenario.terminal.shape.weights.tolist(),
+        "min_separation": min_separation(positions, radius),
+        "obstacle_clearance": obstacle_clearance(
+            positions, scenario.obstacles if obstacles is None else obstacles, radius),
+    }
+    if scenario.terminal.placement == "mean":
+        figures["terminal_mean_error"] = terminal_mean_error(final, scenario.terminal.mean_target)
+    return figures

@@ -34,17 +34,10 @@ def states(positions: np.ndarray, velocities: np.ndarray) -> np.ndarray:
     return np.concatenate([positions, velocities], axis=-1)
 
 
-def plan_report(scenario: Scenario, solution: Solution, problem: Problem,
-                assignment: np.ndarray) -> dict:
-    """The ``plan`` section of report.json."""
-    final = solution.positions[-1]
-    report = {
-        "terminal_shape_emd": metrics.terminal_shape_emd(problem, final),
-        "split_fractions": metrics.split_fractions(final, scenario.terminal.placed_shape),
-        "terminal_weights": scenario.terminal.shape.weights.tolist(),
-        "min_separation": metrics.min_separation(solution.positions, scenario.agents.radius),
-        "obstacle_clearance": metrics.obstacle_clearance(
-            solution.positions, scenario.modelled_obstacles, scenario.agents.radius),
+def plan_report(scenario: Scenario, solution: Solution, assignment: np.ndarray) -> dict:
+    """The ``plan`` section of report.json (obstacle clearance over modelled obstacles)."""
+    return {
+        **metrics.outcome(scenario, solution.positions, obstacles=scenario.modelled_obstacles),
         "role_switches": metrics.role_switches(assignment),
         "max_control": float(np.abs(solution.controls).max()),
         "max_accel": scenario.agents.max_accel,
@@ -57,10 +50,6 @@ def plan_report(scenario: Scenario, solution: Solution, problem: Problem,
         "wall_seconds": solution.wall_seconds,
         "costs": solution.costs,
     }
-    if scenario.terminal.placement == "mean":
-        report["terminal_mean_error"] = metrics.terminal_mean_error(
-            final, scenario.terminal.mean_target)
-    return report
 
 
 def optimise(scenario: Scenario, out: str | Path, *, progress: bool = True) -> Solution:
@@ -86,7 +75,7 @@ def optimise(scenario: Scenario, out: str | Path, *, progress: bool = True) -> S
         cost_terms=np.array(("total", *TERMS)),
     )
     io.write_toml(out / io.SCENARIO_FILE, scenario.config)
-    io.update_report(out, "plan", plan_report(scenario, solution, problem, assignment))
+    io.update_report(out, "plan", plan_report(scenario, solution, assignment))
     return solution
 
 

@@ -69,6 +69,17 @@ class ContactLog:
         times = [*self.agent_pairs.values(), *self.obstacle_pairs.values()]
         return min(times) if times else None
 
+    def summary(self) -> dict:
+        """Report entries: counts and sorted lists of the distinct pairs, first time, depth."""
+        return {
+            "agent_contacts": len(self.agent_pairs),
+            "agent_contact_pairs": [list(pair) for pair in sorted(self.agent_pairs)],
+            "obstacle_contacts": len(self.obstacle_pairs),
+            "obstacle_contact_pairs": [list(pair) for pair in sorted(self.obstacle_pairs)],
+            "first_contact_time": self.first_time,
+            "max_penetration": self.max_penetration,
+        }
+
 
 def check_array(name: str, array, shape: tuple[int | None, ...]) -> np.ndarray:
     """``array`` as floats, checked against ``shape`` (None: any positive length)."""
@@ -291,24 +302,12 @@ def simulation_report(scenario: Scenario, plan_positions: np.ndarray, replay: Re
     plan_positions = check_array("plan_positions", plan_positions, replay.positions.shape)
     deviation = np.linalg.norm(replay.positions - plan_positions, axis=-1)
     problem = Problem(scenario, device="cpu", dtype=torch.float64)
-    radius = scenario.agents.radius
-    contacts = replay.contacts
     return {
         "max_deviation": float(deviation.max()),
         "terminal_deviation": float(deviation[-1].max()),
-        "terminal_shape_emd": metrics.terminal_shape_emd(problem, replay.positions[-1]),
+        **metrics.outcome(scenario, replay.positions),
         "plan_terminal_shape_emd": metrics.terminal_shape_emd(problem, plan_positions[-1]),
-        "split_fractions": metrics.split_fractions(replay.positions[-1],
-                                                   scenario.terminal.placed_shape),
-        "agent_contacts": len(contacts.agent_pairs),
-        "agent_contact_pairs": [list(pair) for pair in sorted(contacts.agent_pairs)],
-        "obstacle_contacts": len(contacts.obstacle_pairs),
-        "obstacle_contact_pairs": [list(pair) for pair in sorted(contacts.obstacle_pairs)],
-        "first_contact_time": contacts.first_time,
-        "max_penetration": contacts.max_penetration,
-        "min_separation": metrics.min_separation(replay.positions, radius),
-        "obstacle_clearance": metrics.obstacle_clearance(replay.positions, scenario.obstacles,
-                                                         radius),
+        **replay.contacts.summary(),
         "saturated_steps": replay.saturated_steps,
         "mujoco_warnings": replay.warnings,
         "wall_seconds": replay.wall_seconds,

@@ -273,12 +273,10 @@ def tracking_report(scenario: Scenario, result: TrackResult, *,
         ``simulated_seconds``, ``wall_seconds``, ``mujoco_warnings``.
     """
     final = result.positions[-1]
-    radius = scenario.agents.radius
     horizon = scenario.horizon
     seconds = result.resolve_seconds
     in_force = result.in_force_seconds
-    contacts = result.contacts
-    report = {
+    return {
         "mode": result.mode,
         "resolves": len(result.resolves),
         "resolve_times": result.resolve_times.tolist(),
@@ -286,20 +284,11 @@ def tracking_report(scenario: Scenario, result: TrackResult, *,
         "resolve_converged": [r.converged for r in result.resolves],
         "max_deviation": float(result.deviations.max()),
         "terminal_deviation": float(result.deviations[-1]),
-        "terminal_shape_emd": terminal_shape_emd(scenario, result),
+        **metrics.outcome(scenario, result.positions),
         "open_loop_terminal_shape_emd": float(open_loop_terminal_shape_emd),
-        "split_fractions": metrics.split_fractions(final, scenario.terminal.placed_shape),
-        "terminal_weights": scenario.terminal.shape.weights.tolist(),
-        "agent_contacts": len(contacts.agent_pairs),
-        "agent_contact_pairs": [list(pair) for pair in sorted(contacts.agent_pairs)],
-        "obstacle_contacts": len(contacts.obstacle_pairs),
-        "obstacle_contact_pairs": [list(pair) for pair in sorted(contacts.obstacle_pairs)],
-        "max_penetration": contacts.max_penetration,
-        "min_separation": metrics.min_separation(result.positions, radius),
-        "obstacle_clearance": metrics.obstacle_clearance(result.positions, scenario.obstacles,
-                                                         radius),
+        **result.contacts.summary(),
         "final_obstacle_clearance": metrics.obstacle_clearance(final[None], scenario.obstacles,
-                                                               radius),
+                                                               scenario.agents.radius),
         "saturated_steps": result.saturated_steps,
         "solve_seconds": {"total": float(seconds.sum()), "per_resolve": seconds.tolist()},
         "resolve_horizon_seconds": ((horizon.steps - result.resolve_steps)
@@ -312,10 +301,6 @@ def tracking_report(scenario: Scenario, result: TrackResult, *,
         "wall_seconds": result.wall_seconds,
         "mujoco_warnings": result.warnings,
     }
-    if scenario.terminal.placement == "mean":
-        report["terminal_mean_error"] = metrics.terminal_mean_error(
-            final, scenario.terminal.mean_target)
-    return report
 
 
 def track_arrays(result: TrackResult) -> dict[str, np.ndarray]:
