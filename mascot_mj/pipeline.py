@@ -100,11 +100,14 @@ def positions_of(states_array: np.ndarray) -> np.ndarray:
 def replay_plan(directory: str | Path) -> dict:
     """Replay a run's plan open-loop in MuJoCo; write sim.npz and the ``simulation`` section.
 
-    The scene is the scenario's physical world: agents, every obstacle (unmodelled ones too),
-    nominal masses. Disturbances act only in the tracking stage.
+    The scene is the world the plan was made for: agents of the planned mass and the modelled
+    obstacles, so the report isolates what physics itself changes (contacts, finite size).
+    Disturbances and unmodelled obstacles act in the tracking stage, which also runs the plan
+    open loop among them.
     """
     scenario, plan = load_run(directory)
-    result = simulate.replay(scenario, plan["controls"])
+    nominal = scene.compile_scene(scenario, include_unmodelled=False)
+    result = simulate.replay(scenario, plan["controls"], model=nominal)
     report = simulate.simulation_report(scenario, positions_of(plan["states"]), result)
     contacts = result.contacts
     io.write_npz(
@@ -180,9 +183,11 @@ def render_run(directory: str | Path, *, video: VideoOptions | None = VideoOptio
 
     Figures (matplotlib): ``trajectories.png`` (the plan, in the paper's style),
     ``trajectories_physics.png`` (the tracked run, else the replay), ``cost_history.png``,
-    ``deviation.png`` (distance from the plan over time: open loop, disturbed open loop,
-    tracked). Videos (``video=None`` skips them): ``plan.mp4`` (kinematic playback of the plan),
-    ``open_loop.mp4`` (the MuJoCo replay), ``video.mp4`` (the tracked run, else the replay) and,
+    ``deviation.png`` (distance from the plan over time: open loop in the nominal world, open
+    loop among the disturbances, tracked). Videos (``video=None`` skips them): ``plan.mp4``
+    (kinematic playback of the plan), ``open_loop.mp4`` (the plan's controls in MuJoCo, among the
+    disturbances when the tracking stage ran), ``video.mp4`` (the tracked run, else the
+    replay) and,
     with ``side_by_side``, ``plan_vs_physics.mp4``. When no OpenGL context can be created, the
     figures are still written and ``video_error`` says why the videos are not.
     """
@@ -199,6 +204,8 @@ def render_run(directory: str | Path, *, video: VideoOptions | None = VideoOptio
     files = outcome.files
     files.append(figures.trajectories_png(scenario, plan_positions, directory /
                                           "trajectories.png", title=f"{scenario.name}: plan"))
+    open_loop = (("open loop", tracked["open_loop_states"]) if tracked is not None else
+                 ("open loop, nominal world", sim["states"]) if sim is not None else None)
     if physics is not None:
         label = "tracked" if tracked is not None else "open-loop replay"
         files.append(figures.trajectories_png(
@@ -209,7 +216,7 @@ def render_run(directory: str | Path, *, video: VideoOptions | None = VideoOptio
                                           title=f"{scenario.name}: cost history"))
     curves = {}
     if sim is not None:
-        curves["open loop"] = sim["deviation"].max(axis=1)
+        curves["open loop, nominal world"] = sim["deviation"].max(axis=1)
     if tracked is not None:
         curves["open loop, disturbed"] = np.linalg.norm(
             positions_of(tracked["open_loop_states"]) - plan_positions, axis=-1).max(axis=1)
@@ -223,8 +230,8 @@ def render_run(directory: str | Path, *, video: VideoOptions | None = VideoOptio
     problem = Problem(scenario)
     options = dict(fps=video.fps, width=video.width, height=video.height, camera=video.camera)
     jobs = [("plan.mp4", plan_positions, "plan", plan["assignment"], ())]
-    if sim is not None:
-        jobs.append(("open_loop.mp4", positions_of(sim["states"]), "open loop", None, ()))
+    if open_loop is not None:
+        jobs.append(("open_loop.mp4", positions_of(open_loop[1]), open_loop[0], None, ()))
     if physics is not None:
         stage = "tracking" if tracked is not None else "open loop"
         resolves = tuple(tracked["resolve_times"]) if tracked is not None else ()
