@@ -2,19 +2,20 @@
 
 from __future__ import annotations
 
-from importlib import resources
+import importlib.util
 from pathlib import Path
 
 from mascot_mj.errors import MascotError
 
 
 def _data_dir(package: str, folder: str) -> Path:
-    # An installed wheel maps models/ and pipelines/ into mascot_mj.models / mascot_mj.pipelines;
-    # a plain checkout on sys.path has them beside the package.
-    try:
-        return Path(str(resources.files(package)))
-    except ModuleNotFoundError:
-        return Path(__file__).resolve().parent.parent / folder
+    # An installed wheel (or an editable install) maps models/ and pipelines/ to the data-only
+    # packages mascot_mj.models / mascot_mj.pipelines; a plain checkout on sys.path has them
+    # beside the package.
+    spec = importlib.util.find_spec(package)
+    if spec is not None and spec.submodule_search_locations:
+        return Path(next(iter(spec.submodule_search_locations)))
+    return Path(__file__).resolve().parent.parent / folder
 
 
 def models_dir() -> Path:
