@@ -211,3 +211,21 @@ def test_controls_never_exceed_the_bound(make_scenario):
     solution = solve(Problem(scenario), progress=False)
     assert np.abs(solution.controls).max() < 0.5
     assert np.abs(solution.controls).max() > 0.45  # the bound is active, not trivially met
+
+
+def test_flying_v_tip_and_reassignment_around_the_obstacle(tmp_path):
+    """The paper's observation: the middle agent of the right-most column leads the V; with an
+    obstacle the roles are re-assigned on the way and another agent ends at the tip."""
+    tips = {}
+    for name in ("flying-v", "flying-v-obstacle"):
+        pipeline.optimise(pipeline.load(name), tmp_path / name, progress=False)
+        assignment = np.load(tmp_path / name / "plan.npz")["assignment"]
+        tips[name] = [list(row).index(0) for row in assignment[1:]]
+        report = pipeline.io.read_report(tmp_path / name)["plan"]
+        tips[name + " switches"] = report["role_switches"]
+    middle_of_right_column = 2 * 5 + 4  # grid rows are y, row-major from the lower left
+    assert set(tips["flying-v"]) == {middle_of_right_column}
+    assert tips["flying-v switches"] == 0
+    assert tips["flying-v-obstacle"][0] == middle_of_right_column
+    assert tips["flying-v-obstacle"][-1] != middle_of_right_column
+    assert tips["flying-v-obstacle switches"] > 0
