@@ -138,7 +138,8 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
     iteration = 0
     previous_controls = None
     stalled = False
-    bar = tqdm(total=cap, desc=description, disable=not progress, leave=False)
+    # disable=None: tqdm draws only on a terminal, so logs and CI output stay readable.
+    bar = tqdm(total=cap, desc=description, disable=None if progress else True, leave=False)
     while iteration < cap:
         iteration += 1
         first_of_step = True

@@ -239,7 +239,8 @@ def render_run(directory: str | Path, *, video: VideoOptions | None = VideoOptio
     try:
         render.check_gl()
         for name, positions, stage, assignment, resolves in tqdm(
-                jobs, desc=f"render {scenario.name}", disable=not progress, leave=False):
+                jobs, desc=f"render {scenario.name}", disable=None if progress else True,
+                leave=False):
             if assignment is None:
                 assignment = problem.assignment(problem.tensor(positions))
             files.append(render.render_trajectory(

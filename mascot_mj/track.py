@@ -201,8 +201,8 @@ def track(scenario: Scenario, plan_controls: np.ndarray, plan_positions: np.ndar
     commands = np.empty_like(controls)
     deviations = np.empty(steps + 1)
     resolves: list[Resolve] = []
-    bar = tqdm(range(steps), desc=f"track {scenario.name} ({mode})", disable=not progress,
-               leave=False)
+    bar = tqdm(range(steps), desc=f"track {scenario.name} ({mode})",
+               disable=None if progress else True, leave=False)
     for step in bar:
         x, v = positions[-1], velocities[-1]
         deviations[step] = np.linalg.norm(x - plan_x[step], axis=-1).max()
