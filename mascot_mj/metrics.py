@@ -15,8 +15,10 @@ from mascot_mj.geometry import surface_distances_np
 from mascot_mj.scenario import Obstacle, Scenario, Shape
 
 
-def terminal_shape_emd(problem: Problem, final_positions: np.ndarray) -> float:
-    """Unweighted EMD of final positions (N, d) to the terminal shape, as the plan measures it."""
+def terminal_shape_emd(scenario: Scenario, final_positions: np.ndarray) -> float:
+    """Unweighted EMD of final positions (N, d) to the terminal shape, as the plan measures it
+    (mean-centred with ``placement = "mean"``), m^2."""
+    problem = Problem(scenario, device="cpu", dtype=torch.float64)
     with torch.no_grad():
         return problem.terminal_match(problem.tensor(final_positions)).cost.item()
 
@@ -75,10 +77,9 @@ def outcome(scenario: Scenario, positions: np.ndarray, *,
     ``placement = "mean"``, ``terminal_mean_error`` (m).
     """
     final = positions[-1]
-    problem = Problem(scenario, device="cpu", dtype=torch.float64)
     radius = scenario.agents.radius
     figures = {
-        "terminal_shape_emd": terminal_shape_emd(problem, final),
+        "terminal_shape_emd": terminal_shape_emd(scenario, final),
         "split_fractions": split_fractions(final, scenario.terminal.placed_shape),
         "terminal_weights": scenario.terminal.shape.weights.tolist(),
         "min_separation": min_separation(positions, radius),

@@ -9,7 +9,7 @@ a plan.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -41,7 +41,6 @@ class Solution:
     wall_seconds: float
     method: str
     evaluations: int = 0
-    plans: dict = field(default_factory=dict)
 
 
 def _to_parameters(controls: torch.Tensor, bound: float) -> torch.Tensor:
@@ -178,7 +177,7 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
     bar.close()
     with torch.no_grad():
         controls = _to_controls(parameters, bound)
-        total, terms, plans = problem.evaluate(controls)
+        total, terms, _ = problem.evaluate(controls)
         positions, velocities = problem.rollout(controls)
     history["total"].append(total.item())
     for name in TERMS:
@@ -191,4 +190,4 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
         iterations=iteration, converged=stop_reason in ("tolerance", "no descent"),
         stop_reason=stop_reason,
         wall_seconds=time.perf_counter() - start, method=options.method,
-        evaluations=evaluations, plans=plans)
+        evaluations=evaluations)

@@ -146,7 +146,8 @@ def track_plan(directory: str | Path, *, mode: str | None = None, progress: bool
     tracked = track.track(*arguments, mode=mode, progress=progress)
     report = track.tracking_report(
         scenario, tracked,
-        open_loop_terminal_shape_emd=track.terminal_shape_emd(scenario, open_loop))
+        open_loop_terminal_shape_emd=metrics.terminal_shape_emd(scenario,
+                                                                open_loop.positions[-1]))
     io.write_npz(Path(directory) / TRACK_FILE, **track.track_arrays(tracked),
                  open_loop_states=open_loop.states)
     io.update_report(directory, "tracking", report)

@@ -14,10 +14,8 @@ from dataclasses import dataclass, field
 import mujoco
 import mujoco.rollout
 import numpy as np
-import torch
 
 from mascot_mj import metrics
-from mascot_mj.costs import Problem
 from mascot_mj.scenario import Scenario
 from mascot_mj.scene import SceneIndex, compile_scene
 
@@ -301,12 +299,11 @@ def simulation_report(scenario: Scenario, plan_positions: np.ndarray, replay: Re
     """
     plan_positions = check_array("plan_positions", plan_positions, replay.positions.shape)
     deviation = np.linalg.norm(replay.positions - plan_positions, axis=-1)
-    problem = Problem(scenario, device="cpu", dtype=torch.float64)
     return {
         "max_deviation": float(deviation.max()),
         "terminal_deviation": float(deviation[-1].max()),
         **metrics.outcome(scenario, replay.positions),
-        "plan_terminal_shape_emd": metrics.terminal_shape_emd(problem, plan_positions[-1]),
+        "plan_terminal_shape_emd": metrics.terminal_shape_emd(scenario, plan_positions[-1]),
         **replay.contacts.summary(),
         "saturated_steps": replay.saturated_steps,
         "mujoco_warnings": replay.warnings,

@@ -27,7 +27,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 from tqdm.auto import tqdm
 
 from mascot_mj import metrics
@@ -229,12 +228,6 @@ def track(scenario: Scenario, plan_controls: np.ndarray, plan_positions: np.ndar
         dt=scenario.horizon.dt)
 
 
-def terminal_shape_emd(scenario: Scenario, result: TrackResult) -> float:
-    """Terminal EMD of a run's final positions, as the plan measures it (m^2)."""
-    problem = Problem(scenario, device="cpu", dtype=torch.float64)
-    return metrics.terminal_shape_emd(problem, result.positions[-1])
-
-
 def tracking_report(scenario: Scenario, result: TrackResult, *,
                     open_loop_terminal_shape_emd: float) -> dict:
     """The ``tracking`` section of report.json; every value a plain JSON type.
@@ -247,7 +240,8 @@ def tracking_report(scenario: Scenario, result: TrackResult, *,
         The run.
     open_loop_terminal_shape_emd : float
         Terminal EMD of the same plan run open-loop under the same disturbances (m^2), for
-        comparison: ``terminal_shape_emd(scenario, track(..., mode="open-loop"))``.
+        comparison: :func:`~mascot_mj.metrics.terminal_shape_emd` of the final positions of
+        ``track(..., mode="open-loop")``.
 
     Returns
     -------

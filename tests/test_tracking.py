@@ -26,7 +26,6 @@ from mascot_mj.schema import schema_rows
 from mascot_mj.simulate import replay
 from mascot_mj.track import (
     TrackResult,
-    terminal_shape_emd,
     track,
     track_arrays,
     tracking_report,
@@ -60,7 +59,7 @@ class Runs:
 
     @property
     def plan_emd(self) -> float:
-        return metrics.terminal_shape_emd(Problem(self.scenario), self.plan.positions[-1])
+        return metrics.terminal_shape_emd(self.scenario, self.plan.positions[-1])
 
 
 def run_plan(scenario: Scenario, plan: Solution, mode: str | None = None) -> TrackResult:
@@ -121,8 +120,8 @@ def test_undisturbed_plan_is_feasible_and_tracking_it_is_the_replay(runs):
 
 def test_disturbance_breaks_open_loop_and_tracking_recovers_the_plan(runs):
     scenario, plan_emd = runs.scenario, runs.plan_emd
-    open_loop = terminal_shape_emd(scenario, runs.open_loop)
-    tracked = terminal_shape_emd(scenario, runs.tracked)
+    open_loop = metrics.terminal_shape_emd(scenario, runs.open_loop.positions[-1])
+    tracked = metrics.terminal_shape_emd(scenario, runs.tracked.positions[-1])
     assert open_loop >= 10 * plan_emd
     assert tracked <= 2 * plan_emd
     assert runs.tracked.contacts.agent_pairs == {}
@@ -139,8 +138,8 @@ def test_receding_horizon_is_no_worse_than_open_loop(runs):
     assert len(runs.receding.resolves) == min(options.max_resolves,
                                               (scenario.horizon.steps - 1) // options.every)
     assert np.all(runs.receding.resolve_steps % options.every == 0)
-    assert (terminal_shape_emd(scenario, runs.receding)
-            <= terminal_shape_emd(scenario, runs.open_loop))
+    assert (metrics.terminal_shape_emd(scenario, runs.receding.positions[-1])
+            <= metrics.terminal_shape_emd(scenario, runs.open_loop.positions[-1]))
 
 
 def test_divergence_resolves_respect_threshold_interval_and_cap(runs):
@@ -201,26 +200,27 @@ def test_unmodelled_obstacle_is_left_behind():
     # The plan runs straight through it; open loop the agents hit it and miss the ring.
     assert metrics.obstacle_clearance(runs.plan.positions, hidden, radius) < 0
     assert any(k == index for _, k in runs.open_loop.contacts.obstacle_pairs)
-    assert terminal_shape_emd(scenario, runs.open_loop) >= 10 * runs.plan_emd
+    assert metrics.terminal_shape_emd(scenario, runs.open_loop.positions[-1]) >= 10 * runs.plan_emd
 
     assert tracked.resolves
     assert metrics.obstacle_clearance(tracked.positions[-1:], hidden, radius) > 0
     # MuJoCo's contacts are soft: an agent pressed on the disc at full thrust overlaps it by a
     # centimetre or two, but no agent's centre ever crossed its surface.
     assert metrics.obstacle_clearance(tracked.positions, hidden, radius) > -radius
-    assert terminal_shape_emd(scenario, tracked) <= 2 * runs.plan_emd
+    assert metrics.terminal_shape_emd(scenario, tracked.positions[-1]) <= 2 * runs.plan_emd
 
 
 def test_report_and_arrays(runs):
     scenario, result = runs.scenario, runs.receding
-    open_loop = terminal_shape_emd(scenario, runs.open_loop)
+    open_loop = metrics.terminal_shape_emd(scenario, runs.open_loop.positions[-1])
     report = tracking_report(scenario, result, open_loop_terminal_shape_emd=open_loop)
     assert json.loads(json.dumps(report, allow_nan=False)) == report
     count = len(result.resolves)
     assert report["resolves"] == count == len(report["solve_seconds"]["per_resolve"])
     assert report["solve_seconds"]["total"] == pytest.approx(result.resolve_seconds.sum())
     assert report["open_loop_terminal_shape_emd"] == open_loop
-    assert report["terminal_shape_emd"] == terminal_shape_emd(scenario, result)
+    assert report["terminal_shape_emd"] == metrics.terminal_shape_emd(scenario,
+                                                                      result.positions[-1])
     assert report["max_deviation"] == result.deviations.max()
     in_force = np.array(report["resolve_in_force_seconds"])
     assert in_force.sum() == pytest.approx(scenario.horizon.duration - result.resolve_times[0])
