@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from mascot_mj import shapes
 from mascot_mj.errors import ScenarioError
@@ -386,13 +387,15 @@ def _build_start(table: dict, count: int, dim: int, seed: int, radius: float) ->
 
 
 def _check_start(start: np.ndarray, radius: float, obstacles: tuple[Obstacle, ...]) -> None:
-    gaps = np.linalg.norm(start[:, None] - start[None], axis=-1) - 2.0 * radius
-    np.fill_diagonal(gaps, np.inf)
-    i, j = np.unravel_index(np.argmin(gaps), gaps.shape)
-    if gaps[i, j] < 0:
-        raise ScenarioError("agents.start", f"agents {min(i, j)} and {max(i, j)} overlap "
-                                            f"(surface gap {gaps[i, j]:.3g} m); increase the "
-                                            "spacing or reduce agents.radius")
+    if len(start) > 1:
+        # Nearest neighbours by KD-tree: O(N log N), where all pairs would be O(N^2) memory.
+        distances, neighbours = cKDTree(start).query(start, k=2)
+        i = int(np.argmin(distances[:, 1]))
+        j, gap = int(neighbours[i, 1]), distances[i, 1] - 2.0 * radius
+        if gap < 0:
+            raise ScenarioError("agents.start", f"agents {min(i, j)} and {max(i, j)} overlap "
+                                                f"(surface gap {gap:.3g} m); increase the "
+                                                "spacing or reduce agents.radius")
     if obstacles:
         clearance = surface_distances_np(start, obstacles, radius)
         agent, index = np.unravel_index(np.argmin(clearance), clearance.shape)

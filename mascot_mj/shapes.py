@@ -80,11 +80,13 @@ def random_box(*, low: np.ndarray, high: np.ndarray, count: int, min_distance: f
 
     Returns None when ``attempts`` draws could not place ``count`` points.
     """
-    points: list[np.ndarray] = []
+    points = np.empty((count, len(low)))
+    placed = 0
     for _ in range(attempts):
         candidate = rng.uniform(low, high)
-        if all(np.linalg.norm(candidate - p) >= min_distance for p in points):
-            points.append(candidate)
-            if len(points) == count:
-                return np.array(points)
+        if not placed or np.linalg.norm(points[:placed] - candidate, axis=1).min() >= min_distance:
+            points[placed] = candidate
+            placed += 1
+            if placed == count:
+                return points
     return None
