@@ -38,6 +38,8 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_optimiser.py
+	$(BIN)/python benchmarks/bench_tracking.py
+	$(BIN)/python benchmarks/bench_render.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
