@@ -22,8 +22,8 @@ import ot
 import torch
 
 from mascot_mj import pipeline
-from mascot_mj.costs import OBSTACLE_SHARPNESS, Problem
-from mascot_mj.optimise import solve
+from mascot_mj.plan.costs import OBSTACLE_SHARPNESS, Problem
+from mascot_mj.plan.optimise import solve
 from mascot_mj.resources import shipped_scenarios
 
 SCENARIO = "flying-v-obstacle"

@@ -14,9 +14,9 @@ import time
 from pathlib import Path
 
 from mascot_mj import pipeline
-from mascot_mj.costs import Problem
-from mascot_mj.optimise import solve
-from mascot_mj.render import render_frames, render_trajectory
+from mascot_mj.media.render import render_frames, render_trajectory
+from mascot_mj.plan.costs import Problem
+from mascot_mj.plan.optimise import solve
 
 
 def main() -> None:

@@ -13,10 +13,10 @@ remaining problem.
 from __future__ import annotations
 
 from mascot_mj import metrics, pipeline
-from mascot_mj.costs import Problem
-from mascot_mj.optimise import solve
+from mascot_mj.physics.track import track
+from mascot_mj.plan.costs import Problem
+from mascot_mj.plan.optimise import solve
 from mascot_mj.resources import shipped_scenarios
-from mascot_mj.track import track
 
 VARIANTS = {
     "open loop": ({}, "open-loop"),

@@ -1,6 +1,6 @@
 """MASCOT: Multi-Agent Shape Control with Optimal Transport, validated in MuJoCo."""
 
-from mascot_mj import glbackend
+from mascot_mj.media import glbackend
 
 glbackend.choose()  # before anything imports mujoco
 

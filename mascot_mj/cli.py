@@ -15,7 +15,7 @@ from pathlib import Path
 from mascot_mj import pipeline
 from mascot_mj.errors import MascotError
 from mascot_mj.resources import shipped_scenarios
-from mascot_mj.schema import schema_markdown, schema_rows
+from mascot_mj.scenario.schema import schema_markdown, schema_rows
 
 EXIT_USAGE = 2
 EXIT_NO_VIDEO = 3

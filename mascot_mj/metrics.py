@@ -10,9 +10,9 @@ import numpy as np
 import torch
 from scipy.spatial.distance import pdist
 
-from mascot_mj.costs import Problem
-from mascot_mj.geometry import surface_distances_np
+from mascot_mj.plan.costs import Problem
 from mascot_mj.scenario import Obstacle, Scenario, Shape
+from mascot_mj.scenario.geometry import surface_distances_np
 
 
 def terminal_shape_emd(scenario: Scenario, final_positions: np.ndarray) -> float:

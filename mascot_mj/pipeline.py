@@ -13,10 +13,11 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from mascot_mj import io, metrics, scene, simulate, track
-from mascot_mj.costs import TERMS, Problem
+from mascot_mj import io, metrics
 from mascot_mj.errors import MascotError
-from mascot_mj.optimise import Solution, solve
+from mascot_mj.physics import scene, simulate, track
+from mascot_mj.plan.costs import TERMS, Problem
+from mascot_mj.plan.optimise import Solution, solve
 from mascot_mj.scenario import Scenario, load_scenario
 
 PLAN_FILE = "plan.npz"
@@ -192,7 +193,7 @@ def render_run(directory: str | Path, *, video: VideoOptions | None = VideoOptio
     with ``side_by_side``, ``plan_vs_physics.mp4``. When no OpenGL context can be created, the
     figures are still written and ``video_error`` says why the videos are not.
     """
-    from mascot_mj import figures, render  # matplotlib and GL only when rendering
+    from mascot_mj.media import figures, render  # matplotlib and GL only when rendering
 
     directory = Path(directory)
     scenario, plan = load_run(directory)

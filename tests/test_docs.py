@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from mascot_mj.resources import shipped_scenarios
-from mascot_mj.schema import schema_markdown
+from mascot_mj.scenario.schema import schema_markdown
 
 README = (Path(__file__).resolve().parent.parent / "README.md").read_text(encoding="utf-8")
 

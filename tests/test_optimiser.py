@@ -10,9 +10,9 @@ import torch
 from reference import semi_implicit_loop, terminal_only_optimum
 
 from mascot_mj import pipeline
-from mascot_mj.costs import TERMS, Problem
-from mascot_mj.dynamics import rollout
-from mascot_mj.optimise import solve
+from mascot_mj.plan.costs import TERMS, Problem
+from mascot_mj.plan.dynamics import rollout
+from mascot_mj.plan.optimise import solve
 from mascot_mj.resources import shipped_scenarios
 
 

@@ -15,11 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from mascot_mj.costs import Problem
-from mascot_mj.dynamics import rollout
-from mascot_mj.optimise import solve
-from mascot_mj.scenario import resolve
-from mascot_mj.scene import (
+from mascot_mj.physics.scene import (
     SceneIndex,
     build_spec,
     compile_scene,
@@ -27,7 +23,11 @@ from mascot_mj.scene import (
     plane_height,
     write_scene_xml,
 )
-from mascot_mj.simulate import Simulator, replay, simulation_report
+from mascot_mj.physics.simulate import Simulator, replay, simulation_report
+from mascot_mj.plan.costs import Problem
+from mascot_mj.plan.dynamics import rollout
+from mascot_mj.plan.optimise import solve
+from mascot_mj.scenario import resolve
 
 STATE_TOLERANCE = 1e-9
 

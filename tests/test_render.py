@@ -14,8 +14,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from mascot_mj import figures, render
-from mascot_mj.scene import compile_scene
+from mascot_mj.media import figures, render
+from mascot_mj.physics.scene import compile_scene
 
 # Small frames keep the file fast; the agents are still several pixels across.
 WIDTH, HEIGHT, FPS = 320, 240, 10
@@ -178,7 +178,7 @@ def test_unusable_gl_gives_one_clear_line(environment, prelude, mention):
     env = {k: v for k, v in os.environ.items()
            if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY", "PYOPENGL_PLATFORM")}
     code = prelude + (
-        "from mascot_mj.render import RenderUnavailable, check_gl\n"
+        "from mascot_mj.media.render import RenderUnavailable, check_gl\n"
         "try:\n    check_gl()\n"
         "except RenderUnavailable as error:\n    print(error)\n    raise SystemExit(3)\n")
     result = subprocess.run([sys.executable, "-c", code], env={**env, **environment},

@@ -11,10 +11,9 @@ import pytest
 import tomli_w
 from conftest import BASE, merged
 
-from mascot_mj import shapes
 from mascot_mj.cli import main
 from mascot_mj.resources import shipped_scenarios
-from mascot_mj.scenario import load_scenario
+from mascot_mj.scenario import load_scenario, shapes
 
 PAPER_SCENARIOS = {"circle-in-circle", "split", "flying-v", "pincer", "pincer-congestion",
                    "flying-v-obstacle"}

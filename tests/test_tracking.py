@@ -17,19 +17,19 @@ import pytest
 import tomli_w
 
 from mascot_mj import metrics
-from mascot_mj.costs import Problem
-from mascot_mj.disturbances import Disturbances
 from mascot_mj.errors import ScenarioError
-from mascot_mj.optimise import Solution, solve
-from mascot_mj.scenario import Scenario, load_scenario, resolve
-from mascot_mj.schema import schema_rows
-from mascot_mj.simulate import replay
-from mascot_mj.track import (
+from mascot_mj.physics.disturbances import Disturbances
+from mascot_mj.physics.simulate import replay
+from mascot_mj.physics.track import (
     TrackResult,
     track,
     track_arrays,
     tracking_report,
 )
+from mascot_mj.plan.costs import Problem
+from mascot_mj.plan.optimise import Solution, solve
+from mascot_mj.scenario import Scenario, load_scenario, resolve
+from mascot_mj.scenario.schema import schema_rows
 
 DISTURBED = ("split-push", "flying-v-wind", "pincer-hidden-obstacle", "circle-heavy")
 

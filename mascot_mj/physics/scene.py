@@ -330,7 +330,8 @@ class SceneIndex:
             found = mujoco.mj_name2id(model, kind, name)
             if found < 0:
                 raise ValueError(f"model has no {kind.name[6:].lower()} named {name!r}; build it "
-                                 "with mascot_mj.scene.compile_scene from the same scenario")
+                                 "with mascot_mj.physics.scene.compile_scene from the same "
+                                 "scenario")
             return found
 
         count, d = scenario.agents.count, scenario.dimension

@@ -1,4 +1,4 @@
-"""Direct shooting: optimise the controls of a :class:`~mascot_mj.costs.Problem` with torch.optim.
+"""Direct shooting: the controls of a :class:`~mascot_mj.plan.costs.Problem` by torch.optim.
 
 Controls stay inside the actuator bound by a clamp-free parameterisation,
 ``u = a tanh(theta / a)`` with ``a = agents.max_accel``: ``u ~ theta`` well inside the bound (so
@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from mascot_mj.costs import TERMS, Problem
+from mascot_mj.plan.costs import TERMS, Problem
 
 #: Largest |u| / max_accel a warm start is mapped to (artanh is infinite at 1).
 WARM_START_LIMIT = 1.0 - 1e-9
@@ -26,7 +26,7 @@ class Solution:
     """Result of :func:`solve`.
 
     ``controls`` (S, N, d); ``positions``, ``velocities`` (S + 1, N, d); ``history`` maps
-    ``"total"`` and every term of :data:`~mascot_mj.costs.TERMS` to an (iterations + 1,) array
+    ``"total"`` and every term of :data:`~mascot_mj.plan.costs.TERMS` to an (iterations + 1,) array
     (index 0 is the initial guess); ``costs`` holds the final terms.
     """
 

@@ -1,15 +1,16 @@
 """Offscreen videos of trajectories: the plan, the open-loop replay and the tracked run.
 
 Frames are kinematic playback: positions are written into ``qpos`` of the scenario's scene
-(:func:`~mascot_mj.scene.compile_scene`, unmodelled obstacles included, drawn translucent red)
+(:func:`~mascot_mj.physics.scene.compile_scene`, unmodelled obstacles included, drawn
+translucent red)
 and :func:`mujoco.mj_forward` places the geoms, so any (T, N, d) position array renders the same
 way whatever produced it. Agents are coloured by the reference point they are assigned to (a
 qualitative palette, so a split shows as two colours) and leave fading trails; a caption gives
 the time, the stage and the number of re-solves so far.
 
 MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` once, when it is first imported; importing
-``mascot_mj`` first defaults it to headless EGL (:mod:`mascot_mj.glbackend`). When no context can
-be created, :class:`RenderUnavailable` says why in one line.
+``mascot_mj`` first defaults it to headless EGL (:mod:`mascot_mj.media.glbackend`). When no
+context can be created, :class:`RenderUnavailable` says why in one line.
 
 Examples
 --------
@@ -35,11 +36,11 @@ import mujoco
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from mascot_mj import glbackend
 from mascot_mj.errors import MascotError
 from mascot_mj.io import atomic_path
+from mascot_mj.media import glbackend
+from mascot_mj.physics.scene import SceneIndex, compile_scene, to_world
 from mascot_mj.scenario import Scenario
-from mascot_mj.scene import SceneIndex, compile_scene, to_world
 
 #: Qualitative palette (RGBA rows) of the reference groups; group j gets row j modulo its length.
 GROUP_COLOURS = np.array([[*rgb, 1.0] for rgb in matplotlib.colormaps["tab10"].colors])

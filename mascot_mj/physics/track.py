@@ -5,7 +5,8 @@ velocity error, clipped to the actuator range::
 
     u = clip(u_plan + kp (x_plan - x) + kv (v_plan - v), -max_accel, max_accel)
 
-and the scenario's disturbances (:mod:`mascot_mj.disturbances`) act on the simulation only. It
+and the scenario's disturbances (:mod:`mascot_mj.physics.disturbances`) act on the simulation
+only. It
 re-solves the full MASCOT problem (every cost term) from the simulated state over the remaining
 horizon, warm-started from the remaining controls, and continues on the new plan:
 
@@ -30,11 +31,11 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from mascot_mj import metrics
-from mascot_mj.costs import Problem
-from mascot_mj.disturbances import Disturbances
-from mascot_mj.optimise import solve
+from mascot_mj.physics.disturbances import Disturbances
+from mascot_mj.physics.simulate import ContactLog, Simulator, check_array
+from mascot_mj.plan.costs import Problem
+from mascot_mj.plan.optimise import solve
 from mascot_mj.scenario import Scenario, TrackingOptions
-from mascot_mj.simulate import ContactLog, Simulator, check_array
 
 MODES = ("divergence", "receding", "open-loop")
 

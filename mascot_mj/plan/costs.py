@@ -15,10 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from mascot_mj.dynamics import rollout
-from mascot_mj.geometry import surface_distances
+from mascot_mj.plan.dynamics import rollout
+from mascot_mj.plan.transport import exact_plans
 from mascot_mj.scenario import Scenario, Shape
-from mascot_mj.transport import exact_plans
+from mascot_mj.scenario.geometry import surface_distances
 
 TERMS = ("terminal_shape", "terminal_velocity", "terminal_mean", "effort", "running_shape",
          "congestion", "obstacle")

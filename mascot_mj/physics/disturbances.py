@@ -1,9 +1,9 @@
 """Simulation-only disturbances of a scenario, resolved into per-step arrays.
 
 A scenario's ``[[disturbances]]`` (push, wind, mass, actuator_noise) act on the MuJoCo scene and
-never on the optimiser's :class:`~mascot_mj.costs.Problem`, so they are exactly what a plan does
-not know about. Unmodelled obstacles (``[[obstacles]] modelled = false``) are the fifth kind: the
-scene always contains them and the problem never does.
+never on the optimiser's :class:`~mascot_mj.plan.costs.Problem`, so they are exactly what a
+plan does not know about. Unmodelled obstacles (``[[obstacles]] modelled = false``) are the fifth
+kind: the scene always contains them and the problem never does.
 
 Everything is fixed before the first step, the actuator noise included (drawn from the
 scenario's seed), so two runs of the same scenario, open-loop or tracked, meet the very same
@@ -24,8 +24,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from mascot_mj.physics.scene import compile_scene
 from mascot_mj.scenario import Scenario
-from mascot_mj.scene import compile_scene
 
 #: Mixed with the scenario's seed so the noise stream is not the random start layout's stream.
 NOISE_STREAM = 0x6E6F697365

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 if TYPE_CHECKING:
-    from mascot_mj.scenario import Obstacle
+    from mascot_mj.scenario.obstacles import Obstacle
 
 
 def signed_distance(points: torch.Tensor, obstacle: Obstacle) -> torch.Tensor:

@@ -24,11 +24,19 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from mascot_mj import shapes
 from mascot_mj.errors import ScenarioError
-from mascot_mj.geometry import surface_distances_np
 from mascot_mj.resources import scenario_path
-from mascot_mj.schema import REQUIRED, SCHEMA, SHAPE_KINDS, START_LAYOUTS, TAGGED_LISTS, Field
+from mascot_mj.scenario import shapes
+from mascot_mj.scenario.geometry import surface_distances_np
+from mascot_mj.scenario.obstacles import Obstacle
+from mascot_mj.scenario.schema import (
+    REQUIRED,
+    SCHEMA,
+    SHAPE_KINDS,
+    START_LAYOUTS,
+    TAGGED_LISTS,
+    Field,
+)
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -52,19 +60,8 @@ class Shape:
 
 
 @dataclass(frozen=True)
-class Obstacle:
-    """An axis-aligned obstacle. ``radius`` for cylinder/sphere, ``half_size`` (d,) for box."""
-
-    kind: str
-    centre: np.ndarray
-    radius: float | None = None
-    half_size: np.ndarray | None = None
-    modelled: bool = True
-
-
-@dataclass(frozen=True)
 class Disturbance:
-    """A simulation-only disturbance (see :mod:`mascot_mj.disturbances`).
+    """A simulation-only disturbance (see :mod:`mascot_mj.physics.disturbances`).
 
     ``agents`` (K,) are the indices it acts on; ``force`` (d,), N, for push and wind; ``start``
     and ``duration``, s, for push; ``factor`` for mass; ``std``, m/s^2, for actuator_noise.
@@ -163,7 +160,7 @@ class OptimiserOptions:
 
 @dataclass(frozen=True)
 class TrackingOptions:
-    """The closed loop of :mod:`mascot_mj.track`; gains in 1/s^2 and 1/s, threshold in m."""
+    """The closed loop of :mod:`mascot_mj.physics.track`; gains in 1/s^2 and 1/s, threshold in m."""
 
     mode: str
     threshold: float

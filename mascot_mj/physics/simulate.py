@@ -16,8 +16,8 @@ import mujoco.rollout
 import numpy as np
 
 from mascot_mj import metrics
+from mascot_mj.physics.scene import SceneIndex, compile_scene
 from mascot_mj.scenario import Scenario
-from mascot_mj.scene import SceneIndex, compile_scene
 
 FULL_PHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
@@ -113,7 +113,7 @@ class Simulator:
     scenario : Scenario
         The problem (agents, horizon).
     model : mujoco.MjModel, optional
-        The scene; default :func:`~mascot_mj.scene.compile_scene` of ``scenario``. Pass
+        The scene; default :func:`~mascot_mj.physics.scene.compile_scene` of ``scenario``. Pass
         ``compile_scene(scenario, mass_scale=...)`` for a mass mismatch.
 
     Notes
@@ -231,7 +231,7 @@ def replay(scenario: Scenario, controls: np.ndarray, *, model: mujoco.MjModel | 
     controls : np.ndarray
         Accelerations (S, N, d), each held over ``horizon.substeps`` simulator steps.
     model : mujoco.MjModel, optional
-        The scene; default :func:`~mascot_mj.scene.compile_scene` of ``scenario``.
+        The scene; default :func:`~mascot_mj.physics.scene.compile_scene` of ``scenario``.
 
     Returns
     -------

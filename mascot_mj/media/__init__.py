@@ -1,0 +1,1 @@
+"""Stage 4: what a person looks at (GL backend choice, offscreen video, matplotlib figures)."""

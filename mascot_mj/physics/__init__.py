@@ -1,0 +1,1 @@
+"""Stage 3: MuJoCo (the scene, open-loop replay, disturbances, closed-loop tracking)."""

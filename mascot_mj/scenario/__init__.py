@@ -1,0 +1,27 @@
+"""Stage 1: scenario files to typed problems (schema, loader, shapes, obstacle geometry).
+
+>>> from mascot_mj.scenario import load_scenario
+>>> load_scenario("split").agents.count
+25
+"""
+
+from mascot_mj.scenario.load import (
+    Agents,
+    Costs,
+    Disturbance,
+    Horizon,
+    OptimiserOptions,
+    Running,
+    Scenario,
+    Shape,
+    Terminal,
+    TrackingOptions,
+    apply_overrides,
+    load_scenario,
+    resolve,
+)
+from mascot_mj.scenario.obstacles import Obstacle
+
+__all__ = ["Agents", "Costs", "Disturbance", "Horizon", "Obstacle", "OptimiserOptions", "Running",
+           "Scenario", "Shape", "Terminal", "TrackingOptions", "apply_overrides", "load_scenario",
+           "resolve"]
