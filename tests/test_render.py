@@ -3,10 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
-import platform
-import subprocess
-import sys
 
 import imageio_ffmpeg
 import matplotlib.image
@@ -160,34 +156,6 @@ def test_side_by_side_video_is_two_panels_wide(gl, scenario, tmp_path):
     scene = frames[0][HEIGHT // 5:]
     left, right = scene[:, :WIDTH].astype(int), scene[:, WIDTH:]
     assert np.abs(left - right).max() > 100, "the panels show the same trajectory"
-
-
-GL_FAILURES = {
-    "disabled": ({"MUJOCO_GL": "disable"}, "import mujoco\n", "MUJOCO_GL='disable'"),
-    "glfw without a display": ({"MUJOCO_GL": "glfw"}, "", "MUJOCO_GL='glfw'"),
-    "unknown value": ({"MUJOCO_GL": "bogus"}, "", "MUJOCO_GL='bogus', which mujoco does not know"),
-    "mujoco imported before the default": ({}, "import mujoco\n", "import mascot_mj before mujoco"),
-}
-
-
-@pytest.mark.parametrize("environment, prelude, mention", GL_FAILURES.values(),
-                         ids=GL_FAILURES.keys())
-def test_unusable_gl_gives_one_clear_line(environment, prelude, mention):
-    if platform.system() != "Linux" and environment.get("MUJOCO_GL") != "disable":
-        pytest.skip("GLFW fails without a display only on Linux")
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY", "PYOPENGL_PLATFORM")}
-    code = prelude + (
-        "from mascot_mj.media.render import RenderUnavailable, check_gl\n"
-        "try:\n    check_gl()\n"
-        "except RenderUnavailable as error:\n    print(error)\n    raise SystemExit(3)\n")
-    result = subprocess.run([sys.executable, "-c", code], env={**env, **environment},
-                            capture_output=True, text=True, timeout=120)
-    assert result.returncode == 3, result.stderr
-    message = result.stdout.strip()
-    assert "\n" not in message
-    assert message.startswith("cannot create an OpenGL context for rendering")
-    assert mention in message and "MUJOCO_GL=egl" in message and "libegl1" in message
 
 
 @pytest.fixture

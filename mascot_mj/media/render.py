@@ -57,9 +57,9 @@ CAPTION_HEIGHT = 1 / 28
 CAPTION_MIN_PIXELS = 10
 CAPTION_BACKGROUND = (0, 0, 0, 150)
 
-#: Fix offered whenever no OpenGL context can be created.
+#: Fix offered when the cause of a failed OpenGL context is not known more precisely.
 GL_FIX = ("install EGL/Mesa (apt install libegl1 libgl1-mesa-dri) and set MUJOCO_GL=egl, or set "
-          "MUJOCO_GL=osmesa (libosmesa6) or MUJOCO_GL=glfw (needs a display)")
+          "MUJOCO_GL=osmesa (apt install libosmesa6) or MUJOCO_GL=glfw (needs a display)")
 
 
 class RenderUnavailable(MascotError):
@@ -75,19 +75,35 @@ def _loaded_backend() -> str | None:
     return backend if package == "mujoco" else None
 
 
-def _gl_error(error: BaseException) -> RenderUnavailable:
+def _gl_cause(error: BaseException) -> str:
+    """The reason no context could be created, naming MUJOCO_GL's value, and the fix."""
     chosen = os.environ.get(glbackend.VARIABLE, "")
+    backend = chosen.lower().strip()
     loaded = _loaded_backend()
-    if glbackend.rejected is not None:
-        setting = f"{glbackend.rejected!r}, which mujoco does not know, so rendering is disabled"
-    elif loaded and loaded != chosen.lower().strip():
-        setting = (f"{chosen!r}, but mujoco was imported before that and loaded {loaded}: import "
-                   "mascot_mj before mujoco")
-    else:
-        setting = repr(chosen)
-    reason = " ".join(str(error).split()) or type(error).__name__
-    return RenderUnavailable(f"cannot create an OpenGL context for rendering (MUJOCO_GL="
-                             f"{setting}; {type(error).__name__}: {reason}); {GL_FIX}")
+    detail = f"{type(error).__name__}: {' '.join(str(error).split()) or 'no message'}"
+    if glbackend.unavailable is not None:
+        return (f"MUJOCO_GL={glbackend.requested!r} cannot work, so rendering is disabled: "
+                f"{glbackend.unavailable}")
+    if loaded and loaded != backend:
+        return (f"MUJOCO_GL={chosen!r}, but mujoco was imported before that and loaded {loaded}: "
+                "import mascot_mj before mujoco, or set MUJOCO_GL=egl before starting Python")
+    if backend in glbackend.DISABLED:
+        return (f"MUJOCO_GL={chosen!r} turns rendering off; set MUJOCO_GL=egl for headless "
+                "rendering (apt install libegl1 libgl1-mesa-dri)")
+    if backend in (*glbackend.GLFW, "glx") and not (os.environ.get("DISPLAY")
+                                                    or os.environ.get("WAYLAND_DISPLAY")):
+        return (f"MUJOCO_GL={chosen!r} uses GLFW, which needs a display, and neither DISPLAY nor "
+                f"WAYLAND_DISPLAY is set ({detail}); set MUJOCO_GL=egl for headless rendering "
+                "(apt install libegl1 libgl1-mesa-dri)")
+    if backend == "egl":
+        return (f"MUJOCO_GL='egl' found no usable EGL device ({detail}); install Mesa's EGL "
+                "drivers (apt install libegl1 libegl-mesa0 libgl1-mesa-dri) or a GPU driver, or "
+                "set MUJOCO_GL=osmesa (apt install libosmesa6)")
+    return f"MUJOCO_GL={chosen!r} ({detail}); {GL_FIX}"
+
+
+def _gl_error(error: BaseException) -> RenderUnavailable:
+    return RenderUnavailable(f"cannot create an OpenGL context for rendering: {_gl_cause(error)}")
 
 
 def _open_renderer(model: mujoco.MjModel, *, width: int, height: int, max_geom: int
