@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from scipy.spatial.distance import pdist
+from scipy.spatial import cKDTree
 
 from mascot_mj.plan.costs import Problem
 from mascot_mj.scenario import Obstacle, Scenario, Shape
@@ -38,23 +38,82 @@ def split_fractions(final_positions: np.ndarray, shape: Shape) -> list[float]:
     return (np.bincount(nearest, minlength=len(shape.points)) / len(final_positions)).tolist()
 
 
+#: Numbers per temporary array (chunks of instants are sized to it): 16 MB of float64.
+CHUNK_ELEMENTS = 1 << 21
+#: Instants per block of the KD-tree search, and the candidate pairs per agent above which a
+#: block is split in two (its agents moved too far for the first instant's neighbours to tell).
+BLOCK_INSTANTS = 16
+CANDIDATES_PER_AGENT = 8
+
+
+def _time_chunks(positions: np.ndarray, per_instant: int):
+    """Consecutive slices of ``positions`` (T, ...) of at most CHUNK_ELEMENTS numbers."""
+    step = max(1, CHUNK_ELEMENTS // max(per_instant, 1))
+    return (positions[start:start + step] for start in range(0, len(positions), step))
+
+
+def _block_min_distance(block: np.ndarray) -> float:
+    """Smallest centre distance over a block (B, N, d) of nearby instants.
+
+    Between instants an agent moves at most ``drift`` from where it was at the block's first
+    instant, so a pair farther apart than ``nearest + 2 drift`` there can never come closer than
+    ``nearest`` (the first instant's smallest distance, an upper bound of the block's): only the
+    pairs within that cutoff are measured at every instant.
+    """
+    first = block[0]
+    tree = cKDTree(first)
+    nearest = float(tree.query(first, k=2)[0][:, 1].min())
+    drift = float(np.linalg.norm(block - first, axis=-1).max())
+    cutoff = (nearest + 2.0 * drift) * (1.0 + 1e-9) + 1e-300
+    if len(block) > 1 and tree.count_neighbors(tree, cutoff) > (
+            2 * CANDIDATES_PER_AGENT + 1) * len(first):
+        half = len(block) // 2
+        return min(_block_min_distance(block[:half]), _block_min_distance(block[half:]))
+    pairs = tree.query_pairs(cutoff, output_type="ndarray")
+    return float(np.linalg.norm(block[:, pairs[:, 0]] - block[:, pairs[:, 1]], axis=-1).min())
+
+
+def min_centre_distance(positions: np.ndarray) -> float:
+    """Smallest distance between two agents' centres over every instant, (T, N, d) -> m.
+
+    Exact. A KD-tree per block of :data:`BLOCK_INSTANTS` instants finds the only pairs that can
+    be closest, so the cost is O(N log N) per block plus O(candidate pairs) per instant, never
+    the O(N^2) of all pairs: cheap enough to run at every simulator substep.
+
+    Raises
+    ------
+    ValueError
+        If ``positions`` is not (T, N, d) with T >= 1 and N >= 2.
+    """
+    positions = np.asarray(positions, dtype=float)
+    if positions.ndim != 3 or len(positions) == 0 or positions.shape[1] < 2:
+        raise ValueError(f"positions must have shape (T, N, d) with T >= 1 and N >= 2, got "
+                         f"{positions.shape}")
+    return min(_block_min_distance(positions[start:start + BLOCK_INSTANTS])
+               for start in range(0, len(positions), BLOCK_INSTANTS))
+
+
 def min_separation(positions: np.ndarray, radius: float) -> float | None:
     """Smallest centre distance minus twice the radius over time and pairs, (T, N, d) -> m.
 
-    None for a single agent.
+    None for a single agent. See :func:`min_centre_distance`.
     """
     if positions.shape[1] < 2:
         return None
-    # One instant at a time: all pairs at all instants at once is O(T N^2) memory.
-    return float(min(pdist(instant).min() for instant in positions) - 2.0 * radius)
+    return min_centre_distance(positions) - 2.0 * radius
 
 
 def obstacle_clearance(positions: np.ndarray, obstacles: tuple[Obstacle, ...],
                        radius: float) -> float | None:
-    """Smallest surface-to-surface gap to any obstacle, (T, N, d) -> m; None without obstacles."""
+    """Smallest surface-to-surface gap to any obstacle, (T, N, d) -> m; None without obstacles.
+
+    Computed over chunks of instants, so memory stays bounded for long (substep) trajectories.
+    """
     if not obstacles:
         return None
-    return float(surface_distances_np(positions, obstacles, radius).min())
+    per_instant = positions.shape[1] * len(obstacles) * positions.shape[2]
+    return min(float(surface_distances_np(chunk, obstacles, radius).min())
+               for chunk in _time_chunks(positions, per_instant))
 
 
 def role_switches(assignment: np.ndarray) -> int:

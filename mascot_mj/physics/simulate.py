@@ -3,7 +3,9 @@
 Both paths record contacts with :class:`ContactLog`. :func:`replay` takes the state trajectory
 from :func:`mujoco.rollout.rollout` and then collides each substep's start configuration: the
 contacts ``mj_step`` uses are computed from the configuration at the start of the step, so the
-second pass sees exactly what the stepping :class:`Simulator` sees.
+second pass sees exactly what the stepping :class:`Simulator` sees. Both also measure separation
+and obstacle clearance (:class:`SeparationLog`) at every simulator substep, where contacts are
+checked, not only at the control steps a plan is sampled at.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import numpy as np
 
 from mascot_mj import metrics
 from mascot_mj.physics.scene import SceneIndex, compile_scene
-from mascot_mj.scenario import Scenario
+from mascot_mj.scenario import Obstacle, Scenario
 
 FULL_PHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
@@ -79,6 +81,49 @@ class ContactLog:
         }
 
 
+def _smaller(current: float | None, new: float | None) -> float | None:
+    return new if current is None else current if new is None else min(current, new)
+
+
+@dataclass
+class SeparationLog:
+    """Smallest agent separation and obstacle clearance over every instant recorded.
+
+    Attributes
+    ----------
+    radius : float
+        Agent radius, m.
+    obstacles : tuple of Obstacle
+        Obstacles the clearance is measured to.
+    min_separation : float or None
+        Smallest centre distance minus two radii, m; None for one agent or before a record.
+    obstacle_clearance : float or None
+        Smallest agent-surface to obstacle-surface gap, m; None without obstacles.
+    """
+
+    radius: float
+    obstacles: tuple[Obstacle, ...]
+    min_separation: float | None = None
+    obstacle_clearance: float | None = None
+
+    def record(self, positions: np.ndarray) -> None:
+        """Take positions (T, N, d) at T consecutive instants into account.
+
+        O(N log N) per instant (:func:`~mascot_mj.metrics.min_centre_distance`), so it can run
+        at every substep of thousands of agents.
+        """
+        self.min_separation = _smaller(self.min_separation,
+                                       metrics.min_separation(positions, self.radius))
+        self.obstacle_clearance = _smaller(
+            self.obstacle_clearance,
+            metrics.obstacle_clearance(positions, self.obstacles, self.radius))
+
+    def summary(self) -> dict:
+        """Report entries ``min_separation`` and ``obstacle_clearance``."""
+        return {"min_separation": self.min_separation,
+                "obstacle_clearance": self.obstacle_clearance}
+
+
 def check_array(name: str, array, shape: tuple[int | None, ...]) -> np.ndarray:
     """``array`` as floats, checked against ``shape`` (None: any positive length)."""
     array = np.asarray(array, dtype=float)
@@ -118,7 +163,8 @@ class Simulator:
 
     Notes
     -----
-    Starts at the scenario's start positions, at rest. ``contacts`` and ``saturated_steps``
+    Starts at the scenario's start positions, at rest. ``contacts``, ``separation`` (measured
+    after every simulator substep, to every obstacle of the scenario) and ``saturated_steps``
     accumulate until :meth:`reset`.
     """
 
@@ -128,6 +174,7 @@ class Simulator:
         self.index = SceneIndex.from_model(self.model, scenario)
         self.data = mujoco.MjData(self.model)
         self.contacts = ContactLog()
+        self.separation = SeparationLog(scenario.agents.radius, scenario.obstacles)
         self.saturated_steps = 0
         self.reset()
 
@@ -158,7 +205,7 @@ class Simulator:
 
     def reset(self, *, positions: np.ndarray | None = None,
               velocities: np.ndarray | None = None) -> None:
-        """Go back to time 0; clear the contact log, saturation count and warnings.
+        """Go back to time 0; clear the contact and separation logs, saturation count, warnings.
 
         Parameters
         ----------
@@ -171,6 +218,8 @@ class Simulator:
         if velocities is not None:
             self.data.qvel[self.index.dofs] = check_array("velocities", velocities, self.shape)
         self.contacts = ContactLog()
+        self.separation = SeparationLog(self.scenario.agents.radius, self.scenario.obstacles)
+        self.separation.record(self.positions[None])
         self.saturated_steps = 0
 
     def step(self, controls: np.ndarray, *, forces: np.ndarray | None = None
@@ -193,10 +242,13 @@ class Simulator:
         self.data.ctrl[self.index.actuators] = controls
         self.data.qfrc_applied[self.index.dofs] = (
             0.0 if forces is None else check_array("forces", forces, self.shape))
-        for _ in range(self.scenario.horizon.substeps):
+        substep_positions = np.empty((self.scenario.horizon.substeps, *self.shape))
+        for substep in range(self.scenario.horizon.substeps):
             started = self.data.time
             mujoco.mj_step(self.model, self.data)
             self.contacts.record(self.index, self.data, started)
+            substep_positions[substep] = self.positions
+        self.separation.record(substep_positions)
         self.saturated_steps += saturated_steps(self.model, self.index, controls[None])
         return self.positions, self.velocities
 
@@ -208,13 +260,16 @@ class Replay:
     ``positions``, ``velocities`` (S + 1, N, d) at the control instants ``times`` (S + 1,);
     ``saturated_steps`` counts control steps MuJoCo clipped (or that sat on the bound);
     ``warnings`` holds MuJoCo's non-zero warning counters (after one, rollout freezes the state);
-    ``wall_seconds`` includes compiling the scene when no model was given.
+    ``separation`` holds separation and clearance (to every obstacle of the scenario) over all
+    S x substeps + 1 simulator states; ``wall_seconds`` includes compiling the scene when no
+    model was given.
     """
 
     positions: np.ndarray
     velocities: np.ndarray
     times: np.ndarray
     contacts: ContactLog
+    separation: SeparationLog
     saturated_steps: int
     warnings: dict[str, int]
     wall_seconds: float
@@ -262,11 +317,13 @@ def replay(scenario: Scenario, controls: np.ndarray, *, model: mujoco.MjModel | 
         mujoco.mj_kinematics(model, data)
         mujoco.mj_collision(model, data)
         simulator.contacts.record(index, data, times[step])
+    separation = SeparationLog(scenario.agents.radius, scenario.obstacles)
+    separation.record(qpos[:, index.qpos])
 
     controlled = slice(None, None, substeps)
     return Replay(
         positions=qpos[controlled][:, index.qpos], velocities=qvel[controlled][:, index.dofs],
-        times=times[controlled], contacts=simulator.contacts,
+        times=times[controlled], contacts=simulator.contacts, separation=separation,
         saturated_steps=saturated_steps(model, index, controls),
         warnings=mujoco_warnings(rollout_data), wall_seconds=time.perf_counter() - started)
 
@@ -293,8 +350,9 @@ def simulation_report(scenario: Scenario, plan_positions: np.ndarray, replay: Re
         ``[i, j]``) and ``obstacle_contacts`` / ``obstacle_contact_pairs`` (``[agent, k]``,
         k indexing ``scenario.obstacles``); ``first_contact_time`` (s or None);
         ``max_penetration`` (m); ``min_separation`` (smallest centre distance minus two radii
-        over the S + 1 instants, m, None for one agent); ``obstacle_clearance`` (smallest
-        surface gap to any obstacle, hidden ones included, m, None without obstacles);
+        over every simulator substep, m, None for one agent); ``obstacle_clearance`` (smallest
+        surface gap to any obstacle, hidden ones included, over every substep, m, None without
+        obstacles);
         ``saturated_steps``; ``mujoco_warnings``; ``wall_seconds`` (replay time, s).
     """
     plan_positions = check_array("plan_positions", plan_positions, replay.positions.shape)
@@ -303,6 +361,8 @@ def simulation_report(scenario: Scenario, plan_positions: np.ndarray, replay: Re
         "max_deviation": float(deviation.max()),
         "terminal_deviation": float(deviation[-1].max()),
         **metrics.outcome(scenario, replay.positions),
+        # Where contacts are checked, not only at the control steps the outcome samples.
+        **replay.separation.summary(),
         "plan_terminal_shape_emd": metrics.terminal_shape_emd(scenario, plan_positions[-1]),
         **replay.contacts.summary(),
         "saturated_steps": replay.saturated_steps,
