@@ -48,6 +48,32 @@ def _overrides(args) -> dict:
     return {key: value for key, value in pairs.items() if value is not None}
 
 
+#: Lists longer than this are summarised in printed summaries (report.json keeps them whole).
+SHOWN_ITEMS = 6
+
+
+def _compact(value) -> str:
+    """A report value for a one-line summary: numbers to 4 significant digits, a long list as
+    its first items, its length and its range."""
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, list):
+        shown = ", ".join(_compact(item) for item in value[:SHOWN_ITEMS])
+        if len(value) <= SHOWN_ITEMS:
+            return f"[{shown}]"
+        numbers = [item for item in value if isinstance(item, (int, float))]
+        extent = f", min {min(numbers):.4g}, max {max(numbers):.4g}" if numbers else ""
+        return f"[{shown}, ...] ({len(value)} values{extent})"
+    return str(value)
+
+
+def _warn_feasibility(plan_report: dict) -> None:
+    """One warning line per formation whose agents must overlap at their targets."""
+    for check in plan_report.get("feasibility", {}).values():
+        if check.get("warning"):
+            print(f"mascot-mj: warning: {check['warning']}", file=sys.stderr)
+
+
 def _cmd_optimise(args) -> int:
     scenario = pipeline.load(args.scenario, overrides=_overrides(args))
     solution = pipeline.optimise(scenario, args.out, progress=not args.quiet)
@@ -57,7 +83,9 @@ def _cmd_optimise(args) -> int:
           f"{solution.method} iterations ({status}, {solution.wall_seconds:.2f} s)")
     for key in ("terminal_shape_emd", "split_fractions", "min_separation", "obstacle_clearance",
                 "role_switches", "max_control"):
-        print(f"  {key:20s} {report[key]}")
+        print(f"  {key:20s} {_compact(report[key])}")
+    print(f"  {'formation':20s} {report['feasibility']['terminal']['status']}")
+    _warn_feasibility(report)
     print(f"  wrote {args.out}/plan.npz, scenario.toml, report.json")
     return 0
 
@@ -130,6 +158,7 @@ def _cmd_run(args) -> int:
         report, outcome = pipeline.run(scenario, out, video=_video_options(args),
                                        progress=not args.quiet)
         rows.append(pipeline.summary_row(scenario.name, report, time.perf_counter() - started))
+        _warn_feasibility(report.get("plan", {}))
         status = max(status, _report_render(outcome) if outcome.video_error else 0)
         print(f"{scenario.name}: wrote {out}/")
     _print_table(rows)

@@ -18,7 +18,7 @@ from mascot_mj.errors import MascotError
 from mascot_mj.physics import scene, simulate, track
 from mascot_mj.plan.costs import TERMS, Problem
 from mascot_mj.plan.optimise import Solution, solve
-from mascot_mj.scenario import Scenario, load_scenario
+from mascot_mj.scenario import Scenario, feasibility, load_scenario
 
 PLAN_FILE = "plan.npz"
 SIM_FILE = "sim.npz"
@@ -36,7 +36,8 @@ def states(positions: np.ndarray, velocities: np.ndarray) -> np.ndarray:
 
 
 def plan_report(scenario: Scenario, solution: Solution, assignment: np.ndarray) -> dict:
-    """The ``plan`` section of report.json (obstacle clearance over modelled obstacles)."""
+    """The ``plan`` section of report.json (obstacle clearance over modelled obstacles;
+    ``feasibility``: :func:`~mascot_mj.scenario.feasibility.formations`)."""
     return {
         **metrics.outcome(scenario, solution.positions, obstacles=scenario.modelled_obstacles),
         "role_switches": metrics.role_switches(assignment),
@@ -50,6 +51,7 @@ def plan_report(scenario: Scenario, solution: Solution, assignment: np.ndarray) 
         "method": solution.method,
         "wall_seconds": solution.wall_seconds,
         "costs": solution.costs,
+        "feasibility": feasibility.formations(scenario),
     }
 
 
@@ -258,22 +260,32 @@ def render_run(directory: str | Path, *, video: VideoOptions | None = VideoOptio
     return outcome
 
 
-SUMMARY_COLUMNS = ("scenario", "plan EMD", "replay EMD", "tracked EMD", "open-loop EMD",
-                   "resolves", "contacts", "min sep (m)", "seconds")
+SUMMARY_COLUMNS = ("scenario", "formation", "converged", "plan EMD", "replay EMD", "tracked EMD",
+                   "open-loop EMD", "resolves", "contacts", "plan sep (m)", "replay sep (m)",
+                   "tracked sep (m)", "seconds")
 
 
 def summary_row(name: str, report: dict, seconds: float) -> tuple[str, ...]:
-    """One line of the end-of-run table from a run's report."""
+    """One line of the end-of-run table from a run's report.
+
+    ``formation`` is the terminal shape's feasibility status; ``converged`` the plan's; the
+    separations (smallest surface gap between agents, negative when they overlap) are the
+    plan's at its control steps and the replay's and the tracked run's at every substep.
+    """
     plan, sim, tracked = (report.get(key, {}) for key in ("plan", "simulation", "tracking"))
 
     def number(section: dict, key: str, fmt: str = ".3g") -> str:
         value = section.get(key)
         return "-" if value is None else format(value, fmt)
 
-    return (name, number(plan, "terminal_shape_emd"), number(sim, "terminal_shape_emd"),
+    converged = plan.get("converged")
+    return (name, plan.get("feasibility", {}).get("terminal", {}).get("status", "-"),
+            "-" if converged is None else "yes" if converged else "no",
+            number(plan, "terminal_shape_emd"), number(sim, "terminal_shape_emd"),
             number(tracked, "terminal_shape_emd"), number(tracked, "open_loop_terminal_shape_emd"),
             number(tracked, "resolves", "d"), number(tracked or sim, "agent_contacts", "d"),
-            number(tracked or sim, "min_separation", ".3f"), f"{seconds:.1f}")
+            number(plan, "min_separation", ".3f"), number(sim, "min_separation", ".3f"),
+            number(tracked, "min_separation", ".3f"), f"{seconds:.1f}")
 
 
 def run(scenario: Scenario, out: str | Path, *, video: VideoOptions | None = VideoOptions(),

@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 
 from mascot_mj.errors import ScenarioError
 from mascot_mj.resources import scenario_path
-from mascot_mj.scenario import shapes
+from mascot_mj.scenario import feasibility, shapes
 from mascot_mj.scenario.geometry import surface_distances_np
 from mascot_mj.scenario.obstacles import Obstacle
 from mascot_mj.scenario.schema import (
@@ -474,7 +474,7 @@ def resolve(raw: dict, *, name: str = "scenario") -> Scenario:
         config["obstacles"] = obstacle_tables
     if disturbance_tables:
         config["disturbances"] = disturbance_tables
-    return Scenario(
+    scenario = Scenario(
         name=config["name"], description=config["description"], seed=config["seed"],
         dimension=dim,
         agents=Agents(agents["count"], agents["radius"], agents["mass"], agents["max_accel"],
@@ -489,6 +489,8 @@ def resolve(raw: dict, *, name: str = "scenario") -> Scenario:
         disturbances=disturbances,
         config=config,
     )
+    feasibility.formations(scenario)
+    return scenario
 
 
 def _build_disturbance(table: dict, path: str, count: int, duration: float) -> Disturbance:
