@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 
 from mascot_mj.errors import ScenarioError
 from mascot_mj.resources import scenario_path
-from mascot_mj.scenario import feasibility, shapes
+from mascot_mj.scenario import feasibility, memory, shapes
 from mascot_mj.scenario.geometry import surface_distances_np
 from mascot_mj.scenario.obstacles import Obstacle
 from mascot_mj.scenario.schema import (
@@ -44,6 +44,11 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 WEIGHT_SUM_TOLERANCE = 1e-9
+#: Largest magnitude of any number in a scenario, and smallest non-zero magnitude of a physical
+#: scalar (one with a unit: a mass, a radius, a duration). Squares of differences and ratios of
+#: such values stay below 1e37, finite in float32 (max 3.4e38) and float64 alike.
+MAX_MAGNITUDE = 1e9
+MIN_MAGNITUDE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -211,13 +216,29 @@ def _number(value: Any, path: str, *, integer: bool = False) -> float | int:
     return value
 
 
+def _bounded(value: float, path: str, *, physical: bool = False) -> float:
+    """``value`` unless its magnitude is beyond :data:`MAX_MAGNITUDE` (or, ``physical``, a
+    non-zero one below :data:`MIN_MAGNITUDE`)."""
+    if abs(value) > MAX_MAGNITUDE:
+        raise ScenarioError(path, f"{value:g} is too large to compute with: magnitudes must be "
+                                  f"<= {MAX_MAGNITUDE:g} (so squared distances stay finite in "
+                                  "float32); use units that keep values moderate")
+    if physical and value != 0 and abs(value) < MIN_MAGNITUDE:
+        raise ScenarioError(path, f"{value:g} is too small to compute with: non-zero physical "
+                                  f"values must be >= {MIN_MAGNITUDE:g} in magnitude (ratios "
+                                  "such as force / mass would overflow); use units that keep "
+                                  "values moderate")
+    return value
+
+
 def _vector(value: Any, path: str, length: int | None) -> list[float]:
     if not isinstance(value, list) or not value:
         raise ScenarioError(path, f"expected a list of numbers, got {value!r}")
     if length is not None and len(value) != length:
         raise ScenarioError(path, f"expected {length} coordinates (dimension = {length}), "
                                   f"got {len(value)}")
-    return [float(_number(v, f"{path}[{i}]")) for i, v in enumerate(value)]
+    return [_bounded(float(_number(v, f"{path}[{i}]")), f"{path}[{i}]")
+            for i, v in enumerate(value)]
 
 
 def _indices(value: Any, path: str) -> list[int]:
@@ -240,7 +261,8 @@ def _check_field(field: Field, value: Any, path: str, dim: int) -> Any:
             raise ScenarioError(path, f"expected true or false, got {value!r}")
     elif field.kind in ("float", "int"):
         value = _number(value, path, integer=field.kind == "int")
-        value = float(value) if field.kind == "float" else value
+        value = _bounded(float(value), path, physical=bool(field.unit)) if (
+            field.kind == "float") else value
         if field.minimum is not None and (value < field.minimum or (
                 field.strict_minimum and value == field.minimum)):
             relation = ">" if field.strict_minimum else ">="
@@ -443,6 +465,7 @@ def resolve(raw: dict, *, name: str = "scenario") -> Scenario:
     _check_device(optimiser["device"])
 
     obstacle_tables = _resolve_list(raw, "obstacles", dim)
+    _check_memory(agents, horizon, terminal, running, costs, optimiser, obstacle_tables, dim)
 
     obstacles = tuple(_build_obstacle(o, f"obstacles[{i}]") for i, o in
                       enumerate(obstacle_tables))
@@ -520,14 +543,71 @@ def _build_obstacle(table: dict, path: str) -> Obstacle:
 
 
 def _check_device(device: str) -> None:
+    """Only devices the optimiser runs on: cpu, and cuda where torch can use it."""
     try:
         parsed = torch.device(device)
     except RuntimeError:
         raise ScenarioError("optimiser.device", f"{device!r} is not a torch device; use cpu, "
                                                 "cuda or cuda:N") from None
+    if parsed.type == "meta":
+        raise ScenarioError("optimiser.device", "'meta' tensors have shapes but no data, so "
+                                                "nothing can be computed on them; use cpu or cuda")
+    if parsed.type not in ("cpu", "cuda"):
+        raise ScenarioError("optimiser.device", f"{device!r} is not supported: the optimiser "
+                                                "runs on cpu or cuda (mps has no float64, other "
+                                                "backends are untested); use cpu or cuda")
     if parsed.type == "cuda" and not torch.cuda.is_available():
         raise ScenarioError("optimiser.device", f"{device!r} requested but this torch has no "
                                                 "usable CUDA device; use cpu")
+    if parsed.type == "cuda" and (parsed.index or 0) >= torch.cuda.device_count():
+        raise ScenarioError("optimiser.device", f"{device!r}: this machine has "
+                                                f"{torch.cuda.device_count()} CUDA device(s), "
+                                                "numbered from 0")
+
+
+def _declared_points(table: dict) -> int:
+    """How many points a shape table will build, read from its fields without building it:
+    its ``points``, or ``rows`` x ``cols``, or the sum of its ``count`` / ``*_count`` fields."""
+    if "points" in table:
+        return len(table["points"])
+    if "rows" in table:
+        return table["rows"] * table["cols"]
+    return sum(value for key, value in table.items() if key == "count" or key.endswith("_count"))
+
+
+def _check_memory(agents: dict, horizon: dict, terminal: dict, running: dict, costs: dict,
+                  optimiser: dict, obstacles: list[dict], dim: int) -> None:
+    """Refuse a problem whose estimated peak memory exceeds what the machine has."""
+    terminal_points = _declared_points(terminal["shape"])
+    size = memory.ProblemSize(
+        agents=agents["count"], terminal_points=terminal_points,
+        running_points=(_declared_points(running.get("shape", terminal["shape"]))
+                        if costs["running_shape"] > 0 else 0),
+        steps=horizon["steps"], substeps=horizon["substeps"], dimension=dim,
+        dtype_bytes=8 if optimiser["dtype"] == "float64" else 4,
+        congestion=costs["congestion"] > 0,
+        obstacles=sum(1 for table in obstacles if table["modelled"]) if costs["obstacle"] > 0
+        else 0,
+        method=optimiser["method"], history_size=optimiser["history_size"])
+    parts = memory.peak_bytes(size)
+    limit = memory.available_bytes(optimiser["device"])
+    if limit is None or parts["total"] <= limit:
+        return
+    largest = max((key for key in parts if key != "total"), key=parts.get)
+    shape_field = "running.shape" if size.running_points else "terminal.shape"
+    field = {"controls": "horizon.steps" if size.steps > size.agents else "agents.count",
+             "terminal": "terminal.shape", "running": "running.shape",
+             "assignment": shape_field, "congestion": "costs.congestion",
+             "obstacles": "obstacles",
+             "replay": "horizon.substeps" if size.substeps > 1 else "horizon.steps",
+             }.get(largest, "agents.count")
+    raise ScenarioError(field, f"the problem needs about {memory.describe(parts['total'])} of "
+                               f"memory (N = {size.agents} agents, M = {terminal_points} "
+                               f"points, S = {size.steps} steps, {size.substeps} substeps; "
+                               f"most for {largest}, {memory.describe(parts[largest])}) but "
+                               f"{optimiser['device']} has {memory.describe(limit)}; reduce "
+                               "agents.count, the number of points, horizon.steps or "
+                               "horizon.substeps")
 
 
 def apply_overrides(raw: dict, overrides: dict) -> dict:

@@ -1,0 +1,120 @@
+"""Will a problem fit in memory? Estimated from its sizes before anything large is allocated.
+
+:func:`peak_bytes` is the single place that knows how the optimiser's and the replay's memory
+grow with the problem (agents N, reference points M, control steps S, substeps, dimension d,
+dtype and which cost terms are on); change it with the code it describes. The loader refuses a
+scenario whose estimate exceeds the memory of the machine (or of its cgroup, or the GPU's for a
+CUDA device), naming the estimate, the limit and the largest contributor, so a run that would be
+killed part-way is refused up front.
+
+The estimate counts the arrays that are alive together at the peak of one optimiser iteration,
+with the temporaries of each step (as measured for the current implementation, rounded up):
+
+* controls, states and their gradients, ~16 arrays of (S, N, d), plus the optimiser's state
+  (Adam 2, L-BFGS 2 x history_size + 4 arrays);
+* the terminal match: an (N, M) cost matrix and plan (float64 for the solver) and their tensors;
+* the running match when costed, and the per-step assignment the pipeline writes (the running
+  or, without it, the terminal shape at every state): (S + 1, N, M) of the same;
+* congestion when costed: the (S, N, N) Gaussian kernel and the temporaries building it;
+* obstacle penalties: (S, N, K) distances and their temporaries;
+* the replay: MuJoCo rollout states for every substep (time, positions, velocities, controls);
+* a fixed allowance for the interpreter and its libraries.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+#: The interpreter with torch, scipy, POT and MuJoCo imported, bytes (measured ~0.4 GB).
+BASELINE_BYTES = 512 * 2 ** 20
+#: cgroup v2 memory limit of the current process's group (absent outside containers).
+CGROUP_LIMIT = Path("/sys/fs/cgroup/memory.max")
+
+
+@dataclass(frozen=True)
+class ProblemSize:
+    """What the memory of a run depends on.
+
+    ``agents`` N; ``terminal_points`` and ``running_points`` M (running: 0 when not costed);
+    ``steps`` S and ``substeps``; ``dimension`` d; ``dtype_bytes`` (8 for float64, 4 for
+    float32); ``congestion`` (the term is costed); ``obstacles`` K modelled ones; ``method``
+    and ``history_size`` of the optimiser.
+    """
+
+    agents: int
+    terminal_points: int
+    running_points: int
+    steps: int
+    substeps: int
+    dimension: int
+    dtype_bytes: int
+    congestion: bool
+    obstacles: int
+    method: str
+    history_size: int
+
+
+def peak_bytes(size: ProblemSize) -> dict[str, int]:
+    """Estimated bytes of each contributor at the peak of a run; ``"total"`` sums them.
+
+    Parameters
+    ----------
+    size : ProblemSize
+        The problem's dimensions.
+
+    Returns
+    -------
+    dict
+        ``controls``, ``terminal``, ``running``, ``assignment``, ``congestion``, ``obstacles``,
+        ``replay``, ``baseline`` and ``total``, in bytes (Python ints: no overflow at any size).
+    """
+    n, s, d, b = size.agents, size.steps, size.dimension, size.dtype_bytes
+    optimiser_state = {"adam": 2, "lbfgs": 2 * size.history_size + 4}.get(size.method, 0)
+    # A matching keeps costs and plans in float64 for the solver, plus the tensors of both.
+    match_bytes = 16 + 2 * b
+    matched = size.running_points or size.terminal_points
+    parts = {
+        "controls": (16 + optimiser_state) * s * n * d * b,
+        "terminal": n * size.terminal_points * (match_bytes + 8),
+        "running": s * n * size.running_points * match_bytes,
+        "assignment": (s + 1) * n * matched * match_bytes,
+        "congestion": 5 * s * n * n * b if size.congestion else 0,
+        "obstacles": (2 * d + 6) * s * n * size.obstacles * b,
+        # Per substep, float64: rollout's states (time, qpos, qvel) and their concatenated copy,
+        # the repeated controls, and the positions the separation is measured on.
+        "replay": (s * size.substeps + 1) * (7 * n * d + 2) * 8,
+        "baseline": BASELINE_BYTES,
+    }
+    parts["total"] = sum(parts.values())
+    return parts
+
+
+def available_bytes(device: str = "cpu") -> int | None:
+    """Memory a run can use at most: the GPU's for a CUDA device, else the machine's physical
+    memory or its cgroup limit, whichever is smaller; None where it cannot be told."""
+    if device.startswith("cuda"):
+        import torch  # only for CUDA devices, already checked usable
+
+        return int(torch.cuda.get_device_properties(torch.device(device)).total_memory)
+    limits = []
+    try:
+        limits.append(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        pass
+    try:
+        text = CGROUP_LIMIT.read_text().strip()
+        if text.isdigit():
+            limits.append(int(text))
+    except OSError:
+        pass
+    return min(limits) if limits else None
+
+
+def describe(count: float) -> str:
+    """Bytes as a short human figure: ``"6.8 GB"``."""
+    for unit, factor in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
+        if count >= factor:
+            return f"{count / factor:.3g} {unit}"
+    return f"{count / 1e3:.3g} kB"
