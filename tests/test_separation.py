@@ -14,6 +14,7 @@ from scipy.spatial.distance import pdist
 from mascot_mj import metrics
 from mascot_mj.physics.scene import SceneIndex, compile_scene
 from mascot_mj.physics.simulate import Simulator, replay, simulation_report
+from mascot_mj.physics.track import track, tracking_report
 from mascot_mj.scenario import resolve
 
 RADIUS = 0.05
@@ -85,11 +86,23 @@ def test_stepping_simulator_measures_every_substep(crossing):
     for control in controls:
         simulator.step(control)
     separation, clearance = dense_references(scenario, substep_positions(scenario, controls))
-    assert simulator.separation.min_separation == pytest.approx(separation, abs=TOLERANCE)
-    assert simulator.separation.obstacle_clearance == pytest.approx(clearance, abs=TOLERANCE)
+    log = simulator.contacts.separation
+    assert log.min_separation == pytest.approx(separation, abs=TOLERANCE)
+    assert log.obstacle_clearance == pytest.approx(clearance, abs=TOLERANCE)
     simulator.reset()
     start = pdist(scenario.agents.start).min() - 2 * RADIUS
-    assert simulator.separation.min_separation == pytest.approx(start, abs=TOLERANCE)
+    assert simulator.contacts.separation.min_separation == pytest.approx(start, abs=TOLERANCE)
+
+
+def test_tracking_report_measures_every_substep(crossing):
+    scenario, controls = crossing
+    positions = substep_positions(scenario, controls)[::scenario.horizon.substeps]
+    velocities = np.gradient(positions, scenario.horizon.dt, axis=0)  # unused in open loop
+    result = track(scenario, controls, positions, velocities, mode="open-loop", progress=False)
+    report = tracking_report(scenario, result, open_loop_terminal_shape_emd=0.0)
+    separation, clearance = dense_references(scenario, substep_positions(scenario, controls))
+    assert report["min_separation"] == pytest.approx(separation, abs=TOLERANCE)
+    assert report["obstacle_clearance"] == pytest.approx(clearance, abs=TOLERANCE)
 
 
 @pytest.mark.parametrize("count, scale", [(2, 0.01), (60, 0.002), (400, 0.001), (400, 0.2)])

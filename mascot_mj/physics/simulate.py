@@ -24,63 +24,6 @@ from mascot_mj.scenario import Obstacle, Scenario
 FULL_PHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
 
-@dataclass
-class ContactLog:
-    """Contacts seen while simulating.
-
-    Attributes
-    ----------
-    agent_pairs : dict
-        ``(i, j)`` with i < j -> time (s) of the first substep where agents i and j touched.
-    obstacle_pairs : dict
-        ``(agent, k)`` -> first time agent touched ``scenario.obstacles[k]``.
-    max_penetration : float
-        Deepest overlap of any recorded contact, m (MuJoCo's contacts are soft).
-    """
-
-    agent_pairs: dict[tuple[int, int], float] = field(default_factory=dict)
-    obstacle_pairs: dict[tuple[int, int], float] = field(default_factory=dict)
-    max_penetration: float = 0.0
-
-    def record(self, index: SceneIndex, data: mujoco.MjData, when: float) -> None:
-        """Add the contacts in ``data.contact`` (from the step that started at ``when``)."""
-        if data.ncon == 0:
-            return
-        when = float(when)
-        geoms = data.contact.geom
-        agents = index.geom_agent[geoms]
-        obstacles = index.geom_obstacle[geoms]
-        both = (agents >= 0).all(axis=1)
-        for i, j in np.sort(agents[both], axis=1):
-            self.agent_pairs.setdefault((int(i), int(j)), when)
-        # An agent against an obstacle: one column is an agent, the other an obstacle.
-        against = ((agents >= 0) & (obstacles[:, ::-1] >= 0)).any(axis=1)
-        for agent, obstacle in zip(agents[against].max(axis=1), obstacles[against].max(axis=1),
-                                   strict=True):
-            self.obstacle_pairs.setdefault((int(agent), int(obstacle)), when)
-        physical = both | against
-        if physical.any():
-            self.max_penetration = max(self.max_penetration,
-                                       float(-data.contact.dist[physical].min()))
-
-    @property
-    def first_time(self) -> float | None:
-        """Time of the first contact of any kind, s; None without contacts."""
-        times = [*self.agent_pairs.values(), *self.obstacle_pairs.values()]
-        return min(times) if times else None
-
-    def summary(self) -> dict:
-        """Report entries: counts and sorted lists of the distinct pairs, first time, depth."""
-        return {
-            "agent_contacts": len(self.agent_pairs),
-            "agent_contact_pairs": [list(pair) for pair in sorted(self.agent_pairs)],
-            "obstacle_contacts": len(self.obstacle_pairs),
-            "obstacle_contact_pairs": [list(pair) for pair in sorted(self.obstacle_pairs)],
-            "first_contact_time": self.first_time,
-            "max_penetration": self.max_penetration,
-        }
-
-
 def _smaller(current: float | None, new: float | None) -> float | None:
     return new if current is None else current if new is None else min(current, new)
 
@@ -124,6 +67,69 @@ class SeparationLog:
                 "obstacle_clearance": self.obstacle_clearance}
 
 
+@dataclass
+class ContactLog:
+    """Contacts, and the closest approaches, seen while simulating.
+
+    Attributes
+    ----------
+    agent_pairs : dict
+        ``(i, j)`` with i < j -> time (s) of the first substep where agents i and j touched.
+    obstacle_pairs : dict
+        ``(agent, k)`` -> first time agent touched ``scenario.obstacles[k]``.
+    max_penetration : float
+        Deepest overlap of any recorded contact, m (MuJoCo's contacts are soft).
+    separation : SeparationLog or None
+        Smallest separation and clearance at every substep, where the simulator fills it in.
+    """
+
+    agent_pairs: dict[tuple[int, int], float] = field(default_factory=dict)
+    obstacle_pairs: dict[tuple[int, int], float] = field(default_factory=dict)
+    max_penetration: float = 0.0
+    separation: SeparationLog | None = None
+
+    def record(self, index: SceneIndex, data: mujoco.MjData, when: float) -> None:
+        """Add the contacts in ``data.contact`` (from the step that started at ``when``)."""
+        if data.ncon == 0:
+            return
+        when = float(when)
+        geoms = data.contact.geom
+        agents = index.geom_agent[geoms]
+        obstacles = index.geom_obstacle[geoms]
+        both = (agents >= 0).all(axis=1)
+        for i, j in np.sort(agents[both], axis=1):
+            self.agent_pairs.setdefault((int(i), int(j)), when)
+        # An agent against an obstacle: one column is an agent, the other an obstacle.
+        against = ((agents >= 0) & (obstacles[:, ::-1] >= 0)).any(axis=1)
+        for agent, obstacle in zip(agents[against].max(axis=1), obstacles[against].max(axis=1),
+                                   strict=True):
+            self.obstacle_pairs.setdefault((int(agent), int(obstacle)), when)
+        physical = both | against
+        if physical.any():
+            self.max_penetration = max(self.max_penetration,
+                                       float(-data.contact.dist[physical].min()))
+
+    @property
+    def first_time(self) -> float | None:
+        """Time of the first contact of any kind, s; None without contacts."""
+        times = [*self.agent_pairs.values(), *self.obstacle_pairs.values()]
+        return min(times) if times else None
+
+    def summary(self) -> dict:
+        """Report entries: counts and sorted lists of the distinct pairs, first time, depth and,
+        with a separation log, ``min_separation`` and ``obstacle_clearance`` over every substep
+        (a report spreads this after the control-step figures, so these replace them)."""
+        return {
+            "agent_contacts": len(self.agent_pairs),
+            "agent_contact_pairs": [list(pair) for pair in sorted(self.agent_pairs)],
+            "obstacle_contacts": len(self.obstacle_pairs),
+            "obstacle_contact_pairs": [list(pair) for pair in sorted(self.obstacle_pairs)],
+            "first_contact_time": self.first_time,
+            "max_penetration": self.max_penetration,
+            **(self.separation.summary() if self.separation is not None else {}),
+        }
+
+
 def check_array(name: str, array, shape: tuple[int | None, ...]) -> np.ndarray:
     """``array`` as floats, checked against ``shape`` (None: any positive length)."""
     array = np.asarray(array, dtype=float)
@@ -163,9 +169,9 @@ class Simulator:
 
     Notes
     -----
-    Starts at the scenario's start positions, at rest. ``contacts``, ``separation`` (measured
-    after every simulator substep, to every obstacle of the scenario) and ``saturated_steps``
-    accumulate until :meth:`reset`.
+    Starts at the scenario's start positions, at rest. ``contacts`` (with the separation and
+    obstacle clearance measured after every simulator substep, to every obstacle of the
+    scenario) and ``saturated_steps`` accumulate until :meth:`reset`.
     """
 
     def __init__(self, scenario: Scenario, *, model: mujoco.MjModel | None = None):
@@ -174,7 +180,6 @@ class Simulator:
         self.index = SceneIndex.from_model(self.model, scenario)
         self.data = mujoco.MjData(self.model)
         self.contacts = ContactLog()
-        self.separation = SeparationLog(scenario.agents.radius, scenario.obstacles)
         self.saturated_steps = 0
         self.reset()
 
@@ -217,9 +222,9 @@ class Simulator:
         self.data.qpos[self.index.qpos] = check_array("positions", start, self.shape)
         if velocities is not None:
             self.data.qvel[self.index.dofs] = check_array("velocities", velocities, self.shape)
-        self.contacts = ContactLog()
-        self.separation = SeparationLog(self.scenario.agents.radius, self.scenario.obstacles)
-        self.separation.record(self.positions[None])
+        self.contacts = ContactLog(separation=SeparationLog(self.scenario.agents.radius,
+                                                            self.scenario.obstacles))
+        self.contacts.separation.record(self.positions[None])
         self.saturated_steps = 0
 
     def step(self, controls: np.ndarray, *, forces: np.ndarray | None = None
@@ -248,7 +253,7 @@ class Simulator:
             mujoco.mj_step(self.model, self.data)
             self.contacts.record(self.index, self.data, started)
             substep_positions[substep] = self.positions
-        self.separation.record(substep_positions)
+        self.contacts.separation.record(substep_positions)
         self.saturated_steps += saturated_steps(self.model, self.index, controls[None])
         return self.positions, self.velocities
 
@@ -260,16 +265,15 @@ class Replay:
     ``positions``, ``velocities`` (S + 1, N, d) at the control instants ``times`` (S + 1,);
     ``saturated_steps`` counts control steps MuJoCo clipped (or that sat on the bound);
     ``warnings`` holds MuJoCo's non-zero warning counters (after one, rollout freezes the state);
-    ``separation`` holds separation and clearance (to every obstacle of the scenario) over all
-    S x substeps + 1 simulator states; ``wall_seconds`` includes compiling the scene when no
-    model was given.
+    ``contacts.separation`` holds separation and clearance (to every obstacle of the scenario)
+    over all S x substeps + 1 simulator states; ``wall_seconds`` includes compiling the scene
+    when no model was given.
     """
 
     positions: np.ndarray
     velocities: np.ndarray
     times: np.ndarray
     contacts: ContactLog
-    separation: SeparationLog
     saturated_steps: int
     warnings: dict[str, int]
     wall_seconds: float
@@ -317,13 +321,12 @@ def replay(scenario: Scenario, controls: np.ndarray, *, model: mujoco.MjModel | 
         mujoco.mj_kinematics(model, data)
         mujoco.mj_collision(model, data)
         simulator.contacts.record(index, data, times[step])
-    separation = SeparationLog(scenario.agents.radius, scenario.obstacles)
-    separation.record(qpos[:, index.qpos])
+    simulator.contacts.separation.record(qpos[1:, index.qpos])  # the start is recorded
 
     controlled = slice(None, None, substeps)
     return Replay(
         positions=qpos[controlled][:, index.qpos], velocities=qvel[controlled][:, index.dofs],
-        times=times[controlled], contacts=simulator.contacts, separation=separation,
+        times=times[controlled], contacts=simulator.contacts,
         saturated_steps=saturated_steps(model, index, controls),
         warnings=mujoco_warnings(rollout_data), wall_seconds=time.perf_counter() - started)
 
@@ -361,8 +364,6 @@ def simulation_report(scenario: Scenario, plan_positions: np.ndarray, replay: Re
         "max_deviation": float(deviation.max()),
         "terminal_deviation": float(deviation[-1].max()),
         **metrics.outcome(scenario, replay.positions),
-        # Where contacts are checked, not only at the control steps the outcome samples.
-        **replay.separation.summary(),
         "plan_terminal_shape_emd": metrics.terminal_shape_emd(scenario, plan_positions[-1]),
         **replay.contacts.summary(),
         "saturated_steps": replay.saturated_steps,
