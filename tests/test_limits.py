@@ -117,3 +117,11 @@ def test_estimate_grows_with_each_term():
     half = memory.peak_bytes(memory.ProblemSize(**{**base, "dtype_bytes": 4}))
     assert half["controls"] * 2 == plain["controls"]
     assert plain["total"] == sum(value for key, value in plain.items() if key != "total")
+
+
+def test_lbfgs_memory_counts_only_the_pairs_it_can_store(make_scenario, monkeypatch):
+    """history_size beyond the iteration cap never fills: it must not inflate the estimate."""
+    monkeypatch.setattr(memory, "available_bytes", lambda device="cpu": 2 * 10 ** 9)
+    scenario = make_scenario({"optimiser": {"method": "lbfgs", "history_size": 10 ** 9,
+                                            "iterations": 50}})
+    assert scenario.optimiser.history_size == 10 ** 9

@@ -588,7 +588,9 @@ def _check_memory(agents: dict, horizon: dict, terminal: dict, running: dict, co
         congestion=costs["congestion"] > 0,
         obstacles=sum(1 for table in obstacles if table["modelled"]) if costs["obstacle"] > 0
         else 0,
-        method=optimiser["method"], history_size=optimiser["history_size"])
+        # L-BFGS stores at most one curvature pair per iteration.
+        method=optimiser["method"],
+        history_size=min(optimiser["history_size"], optimiser["iterations"]))
     parts = memory.peak_bytes(size)
     limit = memory.available_bytes(optimiser["device"])
     if limit is None or parts["total"] <= limit:
