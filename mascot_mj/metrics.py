@@ -52,25 +52,37 @@ def _time_chunks(positions: np.ndarray, per_instant: int):
     return (positions[start:start + step] for start in range(0, len(positions), step))
 
 
+def _largest_norm(vectors: np.ndarray) -> float:
+    return float(np.sqrt(np.einsum("...d,...d->...", vectors, vectors).max()))
+
+
 def _block_min_distance(block: np.ndarray) -> float:
     """Smallest centre distance over a block (B, N, d) of nearby instants.
 
-    Between instants an agent moves at most ``drift`` from where it was at the block's first
-    instant, so a pair farther apart than ``nearest + 2 drift`` there can never come closer than
+    At every instant of the block each agent is within ``drift`` of where it was at the first,
+    so a pair farther apart than ``nearest + 2 drift`` there can never come closer than
     ``nearest`` (the first instant's smallest distance, an upper bound of the block's): only the
-    pairs within that cutoff are measured at every instant.
+    pairs within that cutoff are measured at every instant. With ``drift <= nearest`` the cutoff
+    is at most 3 ``nearest``, and points at least ``nearest`` apart have at most 7^d - 1
+    neighbours that close, so the candidates are O(N); otherwise they are counted first (no
+    pair list is built) and a block with more than :data:`CANDIDATES_PER_AGENT` per agent is
+    split in two.
     """
     first = block[0]
     tree = cKDTree(first)
     nearest = float(tree.query(first, k=2)[0][:, 1].min())
-    drift = float(np.linalg.norm(block - first, axis=-1).max())
-    cutoff = (nearest + 2.0 * drift) * (1.0 + 1e-9) + 1e-300
-    if len(block) > 1 and tree.count_neighbors(tree, cutoff) > (
+    if nearest == 0.0:
+        return 0.0
+    drift = _largest_norm(block - first)
+    cutoff = (nearest + 2.0 * drift) * (1.0 + 1e-9)
+    # count_neighbors counts ordered pairs and each point with itself.
+    if drift > nearest and len(block) > 1 and tree.count_neighbors(tree, cutoff) > (
             2 * CANDIDATES_PER_AGENT + 1) * len(first):
         half = len(block) // 2
         return min(_block_min_distance(block[:half]), _block_min_distance(block[half:]))
     pairs = tree.query_pairs(cutoff, output_type="ndarray")
-    return float(np.linalg.norm(block[:, pairs[:, 0]] - block[:, pairs[:, 1]], axis=-1).min())
+    differences = block[:, pairs[:, 0]] - block[:, pairs[:, 1]]
+    return float(np.sqrt(np.einsum("tpd,tpd->tp", differences, differences).min()))
 
 
 def min_centre_distance(positions: np.ndarray) -> float:
