@@ -127,9 +127,12 @@ def test_shipped_replay_report_matches_sim_npz(name, tmp_path):
         final, targets = final - final.mean(axis=0), targets - weights @ targets
     emd = ot.emd2(np.full(len(final), 1 / len(final)), weights, ot.dist(final, targets))
     assert report["terminal_shape_emd"] == pytest.approx(emd, rel=1e-9, abs=1e-15)
-    gaps = [pdist(instant).min() for instant in positions]
-    assert report["min_separation"] == pytest.approx(min(gaps) - 2 * scenario.agents.radius,
-                                                     rel=1e-12)
+    # The report measures every substep; sim.npz holds the control steps, where the smallest
+    # gap can only be larger, by at most the relative speed times half a control step.
+    sampled = min(pdist(instant).min() for instant in positions) - 2 * scenario.agents.radius
+    speed = np.linalg.norm(sim["states"][..., d:], axis=-1).max()
+    assert sampled - speed * scenario.horizon.dt - 1e-12 <= report["min_separation"]
+    assert report["min_separation"] <= sampled + 1e-12
     assert report["agent_contacts"] == len(sim["agent_contact_pairs"])
     assert report["obstacle_contacts"] == len(sim["obstacle_contact_pairs"])
     assert report["saturated_steps"] == 0
