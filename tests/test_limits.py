@@ -22,6 +22,8 @@ EXTREMES = {
                    "disturbances[0].force[0]", "too large"),
     "tiny mass": ({"agents": {"mass": 1e-300}}, "agents.mass", "too small"),
     "tiny duration": ({"horizon": {"duration": 1e-300}}, "horizon.duration", "too small"),
+    "unbounded reach": ({"agents": {"max_accel": 1e6}, "horizon": {"duration": 1e3}},
+                        "horizon.duration", "could travel"),
 }
 
 
@@ -32,6 +34,7 @@ def test_extreme_magnitudes_are_refused(make_scenario, changes, field, problem):
     assert caught.value.field == field and problem in caught.value.problem
     assert f"{MAX_MAGNITUDE:g}" in caught.value.problem or f"{MIN_MAGNITUDE:g}" in str(
         caught.value)
+    assert "float32" in caught.value.problem or "overflow" in caught.value.problem
 
 
 def test_the_bound_keeps_squared_distances_finite_in_float32():

@@ -466,6 +466,12 @@ def resolve(raw: dict, *, name: str = "scenario") -> Scenario:
 
     obstacle_tables = _resolve_list(raw, "obstacles", dim)
     _check_memory(agents, horizon, terminal, running, costs, optimiser, obstacle_tables, dim)
+    reach = agents["max_accel"] * horizon["duration"] ** 2 / 2
+    if reach > MAX_MAGNITUDE:
+        raise ScenarioError("horizon.duration", f"agents could travel max_accel T^2 / 2 = "
+                                                f"{reach:.3g} m, beyond {MAX_MAGNITUDE:g} m (so "
+                                                "squared distances stay finite in float32); "
+                                                "shorten the horizon or lower agents.max_accel")
 
     obstacles = tuple(_build_obstacle(o, f"obstacles[{i}]") for i, o in
                       enumerate(obstacle_tables))
