@@ -27,6 +27,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
+
 #: The interpreter with torch, scipy, POT and MuJoCo imported, bytes (measured ~0.4 GB).
 BASELINE_BYTES = 512 * 2 ** 20
 #: cgroup v2 memory limit of the current process's group (absent outside containers).
@@ -95,8 +97,6 @@ def available_bytes(device: str = "cpu") -> int | None:
     """Memory a run can use at most: the GPU's for a CUDA device, else the machine's physical
     memory or its cgroup limit, whichever is smaller; None where it cannot be told."""
     if device.startswith("cuda"):
-        import torch  # only for CUDA devices, already checked usable
-
         return int(torch.cuda.get_device_properties(torch.device(device)).total_memory)
     limits = []
     try:
