@@ -40,6 +40,8 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_optimiser.py
 	$(BIN)/python benchmarks/bench_tracking.py
 	$(BIN)/python benchmarks/bench_render.py
+	$(BIN)/python benchmarks/bench_separation.py
+	$(BIN)/python benchmarks/bench_memory.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
