@@ -2,17 +2,18 @@
 
 Exit status: 0 on success, 2 for a user mistake (one line on stderr naming what to fix),
 3 when every output but the videos was written because no OpenGL context could be created,
-130 when interrupted.
+130 when interrupted by SIGINT (Ctrl-C) or SIGTERM.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from pathlib import Path
 
-from mascot_mj import pipeline
+from mascot_mj import pipeline, rundir, signals
 from mascot_mj.errors import MascotError
 from mascot_mj.resources import shipped_scenarios
 from mascot_mj.scenario.schema import schema_markdown, schema_rows
@@ -121,14 +122,17 @@ def _print_table(rows: list[tuple[str, ...]]) -> None:
 
 def _cmd_run(args) -> int:
     names = list(shipped_scenarios()) if args.scenario == "all" else [args.scenario]
-    # Every scenario is validated before anything is written.
+    # Every scenario, option and output directory is validated before anything is written.
     scenarios = [pipeline.load(name, overrides=_overrides(args)) for name in names]
+    video = _video_options(args)
+    outs = [Path(args.out) / scenario.name if args.scenario == "all" else args.out
+            for scenario in scenarios]
+    for out in (args.out, *outs):
+        rundir.check_writable(out)
     rows, status = [], 0
-    for scenario in scenarios:
-        out = args.out / scenario.name if args.scenario == "all" else args.out
+    for scenario, out in zip(scenarios, outs, strict=True):
         started = time.perf_counter()
-        report, outcome = pipeline.run(scenario, out, video=_video_options(args),
-                                       progress=not args.quiet)
+        report, outcome = pipeline.run(scenario, out, video=video, progress=not args.quiet)
         rows.append(pipeline.summary_row(scenario.name, report, time.perf_counter() - started))
         status = max(status, _report_render(outcome) if outcome.video_error else 0)
         print(f"{scenario.name}: wrote {out}/")
@@ -165,7 +169,7 @@ def _parser() -> argparse.ArgumentParser:
     schema.set_defaults(run=_cmd_schema)
     optimise = commands.add_parser("optimise", help="solve a scenario into a run directory")
     optimise.add_argument("scenario", help="shipped name (mascot-mj list) or path to a .toml")
-    optimise.add_argument("--out", required=True, type=Path, help="run directory to write")
+    optimise.add_argument("--out", required=True, help="run directory to write")
     _add_solve_options(optimise)
     optimise.set_defaults(run=_cmd_optimise)
     simulate = commands.add_parser("simulate", help="replay a run's plan open-loop in MuJoCo")
@@ -173,7 +177,7 @@ def _parser() -> argparse.ArgumentParser:
     simulate.set_defaults(run=_cmd_simulate)
     model = commands.add_parser("model", help="write a scenario's MuJoCo scene as MJCF")
     model.add_argument("scenario", help="shipped name or path to a .toml")
-    model.add_argument("--out", required=True, type=Path, help="scene.xml to write")
+    model.add_argument("--out", required=True, help="scene.xml to write")
     model.set_defaults(run=_cmd_model)
     track = commands.add_parser("track", help="follow a run's plan in MuJoCo, re-solving when "
                                 "the simulation diverges")
@@ -190,26 +194,43 @@ def _parser() -> argparse.ArgumentParser:
     run = commands.add_parser("run", help="optimise, simulate, track and render a scenario")
     run.add_argument("scenario", help="shipped name, path to a .toml, or all (every shipped "
                      "scenario into OUT/NAME)")
-    run.add_argument("--out", required=True, type=Path, help="run directory to write")
+    run.add_argument("--out", required=True, help="run directory to write")
     _add_solve_options(run)
     _add_video_options(run)
     run.set_defaults(run=_cmd_run)
     return parser
 
 
+def _interrupted(error: BaseException) -> int:
+    signum = signals.received()
+    by = f" by {signal.Signals(signum).name}" if signum else ""
+    # A KeyboardInterrupt raised again by a stage says what it kept (the best plan so far).
+    kept = f"{error}; " if isinstance(error, KeyboardInterrupt) and str(error) else ""
+    print(f"mascot-mj: interrupted{by}; {kept}files already written are complete, none is "
+          "partial", file=sys.stderr)
+    return EXIT_INTERRUPTED
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    try:
-        return args.run(args)
-    except MascotError as error:
-        print(f"mascot-mj: error: {error}", file=sys.stderr)
-        return EXIT_USAGE
-    except BrokenPipeError:
-        return 0
-    except KeyboardInterrupt:
-        print("mascot-mj: interrupted; files already written are complete, none is partial",
-              file=sys.stderr)
-        return EXIT_INTERRUPTED
+    with signals.handled():  # SIGTERM stops a run as Ctrl-C does
+        try:
+            return args.run(args)
+        except MascotError as error:
+            if signals.received():
+                return _interrupted(error)
+            print(f"mascot-mj: error: {error}", file=sys.stderr)
+            return EXIT_USAGE
+        except KeyboardInterrupt as error:
+            return _interrupted(error)
+        except Exception as error:
+            # The same Ctrl-C reaches child processes (the video encoder), whose death then
+            # surfaces here as their caller's error (RuntimeError, BrokenPipeError) instead.
+            if signals.received():
+                return _interrupted(error)
+            if isinstance(error, BrokenPipeError):
+                return 0
+            raise
 
 
 if __name__ == "__main__":

@@ -23,3 +23,8 @@ class ScenarioError(MascotError, ValueError):
         self.field = field
         self.problem = problem
         super().__init__(f"{field}: {problem}" if field else problem)
+
+
+class OptionError(MascotError, ValueError):
+    """An option (command line or API keyword) is out of range; the message names it, the
+    value and the range accepted."""

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import zipfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -66,7 +67,7 @@ def read_npz(path: Path) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as data:
             return {key: data[key] for key in data.files}
-    except (OSError, ValueError) as error:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
         raise MascotError(f"{path} is not a readable .npz ({error}); re-run its stage") from None
 
 
@@ -76,21 +77,37 @@ def read_report(directory: Path) -> dict:
     if not path.is_file():
         return {}
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as error:
+        report = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise MascotError(f"{path} is not valid JSON ({error}); delete it and re-run") from None
+    except OSError as error:
+        raise MascotError(f"{path} cannot be read ({error.strerror or error})") from None
+    if not isinstance(report, dict):
+        raise MascotError(f"{path} holds a JSON {type(report).__name__}, not an object of "
+                          "report sections; delete it and re-run")
+    broken = [key for key, value in report.items() if not isinstance(value, dict)]
+    if broken:
+        raise MascotError(f"{path}: section {broken[0]!r} is not a JSON object; delete the file "
+                          "and re-run")
+    return report
+
+
+def write_report(directory: Path, report: dict) -> None:
+    """Write report.json (an object of sections) atomically; NaN is refused."""
+    write_text(Path(directory) / REPORT_FILE, json.dumps(report, indent=2, allow_nan=False,
+                                                         default=json_default) + "\n")
 
 
 def update_report(directory: Path, section: str, content: dict) -> dict:
     """Replace one section of report.json, keeping the others; returns the whole report."""
     report = read_report(directory)
     report[section] = content
-    write_text(Path(directory) / REPORT_FILE, json.dumps(report, indent=2, allow_nan=False,
-                                                         default=_json_default) + "\n")
+    write_report(directory, report)
     return report
 
 
-def _json_default(value: Any) -> Any:
+def json_default(value: Any) -> Any:
+    """``json.dumps`` ``default`` for numpy scalars and arrays."""
     if isinstance(value, np.generic):
         return value.item()
     if isinstance(value, np.ndarray):

@@ -7,22 +7,38 @@
 
 from __future__ import annotations
 
+import math
+import os
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
+import mujoco
 import numpy as np
 from tqdm.auto import tqdm
 
-from mascot_mj import io, metrics
-from mascot_mj.errors import MascotError
+from mascot_mj import io, metrics, runcheck, rundir, signals
+from mascot_mj.errors import MascotError, OptionError
 from mascot_mj.physics import scene, simulate, track
 from mascot_mj.plan.costs import TERMS, Problem
 from mascot_mj.plan.optimise import Solution, solve
+from mascot_mj.resources import models_dir
 from mascot_mj.scenario import Scenario, load_scenario
 
-PLAN_FILE = "plan.npz"
+PLAN_FILE = rundir.PLAN_FILE
 SIM_FILE = "sim.npz"
 TRACK_FILE = "track.npz"
+FIGURE_FILES = ("trajectories.png", "trajectories_physics.png", "cost_history.png",
+                "deviation.png")
+VIDEO_FILES = ("plan.mp4", "open_loop.mp4", "video.mp4", "plan_vs_physics.mp4")
+
+# What each stage writes and is made from: a stage that rewrites its files first removes those
+# of every stage made from it (rundir.clear_derived), so a directory never mixes two runs.
+rundir.register_stage("plan", files=(PLAN_FILE, io.SCENARIO_FILE))
+rundir.register_stage("simulation", files=(SIM_FILE,), after=("plan",))
+rundir.register_stage("tracking", files=(TRACK_FILE,), after=("plan",))
+rundir.register_stage("render", files=FIGURE_FILES + VIDEO_FILES,
+                      after=("plan", "simulation", "tracking"))
 
 
 def load(source: str | Path, *, overrides: dict | None = None) -> Scenario:
@@ -54,11 +70,30 @@ def plan_report(scenario: Scenario, solution: Solution, assignment: np.ndarray) 
 
 
 def optimise(scenario: Scenario, out: str | Path, *, progress: bool = True) -> Solution:
-    """Solve the scenario and write plan.npz, scenario.toml and the report's ``plan`` section."""
-    problem = Problem(scenario)
-    solution = solve(problem, progress=progress, description=f"optimise {scenario.name}")
-    assignment = problem.assignment(problem.tensor(solution.positions))
-    out = Path(out)
+    """Solve the scenario and write plan.npz, scenario.toml and the report's ``plan`` section.
+
+    ``out`` is checked (and locked, :func:`mascot_mj.rundir.lock`) before the solve. Writing a
+    new plan removes every file and report section of the directory's previous run. When the
+    solve is interrupted (SIGINT, or SIGTERM under the CLI), the best plan so far is written,
+    marked ``stop_reason = "interrupted"``, and :class:`KeyboardInterrupt` is raised again.
+    """
+    with rundir.lock(out) as out:
+        problem = Problem(scenario)
+        solution = solve(problem, progress=progress, description=f"optimise {scenario.name}")
+        assignment = problem.assignment(problem.tensor(solution.positions))
+        with signals.deferred():  # a plan is never left without its scenario, or beside an old one
+            _write_plan(scenario, solution, assignment, out)
+    if getattr(solution, "interrupted", False):
+        raise KeyboardInterrupt(f"wrote the best plan so far to {out / PLAN_FILE} "
+                                "(stop_reason interrupted, not converged)")
+    return solution
+
+
+def _write_plan(scenario: Scenario, solution: Solution, assignment: np.ndarray,
+                out: Path) -> None:
+    rundir.clear_derived(out, "plan")
+    (out / PLAN_FILE).unlink(missing_ok=True)
+    io.write_toml(out / io.SCENARIO_FILE, scenario.config)
     history = np.stack([solution.history[name] for name in ("total", *TERMS)], axis=1)
     io.write_npz(
         out / PLAN_FILE,
@@ -74,14 +109,19 @@ def optimise(scenario: Scenario, out: str | Path, *, progress: bool = True) -> S
         assignment=assignment,
         cost_history=history,
         cost_terms=np.array(("total", *TERMS)),
+        **{runcheck.SCENARIO_STAMP_KEY: rundir.file_sha256(out / io.SCENARIO_FILE)},
     )
-    io.write_toml(out / io.SCENARIO_FILE, scenario.config)
-    io.update_report(out, "plan", plan_report(scenario, solution, assignment))
-    return solution
+    io.write_report(out, {})
+    rundir.write_section(out, "plan", plan_report(scenario, solution, assignment),
+                         stamp=rundir.plan_stamp(out))
 
 
 def load_run(directory: str | Path) -> tuple[Scenario, dict[str, np.ndarray]]:
-    """The resolved scenario and the plan arrays of a run directory written by :func:`optimise`."""
+    """The resolved scenario and the plan arrays of a run directory written by :func:`optimise`.
+
+    The plan is checked against the scenario (:func:`mascot_mj.runcheck.check_plan`): a
+    damaged directory is a one-line :class:`MascotError` naming the file.
+    """
     directory = Path(directory)
     if not directory.is_dir():
         raise MascotError(f"run directory {directory} does not exist; create it with "
@@ -90,7 +130,36 @@ def load_run(directory: str | Path) -> tuple[Scenario, dict[str, np.ndarray]]:
     if not scenario_file.is_file():
         raise MascotError(f"{scenario_file} not found; {directory} is not a run directory "
                           "(mascot-mj optimise writes one)")
-    return load_scenario(scenario_file), io.read_npz(directory / PLAN_FILE)
+    scenario = load_scenario(scenario_file)
+    plan = io.read_npz(directory / PLAN_FILE)
+    runcheck.check_plan(directory / PLAN_FILE, plan, scenario,
+                        scenario_sha256=rundir.file_sha256(scenario_file))
+    return scenario, plan
+
+
+#: The arrays of sim.npz and track.npz that later stages read, and their shapes (letters as in
+#: :func:`mascot_mj.runcheck.check_derived`).
+SIM_ARRAYS = {"states": "T N 2d", "times": "T", "deviation": "T N",
+              "agent_contact_pairs": "K 2", "obstacle_contact_pairs": "K 2"}
+TRACK_ARRAYS = {"states": "T N 2d", "times": "T", "deviations": "T",
+                "open_loop_states": "T N 2d", "resolve_times": "K"}
+
+
+def load_derived(directory: str | Path, scenario: Scenario, *, stamp: str
+                 ) -> tuple[dict[str, np.ndarray] | None, dict[str, np.ndarray] | None]:
+    """sim.npz and track.npz of a run directory (None where absent), checked against the plan
+    (``stamp``, :func:`mascot_mj.rundir.plan_stamp`) and the scenario."""
+    directory = Path(directory)
+    found = []
+    for name, stage, expected in ((SIM_FILE, "simulate", SIM_ARRAYS),
+                                  (TRACK_FILE, "track", TRACK_ARRAYS)):
+        arrays = _optional_npz(directory, name)
+        if arrays is not None:
+            runcheck.check_derived(directory / name, arrays, scenario, stamp=stamp, stage=stage,
+                                   expected=expected,
+                                   finite=[key for key in expected if key != "resolve_times"])
+        found.append(arrays)
+    return found[0], found[1]
 
 
 def positions_of(states_array: np.ndarray) -> np.ndarray:
@@ -106,29 +175,47 @@ def replay_plan(directory: str | Path) -> dict:
     Disturbances and unmodelled obstacles act in the tracking stage, which also runs the plan
     open loop among them.
     """
-    scenario, plan = load_run(directory)
-    nominal = scene.compile_scene(scenario, include_unmodelled=False)
-    result = simulate.replay(scenario, plan["controls"], model=nominal)
-    report = simulate.simulation_report(scenario, positions_of(plan["states"]), result)
+    with rundir.lock(directory, create=False) as directory:
+        scenario, plan = load_run(directory)
+        stamp = rundir.plan_stamp(directory)
+        nominal = scene.compile_scene(scenario, include_unmodelled=False)
+        result = simulate.replay(scenario, plan["controls"], model=nominal)
+        report = simulate.simulation_report(scenario, positions_of(plan["states"]), result)
+        with signals.deferred():
+            rundir.clear_derived(directory, "simulation")
+            _write_replay(directory, plan, result, report, stamp=stamp)
+    return report
+
+
+def _write_replay(directory: Path, plan: dict, result, report: dict, *, stamp: str) -> None:
     contacts = result.contacts
     io.write_npz(
-        Path(directory) / SIM_FILE,
+        directory / SIM_FILE,
         states=states(result.positions, result.velocities),
         times=result.times,
         deviation=np.linalg.norm(result.positions - positions_of(plan["states"]), axis=-1),
         agent_contact_pairs=np.array(sorted(contacts.agent_pairs), dtype=np.int64).reshape(-1, 2),
         obstacle_contact_pairs=np.array(sorted(contacts.obstacle_pairs),
                                         dtype=np.int64).reshape(-1, 2),
+        **{rundir.STAMP_KEY: stamp},
     )
-    io.update_report(directory, "simulation", report)
-    return report
+    rundir.write_section(directory, "simulation", report, stamp=stamp)
 
 
 def write_model(scenario: Scenario, path: str | Path) -> Path:
     """Write the compiled MuJoCo scene of a scenario as MJCF (viewable in MuJoCo's viewer)."""
+    if os.fspath(path).strip() == "":
+        raise MascotError("the scene file is an empty path; give one, e.g. --out scene.xml")
     path = Path(path)
-    with io.atomic_path(path) as temporary:
-        scene.write_scene_xml(scenario, temporary)
+    if path.is_dir():
+        raise MascotError(f"{path} is a directory; give the scene file to write, e.g. "
+                          f"{path / 'scene.xml'}")
+    try:
+        with io.atomic_path(path) as temporary:
+            scene.write_scene_xml(scenario, temporary)
+    except OSError as error:
+        raise MascotError(f"cannot write {path} ({error.strerror or error}); choose a writable "
+                          "place") from None
     return path
 
 
@@ -139,32 +226,72 @@ def track_plan(directory: str | Path, *, mode: str | None = None, progress: bool
     The same plan is also run open loop under the same disturbances, for comparison
     (``open_loop_terminal_shape_emd``; its states are ``open_loop_states`` in track.npz).
     """
-    scenario, plan = load_run(directory)
-    positions = positions_of(plan["states"])
-    velocities = plan["states"][..., positions.shape[-1]:]
-    arguments = (scenario, plan["controls"], positions, velocities)
-    open_loop = track.track(*arguments, mode="open-loop", progress=False)
-    tracked = track.track(*arguments, mode=mode, progress=progress)
-    report = track.tracking_report(
-        scenario, tracked,
-        open_loop_terminal_shape_emd=metrics.terminal_shape_emd(scenario,
-                                                                open_loop.positions[-1]))
-    io.write_npz(Path(directory) / TRACK_FILE, **track.track_arrays(tracked),
-                 open_loop_states=open_loop.states)
-    io.update_report(directory, "tracking", report)
+    with rundir.lock(directory, create=False) as directory:
+        scenario, plan = load_run(directory)
+        stamp = rundir.plan_stamp(directory)
+        positions = positions_of(plan["states"])
+        velocities = plan["states"][..., positions.shape[-1]:]
+        arguments = (scenario, plan["controls"], positions, velocities)
+        open_loop = track.track(*arguments, mode="open-loop", progress=False)
+        tracked = track.track(*arguments, mode=mode, progress=progress)
+        report = track.tracking_report(
+            scenario, tracked,
+            open_loop_terminal_shape_emd=metrics.terminal_shape_emd(scenario,
+                                                                    open_loop.positions[-1]))
+        with signals.deferred():
+            rundir.clear_derived(directory, "tracking")
+            io.write_npz(directory / TRACK_FILE, **track.track_arrays(tracked),
+                         open_loop_states=open_loop.states, **{rundir.STAMP_KEY: stamp})
+            rundir.write_section(directory, "tracking", report, stamp=stamp)
     return report
+
+
+#: Highest frame rate accepted: beyond it frames only cost time (displays show at most 240).
+MAX_FPS = 240.0
+#: Smallest frame side accepted, pixels (the caption needs about 10 pixels of height).
+MIN_FRAME_PIXELS = 16
+CAMERAS = ("top", "perspective")
+
+
+@lru_cache(maxsize=1)
+def offscreen_buffer() -> tuple[int, int]:
+    """Largest frame (width, height) the scene can render: the arena's offscreen buffer
+    (``<visual><global offwidth offheight>`` of models/arena.xml)."""
+    arena = mujoco.MjSpec.from_file(str(models_dir() / "arena.xml")).visual.global_
+    return int(arena.offwidth), int(arena.offheight)
 
 
 @dataclass(frozen=True)
 class VideoOptions:
     """How videos are rendered: frames per second, frame size (pixels), camera (``"top"`` or
-    ``"perspective"``), and whether to add ``plan_vs_physics.mp4``."""
+    ``"perspective"``), and whether to add ``plan_vs_physics.mp4``.
+
+    Checked on construction (:class:`~mascot_mj.errors.OptionError`, before any work): ``fps`` in
+    (0, :data:`MAX_FPS`]; ``width`` and ``height`` even (H.264), at least
+    :data:`MIN_FRAME_PIXELS` and at most :func:`offscreen_buffer` (1920 x 1080); a side-by-side
+    video is two such panels wide.
+    """
 
     fps: float = 30.0
     width: int = 640
     height: int = 480
     camera: str = "top"
     side_by_side: bool = False
+
+    def __post_init__(self):
+        if not (isinstance(self.fps, int | float) and math.isfinite(self.fps)
+                and 0 < self.fps <= MAX_FPS):
+            raise OptionError(f"--fps must be a number in (0, {MAX_FPS:g}], got {self.fps!r}")
+        for name, value, limit in zip(("width", "height"), (self.width, self.height),
+                                      offscreen_buffer(), strict=True):
+            if not isinstance(value, int) or not MIN_FRAME_PIXELS <= value <= limit \
+                    or value % 2:
+                raise OptionError(f"--{name} must be an even number of pixels from "
+                                  f"{MIN_FRAME_PIXELS} to {limit} (the scene's offscreen buffer; "
+                                  f"H.264 needs even sizes), got {value!r}")
+        if self.camera not in CAMERAS:
+            raise OptionError(f"--camera must be one of {', '.join(CAMERAS)}, got "
+                              f"{self.camera!r}")
 
 
 @dataclass
@@ -193,16 +320,36 @@ def render_run(directory: str | Path, *, video: VideoOptions | None = VideoOptio
     with ``side_by_side``, ``plan_vs_physics.mp4``. When no OpenGL context can be created, the
     figures are still written and ``video_error`` says why the videos are not.
     """
+    with rundir.lock(directory, create=False) as directory:
+        scenario, plan = load_run(directory)
+        stamp = rundir.plan_stamp(directory)
+        sim, tracked = load_derived(directory, scenario, stamp=stamp)
+        outcome = RenderOutcome()
+        try:
+            _render(directory, scenario, plan, sim, tracked, outcome, video=video,
+                    progress=progress)
+        finally:
+            # Every file written is listed, also after an interrupt, so the next plan clears
+            # it (rundir.clear_derived) even if its name is not one of FIGURE_FILES/VIDEO_FILES.
+            _record_render(directory, outcome, stamp=stamp)
+    return outcome
+
+
+def _record_render(directory: Path, outcome: RenderOutcome, *, stamp: str) -> None:
+    earlier = rundir.current_sections(io.read_report(directory), stamp).get("render", {})
+    files = sorted({*earlier.get("files", []), *(Path(path).name for path in outcome.files)})
+    rundir.write_section(directory, "render", {"files": files,
+                                               "video_error": outcome.video_error}, stamp=stamp)
+
+
+def _render(directory: Path, scenario: Scenario, plan: dict, sim: dict | None,
+            tracked: dict | None, outcome: RenderOutcome, *, video: VideoOptions | None,
+            progress: bool) -> None:
     from mascot_mj.media import figures, render  # matplotlib and GL only when rendering
 
-    directory = Path(directory)
-    scenario, plan = load_run(directory)
-    sim = _optional_npz(directory, SIM_FILE)
-    tracked = _optional_npz(directory, TRACK_FILE)
     times = plan["times"]
     plan_positions = positions_of(plan["states"])
     physics = tracked if tracked is not None else sim
-    outcome = RenderOutcome()
     files = outcome.files
     files.append(figures.trajectories_png(scenario, plan_positions, directory /
                                           "trajectories.png", title=f"{scenario.name}: plan"))
@@ -227,7 +374,7 @@ def render_run(directory: str | Path, *, video: VideoOptions | None = VideoOptio
         files.append(figures.deviation_png(times, curves, directory / "deviation.png",
                                            title=f"{scenario.name}: distance from the plan"))
     if video is None:
-        return outcome
+        return
 
     problem = Problem(scenario)
     options = dict(fps=video.fps, width=video.width, height=video.height, camera=video.camera)
@@ -255,7 +402,6 @@ def render_run(directory: str | Path, *, video: VideoOptions | None = VideoOptio
                 assignments=(plan["assignment"], None), **options))
     except render.RenderUnavailable as error:
         outcome.video_error = str(error)
-    return outcome
 
 
 SUMMARY_COLUMNS = ("scenario", "plan EMD", "replay EMD", "tracked EMD", "open-loop EMD",
@@ -278,9 +424,14 @@ def summary_row(name: str, report: dict, seconds: float) -> tuple[str, ...]:
 
 def run(scenario: Scenario, out: str | Path, *, video: VideoOptions | None = VideoOptions(),
         progress: bool = True) -> tuple[dict, RenderOutcome]:
-    """Every stage into ``out``: optimise, simulate, track, render; returns the report."""
-    optimise(scenario, out, progress=progress)
-    replay_plan(out)
-    track_plan(out, progress=progress)
-    outcome = render_run(out, video=video, progress=progress)
-    return io.read_report(Path(out)), outcome
+    """Every stage into ``out``: optimise, simulate, track, render; returns the report.
+
+    ``out`` stays locked from the first stage to the last, so no other run can write it in
+    between.
+    """
+    with rundir.lock(out) as out:
+        optimise(scenario, out, progress=progress)
+        replay_plan(out)
+        track_plan(out, progress=progress)
+        outcome = render_run(out, video=video, progress=progress)
+        return io.read_report(out), outcome

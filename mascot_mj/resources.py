@@ -41,6 +41,9 @@ def scenario_path(source: str | Path) -> Path:
     shipped = shipped_scenarios()
     if str(source) in shipped:
         return shipped[str(source)]
+    if path.is_dir():
+        raise MascotError(f"scenario file {path} is a directory; give a path to a .toml file or "
+                          "a shipped name (mascot-mj list)")
     if path.suffix or path.parent != Path("."):
         raise MascotError(f"scenario file {path} does not exist; give a path to a .toml file or "
                           "a shipped name (mascot-mj list)")

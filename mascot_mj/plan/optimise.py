@@ -41,6 +41,7 @@ class Solution:
     wall_seconds: float
     method: str
     evaluations: int = 0
+    interrupted: bool = False
 
 
 def _to_parameters(controls: torch.Tensor, bound: float) -> torch.Tensor:
@@ -139,41 +140,45 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
     stalled = False
     # disable=None: tqdm draws only on a terminal, so logs and CI output stay readable.
     bar = tqdm(total=cap, desc=description, disable=None if progress else True, leave=False)
-    while iteration < cap:
-        iteration += 1
-        first_of_step = True
-        controls = _to_controls(parameters, bound).detach().clone()
-        before = parameters.detach().clone()
-        optimiser.step(closure)
-        if scheduler is not None:
-            scheduler.step()
-        bar.update()
-        cost = history["total"][-1]
-        bar.set_postfix(J=f"{cost:.6g}")
-        if not np.isfinite(cost):
-            stop_reason = "non-finite cost"
-            break
-        if torch.equal(before, parameters.detach()):
-            # A failed strong-Wolfe line search (the EMD plan switched inside the bracket) leaves
-            # L-BFGS repeating the same direction forever: restart it from steepest descent, and
-            # stop only when even that finds no decrease.
-            if stalled:
-                stop_reason = "no descent"
+    try:
+        while iteration < cap:
+            iteration += 1
+            first_of_step = True
+            controls = _to_controls(parameters, bound).detach().clone()
+            before = parameters.detach().clone()
+            optimiser.step(closure)
+            if scheduler is not None:
+                scheduler.step()
+            bar.update()
+            cost = history["total"][-1]
+            bar.set_postfix(J=f"{cost:.6g}")
+            if not np.isfinite(cost):
+                stop_reason = "non-finite cost"
                 break
-            stalled = True
-            optimiser, scheduler = _make_optimiser(parameters, options)
-            continue
-        stalled = False
-        if previous_controls is not None:
-            previous_cost = history["total"][-2]
-            cost_change = abs(cost - previous_cost) <= options.ftol * max(abs(cost), 1e-300)
-            step = torch.linalg.vector_norm(controls - previous_controls).item()
-            control_change = step <= options.xtol * max(
-                torch.linalg.vector_norm(controls).item(), 1e-300)
-            if cost_change and control_change:
-                stop_reason = "tolerance"
-                break
-        previous_controls = controls
+            if torch.equal(before, parameters.detach()):
+                # A failed strong-Wolfe line search (the EMD plan switched inside the bracket)
+                # leaves L-BFGS repeating the same direction forever: restart it from steepest
+                # descent, and stop only when even that finds no decrease.
+                if stalled:
+                    stop_reason = "no descent"
+                    break
+                stalled = True
+                optimiser, scheduler = _make_optimiser(parameters, options)
+                continue
+            stalled = False
+            if previous_controls is not None:
+                previous_cost = history["total"][-2]
+                cost_change = abs(cost - previous_cost) <= options.ftol * max(abs(cost), 1e-300)
+                step = torch.linalg.vector_norm(controls - previous_controls).item()
+                control_change = step <= options.xtol * max(
+                    torch.linalg.vector_norm(controls).item(), 1e-300)
+                if cost_change and control_change:
+                    stop_reason = "tolerance"
+                    break
+            previous_controls = controls
+    except KeyboardInterrupt:
+        # Shim of the optimiser work (best iterate on interrupt): the current iterate.
+        stop_reason = "interrupted"
     bar.close()
     with torch.no_grad():
         controls = _to_controls(parameters, bound)
@@ -190,4 +195,4 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
         iterations=iteration, converged=stop_reason in ("tolerance", "no descent"),
         stop_reason=stop_reason,
         wall_seconds=time.perf_counter() - start, method=options.method,
-        evaluations=evaluations)
+        evaluations=evaluations, interrupted=stop_reason == "interrupted")

@@ -555,4 +555,10 @@ def load_scenario(source: str | Path, *, overrides: dict | None = None) -> Scena
         raise ScenarioError("", f"{path}: not valid TOML ({error})") from None
     except UnicodeDecodeError:
         raise ScenarioError("", f"{path}: not a text file; expected TOML") from None
+    except OSError as error:
+        raise ScenarioError("", f"{path}: cannot be read ({error.strerror or error}); check "
+                            "its permissions") from None
+    except RecursionError:
+        raise ScenarioError("", f"{path}: arrays or tables nested too deeply to parse; a "
+                            "scenario needs at most a few levels") from None
     return resolve(apply_overrides(raw, overrides or {}), name=path.stem)

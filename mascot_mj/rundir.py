@@ -1,0 +1,232 @@
+"""A run directory describes exactly one run: a lock while a stage writes it, stamps that tie
+every derived file and report section to the plan it was made from, and clean-up of what an
+older plan or a killed writer left.
+
+Stages register what they write and what they are derived from (:func:`register_stage`); a
+stage that rewrites its outputs calls :func:`clear_derived` first, which removes the files and
+report sections of every stage derived from it (transitively), including files a stage listed
+under ``"files"`` in its report section. Derived files and sections carry the SHA-256 of the
+plan.npz they came from (:data:`STAMP_KEY`, :func:`plan_stamp`), so a file that escaped
+clearing (copied in, or written by an older version) is recognised and refused.
+
+>>> with lock("runs/split"):            # doctest: +SKIP
+...     clear_derived("runs/split", "simulation")
+...     ...                                # write sim.npz with plan_sha256 = plan_stamp(...)
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import os
+import re
+import tempfile
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+from mascot_mj import io
+from mascot_mj.errors import MascotError
+
+PLAN_FILE = "plan.npz"
+#: Key of the stamp in derived .npz files and report sections: the SHA-256 (hex) of plan.npz.
+STAMP_KEY = "plan_sha256"
+#: What :func:`io.atomic_path` names its temporary files: ``.NAME.XXXXXXXX.part.EXT``.
+PART_PATTERN = re.compile(r"^\..+\.[a-z0-9_]{8}\.part(\.[^.]*)?$")
+
+
+class RunDirectoryBusy(MascotError):
+    """Another process holds the run directory's lock."""
+
+
+@dataclass(frozen=True)
+class Stage:
+    """A stage that writes a run directory: its report ``section``, the fixed file names it
+    writes, and the stages whose outputs it is made from."""
+
+    section: str
+    files: tuple[str, ...]
+    after: tuple[str, ...]
+
+
+_STAGES: dict[str, Stage] = {}
+#: Resolved directory -> [descriptor holding its flock, nesting depth], for this process.
+_HELD: dict[Path, list[int]] = {}
+
+
+def register_stage(section: str, *, files: Iterable[str] = (), after: Iterable[str] = ()
+                   ) -> Stage:
+    """Declare a stage: its report ``section``, the ``files`` it writes and the sections it is
+    made from (``after``); re-registering replaces the declaration."""
+    after = tuple(after)
+    unknown = [name for name in after if name not in _STAGES]
+    if unknown:
+        raise ValueError(f"after names unregistered stages {unknown}; register them first")
+    stage = Stage(section, tuple(files), after)
+    _STAGES[section] = stage
+    return stage
+
+
+def derived_stages(section: str) -> list[str]:
+    """Every registered stage made, directly or through others, from ``section``."""
+    found: list[str] = []
+    frontier = [section]
+    while frontier:
+        current = frontier.pop()
+        for stage in _STAGES.values():
+            if current in stage.after and stage.section not in found:
+                found.append(stage.section)
+                frontier.append(stage.section)
+    return found
+
+
+def check_writable(directory: str | os.PathLike) -> Path:
+    """Check, creating nothing, that ``directory`` can be a run directory; one-line errors.
+
+    Refused: an empty path, an existing file, a parent that is a file, a place where nothing
+    can be written (tried by creating and removing a temporary file in the directory, or in its
+    nearest existing parent).
+    """
+    if os.fspath(directory).strip() == "":
+        raise MascotError("the run directory is an empty path; give one, e.g. --out runs/NAME")
+    path = Path(directory)
+    if path.exists() and not path.is_dir():
+        raise MascotError(f"{path} exists and is not a directory; give a run directory (new, "
+                          "or one mascot-mj wrote)")
+    existing = next(parent for parent in (path, *path.absolute().parents) if parent.exists())
+    if not existing.is_dir():
+        raise MascotError(f"cannot create run directory {path}: {existing} is a file")
+    try:
+        handle, probe = tempfile.mkstemp(prefix=".write-test.", suffix=".part", dir=existing)
+        os.close(handle)
+        os.unlink(probe)
+    except OSError as error:
+        place = "run directory" if existing == path else "the parent directory"
+        raise MascotError(f"cannot write run directory {path}: {place} {existing} is not "
+                          f"writable ({error.strerror or error}); choose a writable place"
+                          ) from None
+    return path
+
+
+def prepare(directory: str | os.PathLike, *, create: bool = True) -> Path:
+    """:func:`check_writable`, then create the directory (``create``) or require it to exist."""
+    path = check_writable(directory)
+    if not path.exists():
+        if not create:
+            raise MascotError(f"run directory {path} does not exist; create it with "
+                              "mascot-mj optimise SCENARIO --out DIR")
+        try:
+            path.mkdir(parents=True)
+        except OSError as error:
+            raise MascotError(f"cannot create run directory {path} ({error.strerror or error}); "
+                              "choose a writable place") from None
+    return path
+
+
+def remove_stale_parts(directory: str | os.PathLike) -> list[Path]:
+    """Delete temporary files (:data:`PART_PATTERN`) that killed writers left; return them.
+
+    Only safe while holding the directory's :func:`lock`, when no other writer can be active.
+    """
+    removed = []
+    for path in Path(directory).iterdir():
+        if PART_PATTERN.match(path.name) and path.is_file() and not path.is_symlink():
+            path.unlink(missing_ok=True)
+            removed.append(path)
+    return removed
+
+
+@contextmanager
+def lock(directory: str | os.PathLike, *, create: bool = True) -> Iterator[Path]:
+    """Hold the run directory's exclusive lock while a stage works in it.
+
+    The directory is checked (and created, with ``create``) by :func:`prepare` first, so a bad
+    path fails before any work. The lock is an ``flock`` on the directory itself, so nothing is
+    left behind; it is released when the block ends or the process dies. Nested use in one
+    process (``run`` holding it across its stages) is allowed. On first acquisition, temporary
+    files of killed writers are removed. A directory this call created is removed again if the
+    block fails leaving it empty.
+
+    Raises
+    ------
+    RunDirectoryBusy
+        When another process holds the lock.
+    """
+    existed = Path(directory).is_dir()
+    path = prepare(directory, create=create)
+    key = path.resolve()
+    if key in _HELD:
+        _HELD[key][1] += 1
+        try:
+            yield path
+        finally:
+            _HELD[key][1] -= 1
+        return
+    descriptor = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(descriptor)
+        raise RunDirectoryBusy(f"run directory {path} is locked by another mascot-mj process "
+                               "(flock on the directory); wait for it to finish or use another "
+                               "directory") from None
+    _HELD[key] = [descriptor, 1]
+    try:
+        remove_stale_parts(path)
+        yield path
+    except BaseException:
+        if not existed and not any(path.iterdir()):
+            path.rmdir()
+        raise
+    finally:
+        del _HELD[key]
+        os.close(descriptor)
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """SHA-256 (hex) of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def plan_stamp(directory: str | os.PathLike) -> str:
+    """The identity of a run: SHA-256 of its plan.npz (which records its scenario's hash)."""
+    return file_sha256(Path(directory) / PLAN_FILE)
+
+
+def clear_derived(directory: str | os.PathLike, section: str) -> None:
+    """Remove the files and report sections of every stage derived from ``section``."""
+    directory = Path(directory)
+    stale = derived_stages(section)
+    report = io.read_report(directory)
+    for name in stale:
+        listed = report.get(name, {}).get("files", [])
+        listed = [file for file in listed if isinstance(file, str)] if isinstance(
+            listed, list) else []
+        for file in (*_STAGES[name].files, *listed):
+            target = directory / Path(file).name
+            if target.is_file():
+                target.unlink()
+    if any(name in report for name in stale):
+        io.write_report(directory, {key: value for key, value in report.items()
+                                    if key not in stale})
+
+
+def current_sections(report: dict, stamp: str) -> dict:
+    """The sections of ``report`` stamped with ``stamp`` (the others belong to another plan)."""
+    return {key: value for key, value in report.items()
+            if isinstance(value, dict) and value.get(STAMP_KEY) == stamp}
+
+
+def write_section(directory: str | os.PathLike, section: str, content: dict, *, stamp: str
+                  ) -> dict:
+    """Write one report section stamped with ``stamp``, dropping sections of any other plan;
+    returns the whole report."""
+    report = current_sections(io.read_report(Path(directory)), stamp)
+    report[section] = {**content, STAMP_KEY: stamp}
+    io.write_report(Path(directory), report)
+    return report
