@@ -18,7 +18,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from mascot_mj import io, metrics, runcheck, rundir, signals
-from mascot_mj.errors import MascotError, OptionError
+from mascot_mj.errors import MascotError, OptionError, ScenarioError
 from mascot_mj.physics import scene, simulate, track
 from mascot_mj.plan.costs import TERMS, Problem
 from mascot_mj.plan.optimise import Solution, solve
@@ -130,7 +130,12 @@ def load_run(directory: str | Path) -> tuple[Scenario, dict[str, np.ndarray]]:
     if not scenario_file.is_file():
         raise MascotError(f"{scenario_file} not found; {directory} is not a run directory "
                           "(mascot-mj optimise writes one)")
-    scenario = load_scenario(scenario_file)
+    try:
+        scenario = load_scenario(scenario_file)
+    except ScenarioError as error:
+        where = "" if str(scenario_file) in str(error) else f"{scenario_file}: "
+        raise MascotError(f"{where}{error}; re-run mascot-mj optimise") from None
+    io.read_report(directory)  # a damaged report fails here, before any work
     plan = io.read_npz(directory / PLAN_FILE)
     runcheck.check_plan(directory / PLAN_FILE, plan, scenario,
                         scenario_sha256=rundir.file_sha256(scenario_file))

@@ -1,0 +1,322 @@
+"""A run directory describes one run: stale outputs cleared, foreign files refused, damaged
+directories and bad output paths or render options refused with one line before any work."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import tomllib
+from pathlib import Path
+from unittest import mock
+
+import numpy as np
+import pytest
+import tomli_w
+from conftest import BASE, merged
+
+from mascot_mj import pipeline, rundir, signals
+from mascot_mj.cli import main
+
+SMALL = merged(BASE, {"optimiser": {"iterations": 3}})
+#: Another plan: six agents from a 2 x 3 grid to a wider ring.
+OTHER = merged(SMALL, {"agents": {"count": 6, "start": {"layout": "grid", "rows": 2, "cols": 3,
+                                                        "spacing": 0.4}},
+                       "terminal": {"shape": {"kind": "ring", "centre": [1.5, 0.0],
+                                              "radius": 0.6, "count": 6}}})
+FAKE_VIDEOS = ("video.mp4", "plan.mp4", "open_loop.mp4", "plan_vs_physics.mp4")
+
+
+def _toml(tmp_path: Path, name: str, document: dict) -> str:
+    path = tmp_path / f"{name}.toml"
+    path.write_text(tomli_w.dumps(document))
+    return str(path)
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _snapshot(directory: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(directory.iterdir())}
+
+
+def _one_line_error(capsys) -> str:
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1 and error.startswith("mascot-mj: error: "), error
+    return error
+
+
+@pytest.fixture
+def old_run(tmp_path, capsys) -> Path:
+    """A directory holding every stage of the SMALL scenario, as if videos had been made too
+    (fake files: these tests must not need OpenGL), and a figure another stage listed."""
+    out = tmp_path / "run"
+    source = _toml(tmp_path, "small", SMALL)
+    assert main(["optimise", source, "--out", str(out), "--quiet"]) == 0
+    assert main(["simulate", str(out)]) == 0
+    assert main(["track", str(out), "--quiet", "--mode", "open-loop"]) == 0
+    assert main(["render", str(out), "--no-video", "--quiet"]) == 0
+    for name in FAKE_VIDEOS:
+        (out / name).write_bytes(b"old video")
+    report = json.loads((out / "report.json").read_text())
+    report["render"]["files"].append("separation.png")
+    (out / "report.json").write_text(json.dumps(report))
+    (out / "separation.png").write_bytes(b"old figure")
+    capsys.readouterr()
+    return out
+
+
+def test_optimise_into_an_old_run_leaves_nothing_of_it(old_run, tmp_path, capsys):
+    assert main(["optimise", _toml(tmp_path, "other", OTHER), "--out", str(old_run),
+                 "--quiet"]) == 0
+    assert {p.name for p in old_run.iterdir()} == {"plan.npz", "scenario.toml", "report.json"}
+    report = json.loads((old_run / "report.json").read_text())
+    assert set(report) == {"plan"}
+    assert report["plan"]["plan_sha256"] == _sha256(old_run / "plan.npz")
+    # What is drawn now is the new plan alone: no physics figure, six agents.
+    assert main(["render", str(old_run), "--no-video", "--quiet"]) == 0
+    names = {p.name for p in old_run.iterdir()}
+    assert "trajectories.png" in names and "trajectories_physics.png" not in names
+    assert pipeline.load_run(old_run)[0].agents.count == 6
+    capsys.readouterr()
+
+
+def test_run_without_videos_over_an_old_run_keeps_only_the_new_run(old_run, tmp_path, capsys):
+    assert main(["run", _toml(tmp_path, "other", OTHER), "--out", str(old_run), "--quiet",
+                 "--no-video"]) == 0
+    names = {p.name for p in old_run.iterdir()}
+    assert not names & {*FAKE_VIDEOS, "separation.png"}, names
+    stamp = _sha256(old_run / "plan.npz")
+    report = json.loads((old_run / "report.json").read_text())
+    assert {"plan", "simulation", "tracking", "render"} <= set(report)
+    assert all(section["plan_sha256"] == stamp for section in report.values())
+    for name in ("sim.npz", "track.npz"):
+        with np.load(old_run / name) as data:
+            assert str(data["plan_sha256"]) == stamp
+    capsys.readouterr()
+
+
+def test_a_new_simulation_clears_figures_of_the_old_one(old_run, capsys):
+    assert main(["simulate", str(old_run)]) == 0
+    names = {p.name for p in old_run.iterdir()}
+    assert not names & {*pipeline.FIGURE_FILES, *FAKE_VIDEOS, "separation.png"}, names
+    assert {"sim.npz", "track.npz"} <= names  # tracking is not made from the replay
+    capsys.readouterr()
+
+
+def test_render_refuses_a_simulation_of_another_plan(old_run, tmp_path, capsys):
+    other = tmp_path / "other"
+    assert main(["optimise", _toml(tmp_path, "small", SMALL), "--out", str(other), "--quiet",
+                 "--seed", "7", "--iterations", "2"]) == 0
+    assert main(["simulate", str(other)]) == 0
+    (old_run / "sim.npz").write_bytes((other / "sim.npz").read_bytes())
+    before = _snapshot(old_run)
+    capsys.readouterr()
+    assert main(["render", str(old_run), "--no-video", "--quiet"]) == 2
+    error = _one_line_error(capsys)
+    assert "sim.npz" in error and "another plan" in error
+    assert _snapshot(old_run) == before
+
+
+def _rewrite_npz(path: Path, change) -> None:
+    with np.load(path) as data:
+        arrays = {key: data[key] for key in data.files}
+    change(arrays)
+    with open(path, "wb") as handle:
+        np.savez(handle, **arrays)
+
+
+def _set(key, value):
+    def change(arrays):
+        arrays[key] = value(arrays[key])
+    return change
+
+
+def _nan_states(states):
+    states = states.copy()
+    states[3, 1, 0] = np.nan
+    return states
+
+
+def _edit_scenario(path: Path) -> None:
+    document = tomllib.loads(path.read_text())
+    document["agents"].update(count=6, start={"layout": "grid", "rows": 2, "cols": 3,
+                                              "spacing": 0.4})
+    path.write_text(tomli_w.dumps(document))
+
+
+DAMAGE = {
+    "truncated plan": ("plan.npz", lambda p: p.write_bytes(p.read_bytes()[:500]),
+                       "not a readable .npz"),
+    "NaN in the plan": ("plan.npz", lambda p: _rewrite_npz(p, _set("states", _nan_states)),
+                        "states holds NaN"),
+    "wrongly shaped controls": ("plan.npz",
+                                lambda p: _rewrite_npz(p, _set("controls", lambda a: a[:-1])),
+                                "controls has shape"),
+    "plan of fewer agents": ("plan.npz", lambda p: _rewrite_npz(p, lambda arrays: arrays.update(
+        controls=arrays["controls"][:, :3], states=arrays["states"][:, :3])), "has shape"),
+    "missing key": ("plan.npz", lambda p: _rewrite_npz(p, lambda arrays: arrays.pop(
+        "assignment")), "lacks assignment"),
+    "agent count edited in scenario.toml": ("plan.npz", lambda p: _edit_scenario(
+        p.parent / "scenario.toml"), "controls has shape (10, 4, 2), expected (10, 6, 2)"),
+    "invalid scenario.toml": ("scenario.toml", lambda p: p.write_text(p.read_text().replace(
+        "count = 4", "count = 5", 1)), "agents.count"),
+    "report.json a list": ("report.json", lambda p: p.write_text("[1, 2]"), "not an object"),
+    "report section a number": ("report.json", lambda p: p.write_text('{"plan": 3}'),
+                                "not a JSON object"),
+    "NaN in sim.npz": ("sim.npz", lambda p: _rewrite_npz(p, _set("states", _nan_states)),
+                       "states holds NaN"),
+    "track.npz of fewer steps": ("track.npz", lambda p: _rewrite_npz(p, _set(
+        "states", lambda a: a[:-2])), "has shape"),
+}
+
+
+@pytest.mark.parametrize("damage", DAMAGE, ids=list(DAMAGE))
+def test_damaged_run_directory_is_refused_and_left_alone(damage, old_run, capsys):
+    name, spoil, problem = DAMAGE[damage]
+    spoil(old_run / name)
+    before = _snapshot(old_run)
+    stage = ["render", str(old_run), "--no-video", "--quiet"] if name in (
+        "sim.npz", "track.npz") else ["simulate", str(old_run)]
+    if name == "report.json":
+        stage = ["track", str(old_run), "--quiet", "--mode", "open-loop"]
+    assert main(stage) == 2
+    error = _one_line_error(capsys)
+    assert name in error and problem in error, error
+    assert _snapshot(old_run) == before
+
+
+def test_killed_writers_leftovers_are_removed_by_the_next_stage(old_run, capsys):
+    leftovers = [".plan.npz.ab12cd_9.part.npz", ".video.mp4.zzzzzzzz.part.mp4",
+                 ".report.json.0a1b2c3d.part.json"]
+    kept = [".notes", "draft.part.txt", ".x.short.part.npz"]
+    for name in leftovers + kept:
+        (old_run / name).write_bytes(b"partial")
+    assert main(["simulate", str(old_run)]) == 0
+    names = {p.name for p in old_run.iterdir()}
+    assert not names & set(leftovers) and set(kept) <= names
+    capsys.readouterr()
+
+
+def test_a_directory_locked_by_another_process_is_refused(old_run, tmp_path, capsys):
+    import subprocess
+    import sys
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import fcntl, os, sys, time; fd = os.open(sys.argv[1], "
+         "os.O_RDONLY); fcntl.flock(fd, fcntl.LOCK_EX); print('locked', flush=True); "
+         "time.sleep(120)", str(old_run)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        before = _snapshot(old_run)
+        with mock.patch.object(pipeline, "solve", side_effect=AssertionError("solved")):
+            assert main(["optimise", _toml(tmp_path, "other", OTHER), "--out", str(old_run),
+                         "--quiet"]) == 2
+        error = _one_line_error(capsys)
+        assert "locked by another mascot-mj process" in error and str(old_run) in error
+        assert main(["simulate", str(old_run)]) == 2
+        assert "locked" in _one_line_error(capsys)
+        assert _snapshot(old_run) == before
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_lock_nests_within_a_process(tmp_path):
+    with rundir.lock(tmp_path / "run") as outer, rundir.lock(outer) as inner:
+        assert inner == outer
+    with rundir.lock(tmp_path / "run"):  # released
+        pass
+
+
+def test_a_failed_first_stage_removes_the_directory_it_created(tmp_path, capsys):
+    out = tmp_path / "new" / "run"
+    with mock.patch.object(pipeline, "solve", side_effect=pipeline.MascotError("no")):
+        assert main(["optimise", _toml(tmp_path, "small", SMALL), "--out", str(out)]) == 2
+    assert not out.exists()
+    capsys.readouterr()
+
+
+def _bad_outs(tmp_path: Path) -> dict[str, tuple[str, str]]:
+    (tmp_path / "file").write_text("x")
+    return {"existing file": (str(tmp_path / "file"), "is not a directory"),
+            "parent is a file": (str(tmp_path / "file" / "run"), "is a file"),
+            "empty": ("", "empty path"),
+            "unwritable place": ("/proc/mascot-mj-run", "not writable")}
+
+
+@pytest.mark.parametrize("command", ["optimise", "run"])
+@pytest.mark.parametrize("case", ["existing file", "parent is a file", "empty",
+                                  "unwritable place"])
+def test_bad_out_fails_before_the_solve(command, case, tmp_path, capsys):
+    out, problem = _bad_outs(tmp_path)[case]
+    before = sorted(p.name for p in tmp_path.iterdir())
+    with mock.patch.object(pipeline, "solve", side_effect=AssertionError("solved")):
+        assert main([command, _toml(tmp_path, "small", SMALL), "--out", out, "--quiet"]) == 2
+    assert problem in _one_line_error(capsys)
+    assert sorted(p.name for p in tmp_path.iterdir()) == before + ["small.toml"]
+
+
+def test_bad_model_out_is_one_line(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    for out in ("", str(tmp_path), str(tmp_path / "file" / "scene.xml")):
+        assert main(["model", "split", "--out", out]) == 2
+        _one_line_error(capsys)
+
+
+BAD_VIDEO = {"--fps 0": ["--fps", "0"], "--fps -5": ["--fps", "-5"],
+             "--fps nan": ["--fps", "nan"], "--fps inf": ["--fps", "inf"],
+             "--fps 1e9": ["--fps", "1e9"], "--width 0": ["--width", "0"],
+             "--width -640": ["--width", "-640"], "--width 641": ["--width", "641"],
+             "--width 4000": ["--width", "4000"], "--height 2000": ["--height", "2000"]}
+
+
+@pytest.mark.parametrize("option", BAD_VIDEO, ids=list(BAD_VIDEO))
+def test_bad_render_option_fails_before_run_optimises(option, tmp_path, capsys):
+    out = tmp_path / "run"
+    with mock.patch.object(pipeline, "solve", side_effect=AssertionError("solved")):
+        assert main(["run", _toml(tmp_path, "small", SMALL), "--out", str(out),
+                     *BAD_VIDEO[option]]) == 2
+    assert option.split()[0] in _one_line_error(capsys)
+    assert not out.exists()
+
+
+def test_render_option_limits_are_the_offscreen_buffer():
+    width, height = pipeline.offscreen_buffer()
+    assert (width, height) == (1920, 1080)  # models/arena.xml
+    pipeline.VideoOptions(fps=pipeline.MAX_FPS, width=width, height=height)
+    with pytest.raises(ValueError, match="--width"):
+        pipeline.VideoOptions(width=width + 2)
+
+
+def test_bad_render_option_on_render_leaves_the_directory_alone(old_run, capsys):
+    before = _snapshot(old_run)
+    assert main(["render", str(old_run), "--fps", "0"]) == 2
+    assert "--fps" in _one_line_error(capsys)
+    assert _snapshot(old_run) == before
+
+
+def test_unreadable_or_nested_scenario_is_one_line(tmp_path, capsys):
+    source = _toml(tmp_path, "small", SMALL)
+    with mock.patch.object(Path, "read_text", side_effect=PermissionError(13, "Permission "
+                                                                                "denied")):
+        assert main(["optimise", source, "--out", str(tmp_path / "a")]) == 2
+    assert "cannot be read (Permission denied)" in _one_line_error(capsys)
+    (tmp_path / "folder.toml").mkdir()
+    assert main(["optimise", str(tmp_path / "folder.toml"), "--out", str(tmp_path / "a")]) == 2
+    assert "is a directory" in _one_line_error(capsys)
+    depth = 5000
+    (tmp_path / "deep.toml").write_text("a = " + "[" * depth + "1" + "]" * depth + "\n")
+    assert main(["optimise", str(tmp_path / "deep.toml"), "--out", str(tmp_path / "a")]) == 2
+    assert "nested too deeply" in _one_line_error(capsys)
+    assert not (tmp_path / "a").exists()
+
+
+def test_deferred_signals_arrive_after_the_block():
+    arrived = []
+    with pytest.raises(KeyboardInterrupt):
+        with signals.deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            arrived.append("block finished")
+    assert arrived == ["block finished"]
