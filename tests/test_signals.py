@@ -1,0 +1,123 @@
+"""Real signals sent to a running ``mascot-mj``: the best plan kept on SIGINT/SIGTERM, Ctrl-C
+while a video is encoded, and what a killed writer leaves removed by the next stage."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from unittest import mock
+
+import numpy as np
+import pytest
+
+from mascot_mj import pipeline
+from mascot_mj.cli import main
+
+ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
+
+
+def _cli(*args: str, **kwargs) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "mascot_mj", *args], env=ENV,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
+
+
+def _cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _wait(condition, process: subprocess.Popen, *, timeout: float = 300) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert process.poll() is None, process.communicate()
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.05)
+
+
+def _hidden(directory: Path) -> list[str]:
+    return [p.name for p in directory.iterdir() if p.name.startswith(".") or ".part" in p.name]
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc to pace itself")
+@pytest.mark.parametrize("command, signum", [("optimise", signal.SIGTERM),
+                                             ("run", signal.SIGINT)])
+def test_interrupted_solve_writes_the_best_plan_and_exits_130(command, signum, tmp_path,
+                                                             capsys):
+    out = tmp_path / "run"
+    process = _cli(command, "pincer-congestion", "--out", str(out), "--method", "adam",
+                   "--iterations", "1000000", "--quiet",
+                   *(["--no-video"] if command == "run" else []))
+    try:
+        # The directory is locked (and created) before the solve; a few CPU seconds later the
+        # solve is iterating, however loaded the machine is.
+        _wait(out.exists, process)
+        started = _cpu_seconds(process.pid)
+        _wait(lambda: _cpu_seconds(process.pid) > started + 5, process)
+        with mock.patch.object(pipeline, "solve", side_effect=AssertionError("solved")):
+            assert main(["optimise", "split", "--out", str(out), "--quiet"]) == 2
+        assert "locked by another mascot-mj process" in capsys.readouterr().err
+        process.send_signal(signum)
+        _, err = process.communicate(timeout=120)
+    finally:
+        process.kill()
+    assert process.returncode == 130, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert f"interrupted by {signal.Signals(signum).name}" in err and "best plan" in err
+    assert not _hidden(out)
+    assert {p.name for p in out.iterdir()} == {"plan.npz", "scenario.toml", "report.json"}
+    scenario, plan = pipeline.load_run(out)  # every check of a run directory passes
+    report = json.loads((out / "report.json").read_text())["plan"]
+    assert report["stop_reason"] == "interrupted" and report["converged"] is False
+    assert report["iterations"] >= 1 and np.isfinite(report["costs"]["total"])
+    assert len(plan["cost_history"]) >= 2  # the initial guess and at least one iterate
+    assert main(["simulate", str(out)]) == 0
+    assert main(["render", str(out), "--no-video", "--quiet"]) == 0
+    capsys.readouterr()
+
+
+@pytest.fixture(scope="module")
+def simulated_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("signals") / "run"
+    scenario = pipeline.load("circle-in-circle", overrides={"optimiser.iterations": 5})
+    pipeline.optimise(scenario, out, progress=False)
+    pipeline.replay_plan(out)
+    return out
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
+def test_signal_to_the_process_group_while_a_video_is_encoded(signum, simulated_run, capsys):
+    """As a terminal's Ctrl-C does, the signal reaches mascot-mj and its ffmpeg child."""
+    for video in simulated_run.glob("*.mp4"):
+        video.unlink()
+    process = _cli("render", str(simulated_run), "--fps", "60", "--width", "1280", "--height",
+                   "720", start_new_session=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not list(simulated_run.glob(".*.part.mp4")):
+            if process.poll() is not None:
+                _, err = process.communicate()
+                if process.returncode == 3:
+                    pytest.skip(f"no OpenGL context here: {err.strip()}")
+                pytest.fail(err)
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        time.sleep(0.3)
+        os.killpg(process.pid, signum)
+        _, err = process.communicate(timeout=120)
+    finally:
+        process.kill()
+    if signum == signal.SIGKILL:
+        assert process.returncode == -signal.SIGKILL
+        assert _hidden(simulated_run)  # what a killed writer leaves ...
+        assert main(["render", str(simulated_run), "--no-video", "--quiet"]) == 0
+        capsys.readouterr()
+    else:
+        assert process.returncode == 130, err
+        assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+        assert f"interrupted by {signal.Signals(signum).name}" in err
+    assert not _hidden(simulated_run)  # ... the next stage removes
