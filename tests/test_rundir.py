@@ -61,7 +61,7 @@ def old_run(tmp_path, capsys) -> Path:
     for name in FAKE_VIDEOS:
         (out / name).write_bytes(b"old video")
     report = json.loads((out / "report.json").read_text())
-    report["render"]["files"].append("separation.png")
+    report.setdefault("render", {}).setdefault("files", []).append("separation.png")
     (out / "report.json").write_text(json.dumps(report))
     (out / "separation.png").write_bytes(b"old figure")
     capsys.readouterr()
