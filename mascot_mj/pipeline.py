@@ -111,7 +111,7 @@ def _write_plan(scenario: Scenario, solution: Solution, assignment: np.ndarray,
         cost_terms=np.array(("total", *TERMS)),
         **{runcheck.SCENARIO_STAMP_KEY: rundir.file_sha256(out / io.SCENARIO_FILE)},
     )
-    io.write_report(out, {})
+    # Sections of the previous run carry its plan's stamp, so this drops them all.
     rundir.write_section(out, "plan", plan_report(scenario, solution, assignment),
                          stamp=rundir.plan_stamp(out))
 
@@ -161,8 +161,7 @@ def load_derived(directory: str | Path, scenario: Scenario, *, stamp: str
         arrays = _optional_npz(directory, name)
         if arrays is not None:
             runcheck.check_derived(directory / name, arrays, scenario, stamp=stamp, stage=stage,
-                                   expected=expected,
-                                   finite=[key for key in expected if key != "resolve_times"])
+                                   expected=expected, finite=expected)
         found.append(arrays)
     return found[0], found[1]
 

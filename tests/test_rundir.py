@@ -7,13 +7,15 @@ import hashlib
 import json
 import os
 import signal
-import tomllib
+import subprocess
+import sys
 from pathlib import Path
 from unittest import mock
 
 import numpy as np
 import pytest
 import tomli_w
+import tomllib
 from conftest import BASE, merged
 
 from mascot_mj import pipeline, rundir, signals
@@ -201,8 +203,6 @@ def test_killed_writers_leftovers_are_removed_by_the_next_stage(old_run, capsys)
 
 
 def test_a_directory_locked_by_another_process_is_refused(old_run, tmp_path, capsys):
-    import subprocess
-    import sys
     holder = subprocess.Popen(
         [sys.executable, "-c", "import fcntl, os, sys, time; fd = os.open(sys.argv[1], "
          "os.O_RDONLY); fcntl.flock(fd, fcntl.LOCK_EX); print('locked', flush=True); "
