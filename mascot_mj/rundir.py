@@ -21,6 +21,7 @@ import hashlib
 import os
 import re
 import tempfile
+import threading
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -51,8 +52,8 @@ class Stage:
 
 
 _STAGES: dict[str, Stage] = {}
-#: Resolved directory -> [descriptor holding its flock, nesting depth], for this process.
-_HELD: dict[Path, list[int]] = {}
+#: (resolved directory, thread) -> [descriptor holding its flock, nesting depth].
+_HELD: dict[tuple[Path, int], list[int]] = {}
 
 
 def register_stage(section: str, *, files: Iterable[str] = (), after: Iterable[str] = ()
@@ -144,18 +145,18 @@ def lock(directory: str | os.PathLike, *, create: bool = True) -> Iterator[Path]
     The directory is checked (and created, with ``create``) by :func:`prepare` first, so a bad
     path fails before any work. The lock is an ``flock`` on the directory itself, so nothing is
     left behind; it is released when the block ends or the process dies. Nested use in one
-    process (``run`` holding it across its stages) is allowed. On first acquisition, temporary
-    files of killed writers are removed. A directory this call created is removed again if the
-    block fails leaving it empty.
+    thread (``run`` holding it across its stages) is allowed; another thread is refused like
+    another process. On first acquisition, temporary files of killed writers are removed. A
+    directory this call created is removed again if the block fails leaving it empty.
 
     Raises
     ------
     RunDirectoryBusy
-        When another process holds the lock.
+        When another process (or thread) holds the lock.
     """
     existed = Path(directory).is_dir()
     path = prepare(directory, create=create)
-    key = path.resolve()
+    key = (path.resolve(), threading.get_ident())
     if key in _HELD:
         _HELD[key][1] += 1
         try:

@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 from pathlib import Path
 from unittest import mock
 
@@ -223,9 +224,22 @@ def test_a_directory_locked_by_another_process_is_refused(old_run, tmp_path, cap
         holder.wait()
 
 
-def test_lock_nests_within_a_process(tmp_path):
+def test_lock_nests_within_a_thread_only(tmp_path):
     with rundir.lock(tmp_path / "run") as outer, rundir.lock(outer) as inner:
         assert inner == outer
+        refused = []
+
+        def other_thread():
+            try:
+                with rundir.lock(outer):
+                    pass
+            except rundir.RunDirectoryBusy as error:
+                refused.append(error)
+
+        thread = threading.Thread(target=other_thread)
+        thread.start()
+        thread.join()
+        assert len(refused) == 1
     with rundir.lock(tmp_path / "run"):  # released
         pass
 
