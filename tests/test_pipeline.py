@@ -80,6 +80,9 @@ def test_stage_on_a_directory_that_is_not_a_run(tmp_path, capsys):
 
 def test_unusable_gl_still_delivers_everything_else(tmp_path):
     out = tmp_path / "run"
+    out.mkdir()
+    for name in ("video.mp4", "plan.mp4", "open_loop.mp4"):  # of an earlier run: must go
+        (out / name).write_bytes(b"old video")
     env = {**os.environ, "MUJOCO_GL": "bogus"}
     process = _cli("run", "circle-in-circle", "--out", str(out), "--iterations", "5", "--quiet",
                    *SMALL_VIDEO, env=env)

@@ -39,23 +39,43 @@ def _wait(condition, process: subprocess.Popen, *, timeout: float = 300) -> None
         time.sleep(0.05)
 
 
+def _holds_lock(pid: int, directory: Path) -> bool:
+    """Whether process ``pid`` holds an exclusive flock on ``directory`` (read from /proc/locks,
+    so the test never takes the lock itself)."""
+    if not directory.exists():
+        return False
+    inode = directory.stat().st_ino
+    for line in Path("/proc/locks").read_text().splitlines():
+        fields = line.split()
+        if "FLOCK" in fields and "WRITE" in fields:
+            at = fields.index("WRITE")
+            if fields[at + 1] == str(pid) and fields[at + 2].endswith(f":{inode}"):
+                return True
+    return False
+
+
 def _hidden(directory: Path) -> list[str]:
     return [p.name for p in directory.iterdir() if p.name.startswith(".") or ".part" in p.name]
 
 
-@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc to pace itself")
-@pytest.mark.parametrize("command, signum", [("optimise", signal.SIGTERM),
-                                             ("run", signal.SIGINT)])
-def test_interrupted_solve_writes_the_best_plan_and_exits_130(command, signum, tmp_path,
-                                                             capsys):
+@pytest.mark.skipif(not Path("/proc/locks").exists(), reason="needs /proc to pace itself")
+@pytest.mark.parametrize("command, signum, old_run", [("optimise", signal.SIGTERM, False),
+                                                      ("run", signal.SIGINT, True)])
+def test_interrupted_solve_writes_the_best_plan_and_exits_130(command, signum, old_run,
+                                                             tmp_path, capsys):
     out = tmp_path / "run"
+    if old_run:  # what another run left: none of it may stay beside the new plan
+        out.mkdir()
+        for name in ("sim.npz", "track.npz", "video.mp4", "trajectories_physics.png"):
+            (out / name).write_bytes(b"old")
+        (out / "report.json").write_text('{"simulation": {"terminal_shape_emd": 1.0}}')
     process = _cli(command, "pincer-congestion", "--out", str(out), "--method", "adam",
                    "--iterations", "1000000", "--quiet",
                    *(["--no-video"] if command == "run" else []))
     try:
-        # The directory is locked (and created) before the solve; a few CPU seconds later the
-        # solve is iterating, however loaded the machine is.
-        _wait(out.exists, process)
+        # The directory is locked before the solve; a few CPU seconds later the solve is
+        # iterating, however loaded the machine is.
+        _wait(lambda: _holds_lock(process.pid, out), process)
         started = _cpu_seconds(process.pid)
         _wait(lambda: _cpu_seconds(process.pid) > started + 5, process)
         with mock.patch.object(pipeline, "solve", side_effect=AssertionError("solved")):
@@ -71,7 +91,9 @@ def test_interrupted_solve_writes_the_best_plan_and_exits_130(command, signum, t
     assert not _hidden(out)
     assert {p.name for p in out.iterdir()} == {"plan.npz", "scenario.toml", "report.json"}
     scenario, plan = pipeline.load_run(out)  # every check of a run directory passes
-    report = json.loads((out / "report.json").read_text())["plan"]
+    full_report = json.loads((out / "report.json").read_text())
+    assert set(full_report) == {"plan"}
+    report = full_report["plan"]
     assert report["stop_reason"] == "interrupted" and report["converged"] is False
     assert report["iterations"] >= 1 and np.isfinite(report["costs"]["total"])
     assert len(plan["cost_history"]) >= 2  # the initial guess and at least one iterate
