@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 import os
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -283,13 +284,13 @@ class VideoOptions:
     side_by_side: bool = False
 
     def __post_init__(self):
-        if not (isinstance(self.fps, int | float) and math.isfinite(self.fps)
+        if not (isinstance(self.fps, numbers.Real) and math.isfinite(self.fps)
                 and 0 < self.fps <= MAX_FPS):
             raise OptionError(f"--fps must be a number in (0, {MAX_FPS:g}], got {self.fps!r}")
         for name, value, limit in zip(("width", "height"), (self.width, self.height),
                                       offscreen_buffer(), strict=True):
-            if not isinstance(value, int) or not MIN_FRAME_PIXELS <= value <= limit \
-                    or value % 2:
+            if not isinstance(value, numbers.Integral) or isinstance(value, bool) \
+                    or not MIN_FRAME_PIXELS <= value <= limit or value % 2:
                 raise OptionError(f"--{name} must be an even number of pixels from "
                                   f"{MIN_FRAME_PIXELS} to {limit} (the scene's offscreen buffer; "
                                   f"H.264 needs even sizes), got {value!r}")

@@ -118,7 +118,7 @@ def prepare(directory: str | os.PathLike, *, create: bool = True) -> Path:
             raise MascotError(f"run directory {path} does not exist; create it with "
                               "mascot-mj optimise SCENARIO --out DIR")
         try:
-            path.mkdir(parents=True)
+            path.mkdir(parents=True, exist_ok=True)  # another run may make it too
         except OSError as error:
             raise MascotError(f"cannot create run directory {path} ({error.strerror or error}); "
                               "choose a writable place") from None
