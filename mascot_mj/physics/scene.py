@@ -44,6 +44,10 @@ PILLAR_HEIGHT_RADII = 4.0
 
 #: Geom group of the reference markers, so a viewer can toggle them.
 MARKER_GROUP = 2
+#: Geom groups of obstacles (and the floor) and of agents: ray casts that sense obstacles
+#: (:mod:`mascot_mj.physics.sensing`) select the obstacle group only. Both are drawn by default.
+OBSTACLE_GROUP = 0
+AGENT_GROUP = 1
 
 OBSTACLE_RGBA = (0.45, 0.45, 0.5, 1.0)
 HIDDEN_RGBA = (0.9, 0.15, 0.1, 0.45)
@@ -104,6 +108,7 @@ def _agent_spec(scenario: Scenario, agent: int, mass_scale: float, template: str
     # nominal mass, so a mass mismatch scales the realised acceleration by 1 / mass_scale.
     body.mass = agents.mass * mass_scale
     spec.geom("sphere").size[0] = agents.radius
+    spec.geom("sphere").group = AGENT_GROUP
     for k, axis in enumerate(AXES[:d]):
         spec.joint(axis).ref = start[k]
         motor = spec.actuator(axis)
@@ -216,7 +221,7 @@ def build_spec(scenario: Scenario, *, include_unmodelled: bool = True,
         geom = spec.worldbody.add_geom(
             name=obstacle_name(index, obstacle), type=kind, size=size, pos=pos,
             rgba=OBSTACLE_RGBA if obstacle.modelled else HIDDEN_RGBA,
-            contype=contact.contype, conaffinity=contact.conaffinity)
+            contype=contact.contype, conaffinity=contact.conaffinity, group=OBSTACLE_GROUP)
         for attribute in CONTACT_ATTRIBUTES:
             setattr(geom, attribute, getattr(contact, attribute))
 

@@ -25,25 +25,42 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
+import torch
 from tqdm.auto import tqdm
 
 from mascot_mj import metrics
 from mascot_mj.physics.disturbances import Disturbances
+from mascot_mj.physics.sensing import Discovery, ObstacleSensor, discovery_report
 from mascot_mj.physics.simulate import ContactLog, Simulator, check_array
 from mascot_mj.plan.costs import Problem
+from mascot_mj.plan.dynamics import position_gain, rollout
 from mascot_mj.plan.optimise import solve
-from mascot_mj.scenario import Scenario, TrackingOptions
+from mascot_mj.plan.receding import RecedingProblem
+from mascot_mj.scenario import Obstacle, Scenario, TrackingOptions
 
 MODES = ("divergence", "receding", "open-loop")
+
+#: Relative slack when converting a latency to control steps, so 0.06 s at dt = 0.02 s is 3 steps.
+STEP_ROUNDING = 1e-9
 
 
 @dataclass(frozen=True)
 class Resolve:
-    """One re-solve: at control ``step``, a plan of ``controls`` (S - step, N, d) and
-    ``positions``, ``velocities`` (S - step + 1, N, d) from the simulated state."""
+    """One re-solve.
+
+    It was triggered at control step ``started`` and planned from the state predicted for
+    ``step`` (``positions[0]``, ``velocities[0]``): a plan of ``controls`` (H, N, d) and
+    ``positions``, ``velocities`` (H + 1, N, d), H = S - step or the receding horizon. It took
+    over at step ``applied``
+    (its controls from index ``applied - step`` on), or never (``applied`` None: it arrived
+    after the horizon it was meant for and was dropped). ``seconds`` is its wall-clock time;
+    ``obstacles_known`` the discovered obstacles in its model, with ``obstacle_weight``;
+    ``reason`` what triggered it: ``"divergence"``, ``"schedule"`` (receding) or
+    ``"discovery"``.
+    """
 
     step: int
     controls: np.ndarray
@@ -52,6 +69,22 @@ class Resolve:
     seconds: float
     iterations: int
     converged: bool
+    started: int = 0
+    applied: int | None = 0
+    stop_reason: str = ""
+    obstacles_known: int = 0
+    obstacle_weight: float = 0.0
+    reason: str = "divergence"
+
+    @property
+    def end(self) -> int:
+        """Control step at which its horizon ends."""
+        return self.step + len(self.controls)
+
+    @property
+    def latency_steps(self) -> int | None:
+        """Control steps from trigger to take-over (run on the plan in force); None if dropped."""
+        return None if self.applied is None else self.applied - self.started
 
 
 @dataclass(frozen=True)
@@ -85,6 +118,10 @@ class TrackResult:
         The whole run, re-solves included.
     dt : float
         Control step, s.
+    latency : str or float
+        ``tracking.latency`` of the run.
+    discoveries : tuple of Discovery
+        Obstacles discovered by sensing, in order.
     """
 
     mode: str
@@ -101,6 +138,8 @@ class TrackResult:
     disturbances: Disturbances
     wall_seconds: float
     dt: float
+    latency: str | float = "none"
+    discoveries: tuple[Discovery, ...] = ()
 
     @property
     def states(self) -> np.ndarray:
@@ -109,12 +148,18 @@ class TrackResult:
 
     @property
     def resolve_steps(self) -> np.ndarray:
-        """Control step of each re-solve, (K,)."""
-        return np.array([r.step for r in self.resolves], dtype=int)
+        """Control step at which each re-solve started, (K,)."""
+        return np.array([r.started for r in self.resolves], dtype=int)
+
+    @property
+    def applied_steps(self) -> np.ndarray:
+        """Control step at which each re-solve's plan took over, (K,); -1 when dropped."""
+        return np.array([-1 if r.applied is None else r.applied for r in self.resolves],
+                        dtype=int)
 
     @property
     def resolve_times(self) -> np.ndarray:
-        """Simulated time of each re-solve, (K,), s."""
+        """Simulated time at which each re-solve started, (K,), s."""
         return self.resolve_steps * self.dt
 
     @property
@@ -129,35 +174,142 @@ class TrackResult:
 
     @property
     def in_force_seconds(self) -> np.ndarray:
-        """Simulated time each re-solve's plan was followed, up to the next re-solve, (K,), s."""
-        steps = len(self.controls)
-        ends = np.append(self.resolve_steps[1:], steps)
-        return (ends - self.resolve_steps) * self.dt
+        """Simulated time each re-solve's plan was followed, from its take-over to the next
+        take-over, (K,), s; 0 for a dropped one."""
+        applied = self.applied_steps
+        taken = applied[applied >= 0]
+        ends = np.append(taken[1:], len(self.controls))
+        in_force = np.zeros(len(applied))
+        in_force[applied >= 0] = (ends - taken) * self.dt
+        return in_force
 
 
-def _should_resolve(mode: str, options: TrackingOptions, step: int, deviation: float,
-                    resolves: list[Resolve]) -> bool:
-    """Whether to re-solve at control ``step``, given the deviation (m) seen there."""
+def latency_steps(seconds: float, dt: float) -> int:
+    """Control steps until ``seconds`` have elapsed: the first control instant at or after."""
+    return math.ceil(seconds / dt * (1 - STEP_ROUNDING))
+
+
+def predict_state(positions: np.ndarray, velocities: np.ndarray, controls: np.ndarray,
+                  plan_positions: np.ndarray, plan_velocities: np.ndarray, *, gains: tuple,
+                  bound: float, dt: float, substeps: int, integrator: str
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The state the loop expects after running the plan in force, feedback included.
+
+    Parameters
+    ----------
+    positions, velocities : np.ndarray
+        Measured state (N, d).
+    controls : np.ndarray
+        The plan in force's controls over the K steps to predict, (K, N, d).
+    plan_positions, plan_velocities : np.ndarray
+        Its states at the same K instants, (K, N, d).
+    gains : tuple
+        ``(kp, kv)`` of the feedback.
+    bound : float
+        Actuator bound the commands are clipped to.
+    dt, substeps, integrator
+        The optimiser's dynamics (:mod:`mascot_mj.plan.dynamics`), which know no disturbance.
+
+    Returns
+    -------
+    positions, velocities : np.ndarray
+        (N, d) after the K steps.
+    """
+    kp, kv = gains
+    c = position_gain(dt=dt, substeps=substeps, integrator=integrator)
+    x, v = positions.copy(), velocities.copy()
+    for u, xp, vp in zip(controls, plan_positions, plan_velocities, strict=True):
+        command = np.clip(u + kp * (xp - x) + kv * (vp - v), -bound, bound)
+        x, v = x + dt * v + c * command, v + dt * command
+    return x, v
+
+
+def _resolve_reason(mode: str, options: TrackingOptions, step: int, deviation: float,
+                    resolves: list[Resolve], discovered: bool) -> str | None:
+    """Why to start a re-solve at control ``step`` (None: not now), given the deviation (m)
+    seen there and whether an obstacle was discovered that the plan in force does not know."""
     if mode == "open-loop" or len(resolves) >= options.max_resolves or step == 0:
-        return False
+        return None
+    if discovered:
+        return "discovery"
     if mode == "receding":
-        return step % options.every == 0
-    last = resolves[-1].step if resolves else -options.min_interval
-    return deviation > options.threshold and step - last >= options.min_interval
+        return "schedule" if step % options.every == 0 else None
+    # Counted from the last take-over, so that a plan is in force for at least min_interval
+    # steps; with latency = "none" a re-solve takes over when it starts.
+    last = (-options.min_interval if not resolves else
+            resolves[-1].started if resolves[-1].applied is None else resolves[-1].applied)
+    diverged = deviation > options.threshold and step - last >= options.min_interval
+    return "divergence" if diverged else None
 
 
-def _resolve(scenario: Scenario, step: int, positions: np.ndarray, velocities: np.ndarray,
-             warm_start: np.ndarray) -> Resolve:
-    """The full MASCOT problem from state (N, d) over the remaining steps, warm-started from
-    ``warm_start`` (S - step, N, d); timed from building the problem to the solution."""
-    started = time.perf_counter()
-    problem = Problem(scenario, positions=positions, velocities=velocities,
-                      steps=scenario.horizon.steps - step)
-    solution = solve(problem, initial_controls=warm_start,
-                     iterations=scenario.tracking.iterations, progress=False)
+def planning_scenario(scenario: Scenario, discovered: tuple[Obstacle, ...]) -> Scenario:
+    """The problem a re-solve optimises: the scenario's modelled obstacles plus the discovered
+    ones, with the obstacle term weighted by ``tracking.discovered_obstacle_weight``."""
+    if not discovered:
+        return scenario
+    return replace(scenario, obstacles=scenario.modelled_obstacles + discovered,
+                   costs=replace(scenario.costs,
+                                 obstacle=scenario.tracking.discovered_obstacle_weight))
+
+
+def _resolve(scenario: Scenario, *, started: int, step: int, steps: int, positions: np.ndarray,
+             velocities: np.ndarray, controls: np.ndarray, known: int) -> Resolve:
+    """The MASCOT problem from state (N, d) at ``step`` over ``steps`` control steps,
+    warm-started from the plan in force ``controls[step:step + steps]`` ((S, N, d) absolute),
+    within ``tracking.solve_budget``; timed from building the problem to the solution.
+
+    A horizon that stops before T is a :class:`~mascot_mj.plan.receding.RecedingProblem` whose
+    tail is the rest of ``controls``.
+    """
+    clock = time.perf_counter()
+    end = step + steps
+    state = {"positions": positions, "velocities": velocities, "steps": steps}
+    problem = (Problem(scenario, **state) if end == len(controls)
+               else RecedingProblem(scenario, tail=controls[end:], **state))
+    solution = solve(problem, initial_controls=controls[step:end],
+                     iterations=scenario.tracking.iterations, progress=False,
+                     time_budget=scenario.tracking.solve_budget)
     return Resolve(step=step, controls=solution.controls, positions=solution.positions,
-                   velocities=solution.velocities, seconds=time.perf_counter() - started,
-                   iterations=solution.iterations, converged=solution.converged)
+                   velocities=solution.velocities, seconds=time.perf_counter() - clock,
+                   iterations=solution.iterations, converged=solution.converged,
+                   started=started, applied=None, stop_reason=solution.stop_reason,
+                   obstacles_known=known, obstacle_weight=scenario.costs.obstacle)
+
+
+def roll_out(positions: np.ndarray, velocities: np.ndarray, controls: np.ndarray, *,
+             dt: float, substeps: int, integrator: str) -> tuple[np.ndarray, np.ndarray]:
+    """NumPy front end of :func:`mascot_mj.plan.dynamics.rollout`: (N, d), (N, d), (K, N, d)
+    -> positions, velocities (K + 1, N, d)."""
+    x, v = rollout(torch.from_numpy(positions), torch.from_numpy(velocities),
+                   torch.from_numpy(np.ascontiguousarray(controls)), dt=dt, substeps=substeps,
+                   integrator=integrator)
+    return x.numpy(), v.numpy()
+
+
+def warm_up_optimiser() -> None:
+    """Pay the optimiser's one-off start-up before the clock runs, as a real-time planner is
+    initialised before it is started: torch imports ``torch._dynamo`` when the first optimiser
+    is built (several seconds on a loaded machine), which would otherwise land on the first
+    re-solve's latency."""
+    torch.optim.LBFGS([torch.zeros(1, requires_grad=True)])
+
+
+def _predicted_seconds(options: TrackingOptions, resolves: list[Resolve]) -> float:
+    """Compute time a new re-solve is expected to take, by ``tracking.latency``."""
+    if options.latency == "none":
+        return 0.0
+    if options.latency == "wall":
+        previous = resolves[-1].seconds if resolves else 0.0
+        return max(options.solve_budget or 0.0, previous)
+    return options.latency
+
+
+def _take_over_step(options: TrackingOptions, resolve: Resolve, dt: float) -> int:
+    """Step at which a finished re-solve takes over: its planned step, or, when its measured
+    wall time ran past it (``latency = "wall"``), the first step after that time."""
+    if options.latency != "wall":
+        return resolve.step
+    return max(resolve.step, resolve.started + latency_steps(resolve.seconds, dt))
 
 
 def track(scenario: Scenario, plan_controls: np.ndarray, plan_positions: np.ndarray,
@@ -187,32 +339,77 @@ def track(scenario: Scenario, plan_controls: np.ndarray, plan_positions: np.ndar
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     started = time.perf_counter()
     options = scenario.tracking
-    steps, count, d = scenario.horizon.steps, scenario.agents.count, scenario.dimension
+    horizon = scenario.horizon
+    steps, count, d = horizon.steps, scenario.agents.count, scenario.dimension
     controls = check_array("plan_controls", plan_controls, (steps, count, d)).copy()
     plan_x = check_array("plan_positions", plan_positions, (steps + 1, count, d)).copy()
     plan_v = check_array("plan_velocities", plan_velocities, (steps + 1, count, d)).copy()
-    kp, kv = ((0.0, 0.0) if mode == "open-loop"
-              else (options.position_gain, options.velocity_gain))
+    gains = ((0.0, 0.0) if mode == "open-loop"
+             else (options.position_gain, options.velocity_gain))
     bound = scenario.agents.max_accel
+    dynamics = {"dt": horizon.dt, "substeps": horizon.substeps,
+                "integrator": horizon.integrator}
+    receding = (steps if options.horizon is None
+                else max(1, latency_steps(options.horizon, horizon.dt)))
 
     disturbances = Disturbances.of(scenario)
     simulator = Simulator(scenario, model=disturbances.model(scenario))
+    sensor = (ObstacleSensor(scenario, simulator.model, simulator.index)
+              if options.sense_obstacles and mode != "open-loop" else None)
+    if mode != "open-loop" and options.max_resolves > 0:
+        warm_up_optimiser()
     positions, velocities = [simulator.positions.copy()], [simulator.velocities.copy()]
     commands = np.empty_like(controls)
     deviations = np.empty(steps + 1)
     resolves: list[Resolve] = []
+    pending: Resolve | None = None
+    unplanned_discovery = False
+
+    def take_over(resolve: Resolve, step: int) -> None:
+        # From the take-over on, the new plan; after its horizon, the old plan's controls from
+        # the new plan's end state, so the plan in force is always one trajectory.
+        skip, end = step - resolve.step, resolve.end
+        controls[step:end] = resolve.controls[skip:]
+        plan_x[step:end + 1] = resolve.positions[skip:]
+        plan_v[step:end + 1] = resolve.velocities[skip:]
+        if end < steps:
+            plan_x[end:], plan_v[end:] = roll_out(plan_x[end], plan_v[end], controls[end:],
+                                                  **dynamics)
+
     bar = tqdm(range(steps), desc=f"track {scenario.name} ({mode})",
                disable=None if progress else True, leave=False)
     for step in bar:
         x, v = positions[-1], velocities[-1]
         deviations[step] = np.linalg.norm(x - plan_x[step], axis=-1).max()
-        if _should_resolve(mode, options, step, deviations[step], resolves):
-            resolve = _resolve(scenario, step, x, v, controls[step:])
-            resolves.append(resolve)
-            controls[step:], plan_x[step:], plan_v[step:] = (
-                resolve.controls, resolve.positions, resolve.velocities)
-            bar.set_postfix(resolves=len(resolves))
-        command = controls[step] + kp * (plan_x[step] - x) + kv * (plan_v[step] - v)
+        if pending is not None and pending.applied == step:
+            take_over(pending, step)
+            pending = None
+        if sensor is not None and sensor.sense(simulator.data, x, step):
+            unplanned_discovery = True
+        reason = (None if pending is not None else _resolve_reason(
+            mode, options, step, deviations[step], resolves, unplanned_discovery))
+        if reason is not None:
+            first = step + latency_steps(_predicted_seconds(options, resolves), horizon.dt)
+            if first < steps:
+                predicted = predict_state(x, v, controls[step:first], plan_x[step:first],
+                                          plan_v[step:first], gains=gains, bound=bound,
+                                          **dynamics)
+                known = sensor.obstacles if sensor is not None else ()
+                resolve = _resolve(planning_scenario(scenario, known), started=step,
+                                   step=first, steps=min(receding, steps - first),
+                                   positions=predicted[0], velocities=predicted[1],
+                                   controls=controls, known=len(known))
+                applied = _take_over_step(options, resolve, horizon.dt)
+                resolve = replace(resolve, applied=applied if applied < resolve.end else None,
+                                  reason=reason)
+                resolves.append(resolve)
+                unplanned_discovery = False
+                bar.set_postfix(resolves=len(resolves))
+                if applied == step:
+                    take_over(resolve, step)
+                elif resolve.applied is not None:
+                    pending = resolve
+        command = controls[step] + gains[0] * (plan_x[step] - x) + gains[1] * (plan_v[step] - v)
         commands[step] = np.clip(command, -bound, bound)
         simulator.step(commands[step] + disturbances.noise[step],
                        forces=disturbances.forces[step])
@@ -226,7 +423,8 @@ def track(scenario: Scenario, plan_controls: np.ndarray, plan_positions: np.ndar
         deviations=deviations, resolves=tuple(resolves), contacts=simulator.contacts,
         saturated_steps=simulator.saturated_steps, warnings=simulator.warnings,
         disturbances=disturbances, wall_seconds=time.perf_counter() - started,
-        dt=scenario.horizon.dt)
+        dt=horizon.dt, latency=options.latency,
+        discoveries=tuple(sensor.discoveries.values()) if sensor is not None else ())
 
 
 def tracking_report(scenario: Scenario, result: TrackResult, *,
@@ -258,19 +456,36 @@ def tracking_report(scenario: Scenario, result: TrackResult, *,
         ``obstacle_clearance`` over the run and ``final_obstacle_clearance`` at T (smallest
         surface gap to any obstacle, m, None without obstacles); ``saturated_steps``;
         ``solve_seconds`` (``total`` and ``per_resolve``, wall-clock s);
-        ``resolve_horizon_seconds`` (the remaining horizon each re-solve planned over) and
+        ``resolve_horizon_seconds`` (the horizon each re-solve planned over) and
         ``resolve_in_force_seconds`` (simulated time its plan was followed);
         ``max_resolve_seconds_per_simulated_second`` (the largest ratio of a re-solve's wall time
-        to its plan's time in force: above 1 a real-time loop could not have had that plan
-        ready before the next one was due; 0 without re-solves); ``real_time_ratio`` (total
-        solve seconds per simulated second of the horizon); ``max_latency_steps`` (control
-        steps of the longest re-solve, which a real-time loop would run on the stale plan);
-        ``simulated_seconds``, ``wall_seconds``, ``mujoco_warnings``.
+        to its plan's time in force, over the re-solves that took over: above 1 a real-time loop
+        could not have had that plan ready before the next one was due; 0 without re-solves);
+        ``real_time_ratio`` (total solve seconds per simulated second of the horizon);
+        ``max_latency_steps`` (control steps run on the stale plan: with ``latency = "none"``
+        those of the longest re-solve's wall time, which the simulation waited for; otherwise
+        the largest take-over minus start step in the loop); ``simulated_seconds``,
+        ``wall_seconds``, ``mujoco_warnings``.
+
+        Added with latency and sensing: ``latency`` (``tracking.latency``); ``resolve_events``,
+        one entry per re-solve: ``started_step``/``started_time``, ``planned_step`` (the
+        take-over it planned from), ``applied_step``/``applied_time`` (None when dropped),
+        ``latency_steps``, ``late`` (took over after its planned step), ``dropped`` (arrived
+        after the horizon it was meant for), ``seconds``, ``iterations``, ``stop_reason``,
+        ``reason`` (divergence, schedule or discovery),
+        ``obstacles_known`` and ``obstacle_weight``; ``dropped_resolves``;
+        ``all_applied_in_time`` (every re-solve took over before the plan it replaces ran out);
+        ``discoveries`` (:func:`~mascot_mj.physics.sensing.discovery_report`).
     """
     final = result.positions[-1]
     horizon = scenario.horizon
     seconds = result.resolve_seconds
     in_force = result.in_force_seconds
+    taken = in_force > 0
+    latencies = [r.latency_steps for r in result.resolves if r.applied is not None]
+    worst_latency = (int(math.ceil(seconds.max(initial=0.0) / horizon.dt))
+                     if result.latency == "none" else max(latencies, default=0))
+    dropped = sum(r.applied is None for r in result.resolves)
     return {
         "mode": result.mode,
         "resolves": len(result.resolves),
@@ -286,15 +501,35 @@ def tracking_report(scenario: Scenario, result: TrackResult, *,
                                                                scenario.agents.radius),
         "saturated_steps": result.saturated_steps,
         "solve_seconds": {"total": float(seconds.sum()), "per_resolve": seconds.tolist()},
-        "resolve_horizon_seconds": ((horizon.steps - result.resolve_steps)
-                                    * horizon.dt).tolist(),
+        "resolve_horizon_seconds": [len(r.controls) * horizon.dt for r in result.resolves],
         "resolve_in_force_seconds": in_force.tolist(),
-        "max_resolve_seconds_per_simulated_second": float((seconds / in_force).max(initial=0.0)),
+        "max_resolve_seconds_per_simulated_second": float(
+            (seconds[taken] / in_force[taken]).max(initial=0.0)),
         "real_time_ratio": float(seconds.sum() / horizon.duration),
-        "max_latency_steps": int(math.ceil(seconds.max(initial=0.0) / horizon.dt)),
+        "max_latency_steps": worst_latency,
         "simulated_seconds": horizon.duration,
         "wall_seconds": result.wall_seconds,
         "mujoco_warnings": result.warnings,
+        "latency": result.latency,
+        "resolve_events": [_event(r, horizon.dt) for r in result.resolves],
+        "dropped_resolves": dropped,
+        "all_applied_in_time": dropped == 0,
+        "discoveries": discovery_report(scenario, list(result.discoveries), horizon.dt),
+    }
+
+
+def _event(resolve: Resolve, dt: float) -> dict:
+    applied = resolve.applied
+    return {
+        "started_step": resolve.started, "started_time": resolve.started * dt,
+        "planned_step": resolve.step,
+        "applied_step": applied, "applied_time": None if applied is None else applied * dt,
+        "latency_steps": resolve.latency_steps,
+        "late": applied is not None and applied > resolve.step, "dropped": applied is None,
+        "seconds": resolve.seconds, "iterations": resolve.iterations,
+        "stop_reason": resolve.stop_reason, "reason": resolve.reason,
+        "obstacles_known": resolve.obstacles_known,
+        "obstacle_weight": resolve.obstacle_weight,
     }
 
 
@@ -304,17 +539,20 @@ def track_arrays(result: TrackResult) -> dict[str, np.ndarray]:
     ``states`` (S + 1, N, 2d) simulated, ``controls`` (S, N, d) commanded, ``times`` (S + 1,),
     ``deviations`` (S + 1,), ``plan_states`` (S + 1, N, 2d) the plan in force at each instant,
     ``forces`` (S, N, d) and ``noise`` (S, N, d) the disturbances met; per re-solve k:
-    ``resolve_steps``, ``resolve_times``, ``resolve_seconds``, ``resolve_iterations`` (K,), and
-    the plan it produced as ``resolve_plan_states`` (K, S + 1, N, 2d) and
-    ``resolve_plan_controls`` (K, S, N, d), NaN before its step.
+    ``resolve_steps`` and ``resolve_times`` (when it started), ``resolve_planned_steps`` (the
+    step its plan starts at), ``resolve_applied_steps`` (when it took over, -1 if dropped),
+    ``resolve_iterations`` (K,), and the plan it produced as
+    ``resolve_plan_states`` (K, S + 1, N, 2d) and ``resolve_plan_controls`` (K, S, N, d), NaN
+    outside its horizon. Wall-clock times are in the report only, so that with a fixed
+    latency and no ``solve_budget`` the file is reproducible bit for bit.
     """
     steps, count, d = result.controls.shape
     plan_states = np.full((len(result.resolves), steps + 1, count, 2 * d), np.nan)
     plan_controls = np.full((len(result.resolves), steps, count, d), np.nan)
     for k, resolve in enumerate(result.resolves):
-        plan_states[k, resolve.step:] = np.concatenate([resolve.positions, resolve.velocities],
-                                                       axis=-1)
-        plan_controls[k, resolve.step:] = resolve.controls
+        plan_states[k, resolve.step:resolve.end + 1] = np.concatenate(
+            [resolve.positions, resolve.velocities], axis=-1)
+        plan_controls[k, resolve.step:resolve.end] = resolve.controls
     return {
         "states": result.states,
         "controls": result.controls,
@@ -325,7 +563,8 @@ def track_arrays(result: TrackResult) -> dict[str, np.ndarray]:
         "noise": result.disturbances.noise,
         "resolve_steps": result.resolve_steps,
         "resolve_times": result.resolve_times,
-        "resolve_seconds": result.resolve_seconds,
+        "resolve_planned_steps": np.array([r.step for r in result.resolves], dtype=int),
+        "resolve_applied_steps": result.applied_steps,
         "resolve_iterations": result.resolve_iterations,
         "resolve_plan_states": plan_states,
         "resolve_plan_controls": plan_controls,

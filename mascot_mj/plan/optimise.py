@@ -79,7 +79,7 @@ def _lbfgs_scale(problem: Problem, parameters: torch.Tensor, bound: float) -> fl
 
 def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
           iterations: int | None = None, progress: bool = True,
-          description: str = "optimise") -> Solution:
+          description: str = "optimise", time_budget: float | None = None) -> Solution:
     """Minimise the MASCOT objective.
 
     Parameters
@@ -92,6 +92,9 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
         Iteration cap; default the scenario's ``optimiser.iterations``.
     progress : bool
         Show a tqdm bar.
+    time_budget : float, optional
+        Wall-clock seconds; the loop stops after the first iteration that ends past it
+        (``stop_reason = "time budget"``). Default: no budget.
 
     Returns
     -------
@@ -174,6 +177,9 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
                 stop_reason = "tolerance"
                 break
         previous_controls = controls
+        if time_budget is not None and time.perf_counter() - start >= time_budget:
+            stop_reason = "time budget"
+            break
     bar.close()
     with torch.no_grad():
         controls = _to_controls(parameters, bound)

@@ -64,7 +64,8 @@ class Disturbance:
     """A simulation-only disturbance (see :mod:`mascot_mj.physics.disturbances`).
 
     ``agents`` (K,) are the indices it acts on; ``force`` (d,), N, for push and wind; ``start``
-    and ``duration``, s, for push; ``factor`` for mass; ``std``, m/s^2, for actuator_noise.
+    and ``duration``, s, for push; ``factor`` for mass; ``std``, m/s^2, for actuator_noise;
+    ``count``, ``strength`` (N) and ``duration`` (s, the longest) for gusts.
     """
 
     kind: str
@@ -74,6 +75,8 @@ class Disturbance:
     duration: float | None = None
     factor: float | None = None
     std: float | None = None
+    count: int | None = None
+    strength: float | None = None
 
 
 @dataclass(frozen=True)
@@ -170,6 +173,13 @@ class TrackingOptions:
     iterations: int
     position_gain: float
     velocity_gain: float
+    latency: str | float
+    sense_obstacles: bool
+    sensing_range: float
+    sensing_rays: int
+    discovered_obstacle_weight: float
+    solve_budget: float | None = None
+    horizon: float | None = None
 
 
 @dataclass(frozen=True)
@@ -253,6 +263,15 @@ def _check_field(field: Field, value: Any, path: str, dim: int) -> Any:
         value = _vector(value, path, None)
     elif field.kind == "indices":
         value = _indices(value, path)
+    elif field.kind == "float-or-choice":
+        if isinstance(value, str):
+            if value not in field.choices:
+                raise ScenarioError(path, f"must be a number or one of "
+                                          f"{', '.join(field.choices)}; got {value!r}")
+            return value
+        return _check_field(Field("float", minimum=field.minimum,
+                                  strict_minimum=field.strict_minimum, maximum=field.maximum),
+                            value, path, dim)
     elif field.kind == "matrix":
         if not isinstance(value, list) or not value:
             raise ScenarioError(path, "expected a non-empty list of points, e.g. [[0, 0], [1, 0]]")
@@ -460,7 +479,9 @@ def resolve(raw: dict, *, name: str = "scenario") -> Scenario:
                      else terminal_shape)
 
     context = {"horizon.dt": horizon["duration"] / horizon["steps"],
-               "agents.max_accel": agents["max_accel"], "agents.radius": agents["radius"]}
+               "agents.max_accel": agents["max_accel"], "agents.radius": agents["radius"],
+               "obstacles.unmodelled": any(not o.modelled for o in obstacles),
+               "costs.obstacle": costs["obstacle"], "costs.terminal_shape": costs["terminal_shape"]}
     tracking = _resolve_fields(raw.get("tracking", {}), SCHEMA["tracking"], "tracking", dim,
                                context=context)
     disturbance_tables = _resolve_list(raw, "disturbances", dim)
@@ -504,7 +525,8 @@ def _build_disturbance(table: dict, path: str, count: int, duration: float) -> D
     return Disturbance(kind=table["kind"], agents=np.asarray(agents, dtype=int),
                        force=None if force is None else np.asarray(force, dtype=float),
                        start=table.get("start"), duration=table.get("duration"),
-                       factor=table.get("factor"), std=table.get("std"))
+                       factor=table.get("factor"), std=table.get("std"),
+                       count=table.get("count"), strength=table.get("strength"))
 
 
 def _build_obstacle(table: dict, path: str) -> Obstacle:

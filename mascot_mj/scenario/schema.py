@@ -19,7 +19,8 @@ class Field:
 
     ``kind`` is one of ``"float"``, ``"int"``, ``"str"``, ``"bool"``, ``"vector"`` (length d),
     ``"matrix"`` (rows of length d), ``"list"`` (list of floats of any length), ``"indices"``
-    (non-empty list of distinct integers >= 0).
+    (non-empty list of distinct integers >= 0), ``"float-or-choice"`` (one of ``choices`` or a
+    number within the bounds).
     ``default`` may be a value, :data:`REQUIRED`, ``None`` (optional, no value) or a callable
     taking the partly resolved table and the dimension (a derived default). The loader may put
     values of other tables into that table under dotted keys (``"horizon.dt"``), so a default
@@ -165,6 +166,16 @@ DISTURBANCE_KINDS: dict[str, dict[str, Field]] = {
                      minimum=0, strict_minimum=True),
     },
 }
+DISTURBANCE_KINDS["gusts"] = {
+    "count": Field("int", doc="number of gusts; each one's start, duration, direction, "
+                   "strength and subset of the listed agents are drawn from seed", minimum=1),
+    "strength": Field("float", unit="N", doc="largest gust force; each gust's magnitude is "
+                      "uniform in [strength / 2, strength], its direction uniform",
+                      minimum=0, strict_minimum=True),
+    "duration": Field("float", unit="s", doc="longest gust; each lasts uniform in [duration / 2, "
+                      "duration] from a uniform start (impulse kept exactly, as push)",
+                      minimum=0, strict_minimum=True),
+}
 DISTURBANCE_COMMON = {
     "agents": Field("indices", None, doc="agents it acts on (0-based); unset means all"),
 }
@@ -190,6 +201,21 @@ def _position_gain(table: dict, _dim: int) -> float:
 def _velocity_gain(table: dict, _dim: int) -> float:
     """2 omega (critically damped)"""
     return 2.0 * _natural_frequency(table)
+
+
+def _sense_obstacles(table: dict, _dim: int) -> bool:
+    """true when some obstacle has modelled = false"""
+    return table["obstacles.unmodelled"]
+
+
+def _sensing_rays(_table: dict, dim: int) -> int:
+    """64 in 2D, 256 in 3D"""
+    return 64 if dim == 2 else 256
+
+
+def _discovered_obstacle_weight(table: dict, _dim: int) -> float:
+    """costs.obstacle if > 0, else 10 x costs.terminal_shape"""
+    return table["costs.obstacle"] or 10.0 * table["costs.terminal_shape"]
 
 
 #: Top-level fields and tables. A dict value is a sub-table.
@@ -270,8 +296,8 @@ SCHEMA: dict[str, Any] = {
                       choices=("divergence", "receding", "open-loop")),
         "threshold": Field("float", _threshold, "m", "divergence: re-solve when some agent is "
                            "farther than this from the plan", minimum=0, strict_minimum=True),
-        "min_interval": Field("int", 10, "steps", "divergence: fewest control steps between "
-                              "two re-solves", minimum=1),
+        "min_interval": Field("int", 10, "steps", "divergence: fewest control steps from a "
+                              "re-solve's take-over to the next re-solve", minimum=1),
         "max_resolves": Field("int", 10, doc="most re-solves in one run (0: feedback only)",
                               minimum=0),
         "every": Field("int", 10, "steps", "receding: re-solve every this many control steps",
@@ -283,6 +309,30 @@ SCHEMA: dict[str, Any] = {
                                "max_accel", minimum=0),
         "velocity_gain": Field("float", _velocity_gain, "1/s", "feedback on velocity error kv",
                                minimum=0),
+        "latency": Field("float-or-choice", "none", "s", "when a re-solve's plan takes over: "
+                         "none: at once, the simulation waits for it; wall: after its measured "
+                         "wall-clock time, the plan in force (with feedback) running meanwhile; a "
+                         "number: after that many seconds (a modelled, reproducible compute "
+                         "time). Delayed re-solves plan from the state predicted for the take-over",
+                         choices=("none", "wall"), minimum=0),
+        "solve_budget": Field("float", None, "s", "wall-clock budget of each re-solve (the "
+                              "iterate reached when it runs out is used); unset means no budget",
+                              minimum=0, strict_minimum=True),
+        "horizon": Field("float", None, "s", "receding horizon of each re-solve, shorter than "
+                         "what remains (terminal costs only on a horizon that reaches T; see "
+                         "README); unset means the remaining horizon", minimum=0,
+                         strict_minimum=True),
+        "sense_obstacles": Field("bool", _sense_obstacles, doc="discover obstacles the plan "
+                                 "does not know by MuJoCo ray casts and contacts, and add them to "
+                                 "later re-solves"),
+        "sensing_range": Field("float", 1.0, "m", "ray length from each agent's centre (0: "
+                               "contacts only)", minimum=0),
+        "sensing_rays": Field("int", _sensing_rays, doc="rays per agent and control step, spread "
+                              "evenly over the circle (2D) or sphere (3D)", minimum=1),
+        "discovered_obstacle_weight": Field("float", _discovered_obstacle_weight,
+                                            doc="obstacle cost weight of re-solves that know "
+                                            "discovered obstacles", minimum=0,
+                                            strict_minimum=True),
     },
     "obstacles": "obstacle-list",
     "disturbances": "disturbance-list",
