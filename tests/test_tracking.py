@@ -15,19 +15,26 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 import tomli_w
+from conftest import BASE, merged
 
 from mascot_mj import metrics
+from mascot_mj.cli import main
 from mascot_mj.errors import ScenarioError
 from mascot_mj.physics.disturbances import Disturbances
-from mascot_mj.physics.simulate import replay
+from mascot_mj.physics.sensing import fit_obstacle
+from mascot_mj.physics.simulate import Simulator, replay
 from mascot_mj.physics.track import (
     TrackResult,
+    latency_steps,
+    planning_scenario,
+    predict_state,
     track,
     track_arrays,
     tracking_report,
 )
 from mascot_mj.plan.costs import Problem
 from mascot_mj.plan.optimise import Solution, solve
+from mascot_mj.plan.receding import RecedingProblem
 from mascot_mj.scenario import Scenario, load_scenario, resolve
 from mascot_mj.scenario.schema import schema_rows
 
@@ -135,9 +142,12 @@ def test_disturbance_breaks_open_loop_and_tracking_recovers_the_plan(runs):
 def test_receding_horizon_is_no_worse_than_open_loop(runs):
     scenario = runs.scenario
     options = scenario.tracking
-    assert len(runs.receding.resolves) == min(options.max_resolves,
-                                              (scenario.horizon.steps - 1) // options.every)
-    assert np.all(runs.receding.resolve_steps % options.every == 0)
+    # Discoveries of hidden obstacles trigger re-solves of their own, out of schedule.
+    reasons = [r.reason for r in runs.receding.resolves]
+    scheduled = runs.receding.resolve_steps[np.array(reasons) == "schedule"]
+    assert len(scheduled) == min(options.max_resolves - reasons.count("discovery"),
+                                 (scenario.horizon.steps - 1) // options.every)
+    assert np.all(scheduled % options.every == 0)
     assert (metrics.terminal_shape_emd(scenario, runs.receding.positions[-1])
             <= metrics.terminal_shape_emd(scenario, runs.open_loop.positions[-1]))
 
@@ -146,8 +156,9 @@ def test_divergence_resolves_respect_threshold_interval_and_cap(runs):
     tracked, options = runs.tracked, runs.scenario.tracking
     steps = tracked.resolve_steps
     assert len(steps) <= options.max_resolves
-    assert np.all(np.diff(steps) >= options.min_interval)
-    assert np.all(tracked.deviations[steps] > options.threshold)
+    diverged = np.array([r.reason == "divergence" for r in tracked.resolves], dtype=bool)
+    assert np.all(np.diff(steps[diverged]) >= options.min_interval)
+    assert np.all(tracked.deviations[steps[diverged]] > options.threshold)
     # Each re-solve starts from the simulated state it saw.
     for event in tracked.resolves:
         np.testing.assert_array_equal(event.positions[0], tracked.positions[event.step])
@@ -390,3 +401,304 @@ def test_bad_mode_names_the_argument(make_scenario):
         track(scenario, zeros[:10], zeros, zeros, mode="closed", progress=False)
     with pytest.raises(ValueError, match="plan_positions"):
         track(scenario, zeros[:10], zeros[:5], zeros, progress=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# Real time: latency, prediction, budget, receding horizon
+
+
+def reference_loop(scenario: Scenario, plan: Solution) -> tuple[np.ndarray, list[int]]:
+    """The loop before latency and sensing existed, written out: the simulation waits for each
+    divergence re-solve, which plans from the measured state over all that remains."""
+    options, steps = scenario.tracking, scenario.horizon.steps
+    controls, plan_x, plan_v = (plan.controls.copy(), plan.positions.copy(),
+                                plan.velocities.copy())
+    disturbances = Disturbances.of(scenario)
+    simulator = Simulator(scenario, model=disturbances.model(scenario))
+    positions, starts = [simulator.positions.copy()], []
+    for step in range(steps):
+        x, v = simulator.positions.copy(), simulator.velocities.copy()
+        deviation = np.linalg.norm(x - plan_x[step], axis=-1).max()
+        last = starts[-1] if starts else -options.min_interval
+        if (0 < step and len(starts) < options.max_resolves and deviation > options.threshold
+                and step - last >= options.min_interval):
+            problem = Problem(scenario, positions=x, velocities=v, steps=steps - step)
+            new = solve(problem, initial_controls=controls[step:],
+                        iterations=options.iterations, progress=False)
+            controls[step:], plan_x[step:], plan_v[step:] = (new.controls, new.positions,
+                                                             new.velocities)
+            starts.append(step)
+        command = (controls[step] + options.position_gain * (plan_x[step] - x)
+                   + options.velocity_gain * (plan_v[step] - v))
+        simulator.step(np.clip(command, -scenario.agents.max_accel, scenario.agents.max_accel)
+                       + disturbances.noise[step], forces=disturbances.forces[step])
+        positions.append(simulator.positions.copy())
+    return np.array(positions), starts
+
+
+@pytest.mark.parametrize("name", ["split-push", "pincer-hidden-obstacle"])
+def test_no_latency_and_no_sensing_is_the_loop_of_before(name):
+    runs = disturbed_runs(name)
+    scenario = load_scenario(name, overrides={"tracking.sense_obstacles": False,
+                                              "tracking.latency": "none"})
+    tracked = run_plan(scenario, runs.plan) if name != "split-push" else runs.tracked
+    reference, starts = reference_loop(scenario, runs.plan)
+    assert starts and tracked.resolve_steps.tolist() == starts
+    assert np.array_equal(tracked.positions, reference)
+    assert all(r.applied == r.started == r.step for r in tracked.resolves)
+
+
+def test_latency_is_rounded_up_to_control_steps():
+    assert [latency_steps(t, 0.1) for t in (0.0, 0.05, 0.1, 0.3, 0.7, 0.71)] == [0, 1, 1, 3, 7, 8]
+    assert latency_steps(0.6, 0.2) == 3 and latency_steps(0.06, 0.02) == 3
+
+
+def test_predicted_state_is_the_plan_in_force_rolled_forward_with_feedback():
+    rng = np.random.default_rng(7)
+    steps, count, dt, substeps, kp, kv, bound = 6, 3, 0.05, 4, 40.0, 9.0, 2.0
+    x0, v0 = rng.normal(size=(count, 2)), rng.normal(size=(count, 2))
+    controls = rng.uniform(-2.5, 2.5, (steps, count, 2))
+    plan_x, plan_v = rng.normal(size=(steps, count, 2)), rng.normal(size=(steps, count, 2))
+    # Hand-written: feedback command clipped to the bound, then MuJoCo's Euler substeps.
+    x, v, h = x0.copy(), v0.copy(), dt / substeps
+    for s in range(steps):
+        u = np.clip(controls[s] + kp * (plan_x[s] - x) + kv * (plan_v[s] - v), -bound, bound)
+        for _ in range(substeps):
+            v = v + h * u
+            x = x + h * v
+    predicted = predict_state(x0, v0, controls, plan_x, plan_v, gains=(kp, kv), bound=bound,
+                              dt=dt, substeps=substeps, integrator="semi-implicit")
+    np.testing.assert_allclose(predicted[0], x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(predicted[1], v, rtol=0, atol=1e-12)
+
+
+PUSHED = {**ONE_AGENT, "disturbances": [{"kind": "push", "force": [0.0, 4.0], "start": 0.1,
+                                          "duration": 0.2}]}
+
+
+def test_resolve_plans_from_the_prediction_at_its_take_over(make_scenario):
+    scenario = make_scenario({**PUSHED, "tracking": {"latency": 0.25, "threshold": 0.01}})
+    plan = solve(Problem(scenario), progress=False)
+    result = run_plan(scenario, plan)
+    first = result.resolves[0]
+    options, dt = scenario.tracking, scenario.horizon.dt
+    assert first.step == first.started + 3 == first.applied
+    # The plan in force until then is the original plan; roll it forward by hand.
+    x, v = result.positions[first.started].copy(), result.velocities[first.started].copy()
+    h = dt / scenario.horizon.substeps
+    for s in range(first.started, first.step):
+        u = np.clip(plan.controls[s] + options.position_gain * (plan.positions[s] - x)
+                    + options.velocity_gain * (plan.velocities[s] - v), -50.0, 50.0)
+        for _ in range(scenario.horizon.substeps):
+            v = v + h * u
+            x = x + h * v
+    np.testing.assert_allclose(first.positions[0], x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(first.velocities[0], v, rtol=0, atol=1e-12)
+    # Neither the state when it started nor where the push really took the agent.
+    assert np.abs(first.positions[0] - result.positions[first.started]).max() > 1e-3
+    assert np.abs(first.positions[0] - result.positions[first.step]).max() > 1e-4
+    assert len(first.controls) == scenario.horizon.steps - first.step
+
+
+def test_commands_switch_to_the_new_plan_exactly_at_its_take_over(make_scenario):
+    # Hand-made: the plan in force is "stay at rest", no feedback, a re-solve every 4 steps with
+    # 0.25 s of latency at dt = 0.1 s: started at step 4, in force from step 7.
+    scenario = make_scenario({**ONE_AGENT, "tracking": {
+        "mode": "receding", "every": 4, "max_resolves": 1, "latency": 0.25, "iterations": 30,
+        "position_gain": 0.0, "velocity_gain": 0.0}})
+    rest = np.zeros((11, 1, 2))
+    result = track(scenario, rest[:10], rest, rest, progress=False)
+    (event,) = result.resolves
+    assert (event.started, event.step, event.applied, event.latency_steps) == (4, 7, 7, 3)
+    assert np.all(result.controls[:7] == 0.0)
+    assert np.abs(event.controls[..., 0]).min() > 0.05
+    np.testing.assert_array_equal(result.controls[7:], event.controls)
+    # The re-solve is the 3-step problem from the predicted state (rest at the start).
+    reference = solve(Problem(scenario, positions=rest[0], velocities=rest[0], steps=3),
+                      initial_controls=rest[:3], iterations=30, progress=False)
+    np.testing.assert_array_equal(event.controls, reference.controls)
+    report = tracking_report(scenario, result, open_loop_terminal_shape_emd=1.0)
+    assert report["max_latency_steps"] == 3 and report["all_applied_in_time"]
+    assert report["resolve_events"][0]["applied_step"] == 7
+
+
+def test_a_resolve_that_cannot_arrive_in_time_is_not_started(make_scenario):
+    scenario = make_scenario({**ONE_AGENT, "tracking": {
+        "mode": "receding", "every": 8, "latency": 0.25}})
+    rest = np.zeros((11, 1, 2))
+    # Started at step 8, it would take over at step 11 > S = 10.
+    assert track(scenario, rest[:10], rest, rest, progress=False).resolves == ()
+
+
+def test_fixed_latency_runs_are_bitwise_identical(make_scenario):
+    scenario = make_scenario({"disturbances": [{"kind": "push", "force": [0.0, 30.0],
+                                                "start": 0.1, "duration": 0.2}],
+                              "tracking": {"mode": "receding", "every": 3, "latency": 0.15}})
+    plan = solve(Problem(scenario), iterations=40, progress=False)
+    first, second = (track_arrays(run_plan(scenario, plan)) for _ in range(2))
+    assert first["resolve_steps"].tolist() == [3, 6]
+    assert first.keys() == second.keys()
+    for key in first:
+        assert first[key].dtype == second[key].dtype
+        assert first[key].tobytes() == second[key].tobytes(), key
+
+
+def test_wall_latency_applies_late_resolves_with_their_start_adjusted(make_scenario):
+    # A budget far below one iteration's time: every re-solve runs past its predicted take-over
+    # and takes over at the first step after its measured wall time, from the matching index.
+    scenario = make_scenario({**PUSHED, "tracking": {
+        "latency": "wall", "solve_budget": 1e-9, "threshold": 0.01, "min_interval": 1}})
+    plan = solve(Problem(scenario), progress=False)
+    result = run_plan(scenario, plan)
+    dt = scenario.horizon.dt
+    for event in result.resolves:
+        assert event.stop_reason == "time budget"
+        wall = event.started + latency_steps(event.seconds, dt)
+        expected = max(event.step, wall)
+        assert event.applied == (expected if expected < event.end else None)
+        if event.applied is not None:
+            skip = event.applied - event.step
+            np.testing.assert_array_equal(result.plan_positions[event.applied],
+                                          event.positions[skip])
+
+
+def test_receding_horizon_charges_the_terminal_costs_at_the_end_state_it_leads_to(
+        make_scenario):
+    scenario = make_scenario()
+    rng = np.random.default_rng(2)
+    x0, v0 = scenario.agents.start, rng.normal(size=(4, 2))
+    controls = rng.normal(size=(10, 4, 2))
+    full = Problem(scenario, positions=x0, velocities=v0)
+    short = RecedingProblem(scenario, tail=controls[6:], positions=x0, velocities=v0, steps=6)
+    _, full_terms, _ = full.evaluate(full.tensor(controls))
+    _, short_terms, _ = short.evaluate(short.tensor(controls[:6]))
+    for name in ("terminal_shape", "terminal_velocity"):
+        assert short_terms[name].item() == pytest.approx(full_terms[name].item(), rel=1e-12)
+    assert short_terms["effort"].item() < full_terms["effort"].item()
+
+
+def test_receding_horizon_in_the_loop(make_scenario):
+    scenario = make_scenario({**PUSHED, "tracking": {"latency": 0.1, "horizon": 0.4,
+                                                     "threshold": 0.01}})
+    plan = solve(Problem(scenario), progress=False)
+    result = run_plan(scenario, plan)
+    assert result.resolves
+    for event in result.resolves:
+        assert len(event.controls) == min(4, scenario.horizon.steps - event.step)
+    # After a short horizon the plan in force is the old controls from the new end state.
+    event = result.resolves[0]
+    report = tracking_report(scenario, result, open_loop_terminal_shape_emd=1.0)
+    assert report["resolve_horizon_seconds"][0] == pytest.approx(0.4)
+    assert event.end < scenario.horizon.steps
+    arrays = track_arrays(result)
+    assert np.isnan(arrays["resolve_plan_controls"][0, event.end:]).all()
+
+
+# ---------------------------------------------------------------------------------------------
+# Obstacle discovery
+
+
+DISC_CASE = {
+    "agents": {"count": 1, "radius": 0.05, "mass": 1.0, "max_accel": 20.0,
+               "start": {"layout": "points", "points": [[0.0, 0.0]]}},
+    "horizon": {"duration": 2.0, "steps": 40, "substeps": 2},
+    "terminal": {"shape": {"kind": "points", "points": [[2.0, 0.0]]}},
+    "costs": {"terminal_shape": 1000.0, "terminal_velocity": 1000.0},
+    "optimiser": {"method": "lbfgs", "iterations": 300},
+    "obstacles": [{"kind": "cylinder", "centre": [1.0, 0.03], "radius": 0.2,
+                   "modelled": False}],
+    "tracking": {"sensing_range": 0.6},
+}
+
+
+def test_an_agent_driven_at_a_hidden_disc_discovers_it_and_goes_around(make_scenario):
+    scenario = make_scenario(DISC_CASE)
+    assert scenario.tracking.sense_obstacles
+    plan = solve(Problem(scenario), progress=False)
+    hidden = scenario.obstacles
+    assert metrics.obstacle_clearance(plan.positions, hidden, 0.05) < -0.1
+    blind = run_plan(make_scenario({**DISC_CASE, "tracking": {"sense_obstacles": False}}), plan)
+    assert blind.contacts.obstacle_pairs
+
+    result = run_plan(scenario, plan)
+    (discovery,) = result.discoveries
+    estimate, truth = discovery.estimate, hidden[0]
+    assert estimate.kind == "cylinder"
+    assert np.linalg.norm(estimate.centre - truth.centre) <= 0.02
+    assert abs(estimate.radius - truth.radius) <= 0.02
+    first = result.resolves[0]
+    assert first.reason == "discovery" and first.started == discovery.step
+    assert first.obstacles_known == 1 and first.obstacle_weight == 10 * 1000.0
+    # The re-solve's problem has the obstacle term on: the old plan pays it, the new one less.
+    problem = Problem(planning_scenario(scenario, (estimate,)), positions=first.positions[0],
+                      velocities=first.velocities[0], steps=len(first.controls))
+    old = problem.evaluate(problem.tensor(plan.controls[first.step:]))[1]["obstacle"].item()
+    new = problem.evaluate(problem.tensor(first.controls))[1]["obstacle"].item()
+    assert old > 0 and new < old / 10
+    assert not result.contacts.obstacle_pairs
+    report = tracking_report(scenario, result, open_loop_terminal_shape_emd=1.0)
+    (entry,) = report["discoveries"]
+    assert entry["truth"]["radius"] == 0.2 and entry["centre_error"] <= 0.02
+
+
+def test_obstacle_model_selection():
+    rng = np.random.default_rng(0)
+    angles = rng.uniform(-1.0, 1.2, 30)
+    arc = np.stack([0.5 + 0.3 * np.cos(angles), -0.2 + 0.3 * np.sin(angles)], axis=1)
+    disc, _ = fit_obstacle(arc)
+    assert disc.kind == "cylinder"
+    np.testing.assert_allclose([*disc.centre, disc.radius], [0.5, -0.2, 0.3], atol=1e-9)
+    # Two faces of a box [0, 0.4] x [1, 1.2] seen from below-left.
+    faces = np.concatenate([np.stack([rng.uniform(0, 0.4, 20), np.full(20, 1.0)], axis=1),
+                            np.stack([np.zeros(15), rng.uniform(1.0, 1.2, 15)], axis=1)])
+    box, _ = fit_obstacle(faces)
+    assert box.kind == "box"
+    np.testing.assert_allclose(box.centre, [0.2, 1.1], atol=0.02)
+    # 3D: points on a sphere are a sphere, not a cylinder.
+    directions = rng.normal(size=(40, 3))
+    ball, _ = fit_obstacle([1.0, 2.0, 0.5] + 0.25 * directions / np.linalg.norm(
+        directions, axis=1, keepdims=True))
+    assert ball.kind == "sphere" and ball.radius == pytest.approx(0.25, abs=1e-9)
+
+
+def test_sensing_defaults_follow_the_obstacles(make_scenario):
+    assert not make_scenario().tracking.sense_obstacles
+    assert make_scenario(DISC_CASE).tracking.sense_obstacles
+    assert load_scenario("pincer-hidden-obstacle").tracking.sense_obstacles
+
+
+# ---------------------------------------------------------------------------------------------
+# Gusts
+
+
+def test_gusts_are_seeded_and_their_impulses_exact(make_scenario):
+    gusts = {"disturbances": [{"kind": "gusts", "count": 5, "strength": 2.0, "duration": 0.3,
+                               "agents": [0, 1, 3]}]}
+    first, again = (Disturbances.of(make_scenario(gusts)) for _ in range(2))
+    other = Disturbances.of(make_scenario({**gusts, "seed": 4}))
+    assert np.array_equal(first.forces, again.forces)
+    assert not np.array_equal(first.forces, other.forces)
+    assert len(first.gusts) == 5 and np.all(first.forces[:, 2] == 0)
+    impulse = np.zeros((4, 2))
+    for gust in first.gusts:
+        assert 1.0 <= np.linalg.norm(gust.force) <= 2.0 and gust.duration <= 0.3
+        assert 1 <= len(gust.agents) <= 2 and set(gust.agents) <= {0, 1, 3}
+        impulse[gust.agents] += gust.force * gust.duration
+    np.testing.assert_allclose(first.forces.sum(axis=0) * 0.1, impulse, rtol=0, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------
+# Bad input
+
+
+@pytest.mark.parametrize(("field", "value"), [
+    ("latency", -0.1), ("latency", "fast"), ("solve_budget", 0.0), ("sensing_range", -0.5),
+    ("horizon", 0.0), ("sensing_rays", 0)])
+def test_bad_realtime_fields_exit_two_naming_the_field(tmp_path, capsys, field, value):
+    path = tmp_path / "bad.toml"
+    path.write_text(tomli_w.dumps(merged(BASE, {"tracking": {field: value}})))
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out), "--no-video", "--quiet"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1 and f"tracking.{field}" in error
+    assert not out.exists()
