@@ -86,6 +86,10 @@ def _cmd_track(args) -> int:
           f"simulated; terminal shape EMD {report['terminal_shape_emd']:.4g} (open loop under "
           f"the same disturbances {report['open_loop_terminal_shape_emd']:.4g}), max deviation "
           f"{report['max_deviation']:.3g} m, {report['agent_contacts']} agent pairs touched")
+    print(f"  latency {report['latency']}: worst {report['max_latency_steps']} control steps, "
+          f"compute/simulated up to {report['max_resolve_seconds_per_simulated_second']:.2f}, "
+          f"{report['dropped_resolves']} dropped; {len(report['discoveries'])} obstacles "
+          "discovered")
     print(f"  wrote {args.directory}/track.npz, report.json")
     return 0
 

@@ -6,19 +6,36 @@ velocity error, clipped to the actuator range::
     u = clip(u_plan + kp (x_plan - x) + kv (v_plan - v), -max_accel, max_accel)
 
 and the scenario's disturbances (:mod:`mascot_mj.physics.disturbances`) act on the simulation
-only. It
-re-solves the full MASCOT problem (every cost term) from the simulated state over the remaining
-horizon, warm-started from the remaining controls, and continues on the new plan:
+only. It re-solves the full MASCOT problem (every cost term) over the remaining horizon (or a
+receding ``tracking.horizon``), warm-started from the plan in force shifted in time, and
+continues on the new plan:
 
 - ``divergence``: when some agent is farther than ``tracking.threshold`` from the plan, at least
-  ``min_interval`` steps after the previous re-solve;
+  ``min_interval`` steps after the previous re-solve took over;
 - ``receding``: every ``every`` control steps, whatever the deviation;
 - ``open-loop``: never, and without feedback: the plan's controls as they are, which is the
   disturbed open-loop run a tracked run is compared with.
 
-Both closed-loop modes stop re-solving after ``max_resolves``. The simulation waits for each
-re-solve; :func:`tracking_report` states how long they took against the simulated time they
-cover, so a reader can tell whether the loop would keep up in real time.
+Both closed-loop modes also re-solve at once when sensing (:mod:`mascot_mj.physics.sensing`)
+discovers an obstacle, and stop re-solving after ``max_resolves``.
+
+Time (``tracking.latency``), in the manner of MuJoCo MPC's asynchronous planner:
+
+- ``"none"``: the simulation waits for each re-solve, which plans from the measured state and
+  takes over at once; :func:`tracking_report` states how long re-solves took against the
+  simulated time they cover, so a reader can tell whether the loop would keep up.
+- a number L (s): a re-solve started at step s takes over at step a = s + ceil(L / dt). It plans
+  from the state predicted for a: the measured state at s rolled forward through the plan in
+  force, feedback and actuator clipping included, with the optimiser's dynamics
+  (:func:`predict_state`); the plan in force runs, with feedback, until a. Reproducible.
+- ``"wall"``: the same with a predicted latency, the larger of ``solve_budget`` and the previous
+  re-solve's wall time (0 for a first re-solve without a budget). If the measured wall time w
+  overruns the prediction, the plan takes over late, at step s + ceil(w / dt), from the entry of
+  its plan for that step (its start adjusted: the part that elapsed is skipped, and the feedback
+  absorbs the difference between predicted and actual state).
+
+Only one re-solve runs at a time. A re-solve that would take over at or after the end of its own
+horizon is dropped (reported); one whose planned take-over is past T is not started.
 """
 
 from __future__ import annotations
