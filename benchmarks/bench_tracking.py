@@ -19,7 +19,8 @@ obstacle and the deepest penetration, then the targets of issue 10 as PASS / FAI
 
 Wall-clock figures depend on the machine's load: compare runs of one invocation only.
 
-    python benchmarks/bench_tracking.py [--parts] [--budget 0.2] [--horizon 0.6] [NAME ...]
+    python benchmarks/bench_tracking.py [--parts] [--budget 0.2] [--horizon 0.6] [--no-baseline]
+                                        [NAME ...]
 """
 
 from __future__ import annotations
@@ -97,9 +98,11 @@ def _targets(name: str, label: str, report: dict, ratio: float, touched: int) ->
     return [f"{'PASS' if ok else 'FAIL'} {what}" for what, ok in checks]
 
 
-def real_time(names: list[str], *, budget: float, horizon: float | None) -> None:
+def real_time(names: list[str], *, budget: float, horizon: float | None,
+              baseline: bool) -> None:
     wall = {"tracking.latency": "wall", "tracking.solve_budget": budget}
-    runs = {"none": {}, f"wall {budget:g} s": wall}
+    runs = {"none": {}} if baseline else {}
+    runs[f"wall {budget:g} s"] = wall
     if horizon is not None:
         runs[f"wall {budget:g} s, H {horizon:g} s"] = {**wall, "tracking.horizon": horizon}
     print(f"{'scenario':24s} {'latency':20s} {'resolves':>8s} {'dropped':>7s} {'lat st':>6s} "
@@ -140,11 +143,14 @@ def main() -> None:
     parser.add_argument("--parts", action="store_true", help="part 1 instead of part 2")
     parser.add_argument("--budget", type=float, default=0.2, help="solve_budget, s")
     parser.add_argument("--horizon", type=float, default=None, help="receding horizon, s")
+    parser.add_argument("--no-baseline", action="store_true",
+                        help='skip the latency = "none" runs (unbudgeted re-solves)')
     args = parser.parse_args()
     if args.parts:
         parts()
     else:
-        real_time(args.names, budget=args.budget, horizon=args.horizon)
+        real_time(args.names, budget=args.budget, horizon=args.horizon,
+                  baseline=not args.no_baseline)
 
 
 if __name__ == "__main__":

@@ -383,11 +383,14 @@ def test_disturbances_and_tracking_round_trip(tmp_path, make_scenario):
 
 def test_schema_documents_disturbances_and_tracking():
     rows = {row[0]: row for row in schema_rows()}
-    assert rows["[[disturbances]].kind"][4] == "one of push, wind, mass, actuator_noise"
+    assert rows["[[disturbances]].kind"][4] == "one of push, wind, mass, actuator_noise, gusts"
     for field in ("[[disturbances]].agents", "[[disturbances]].[push] force",
                   "[[disturbances]].[push] start", "[[disturbances]].[mass] factor",
                   "[[disturbances]].[actuator_noise] std", "tracking.threshold",
-                  "tracking.every", "tracking.max_resolves", "tracking.min_interval"):
+                  "tracking.every", "tracking.max_resolves", "tracking.min_interval",
+                  "[[disturbances]].[gusts] count", "[[disturbances]].[gusts] strength",
+                  "tracking.latency", "tracking.solve_budget", "tracking.horizon",
+                  "tracking.sense_obstacles", "tracking.sensing_range"):
         assert field in rows, field
     assert rows["[[disturbances]].[push] force"][2] == "N"
     assert "omega" in rows["tracking.position_gain"][3]
