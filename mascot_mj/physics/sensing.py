@@ -81,10 +81,11 @@ def _box_fit(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Axis-aligned box of points (n, d): centre (d,), half sizes (d,), residuals (n,)."""
     low, high = points.min(axis=0), points.max(axis=0)
     half = (high - low) / 2
+    # Only one face seen along an axis: the depth behind it is unknown; assume the largest
+    # extent that was seen (centred on the face: the side it extends to is unknown too).
     unseen = half < POINT_RESOLUTION
     half[unseen] = half.max() if not unseen.all() else POINT_RESOLUTION
     centre = (low + high) / 2
-    # A face seen edge-on: the box extends away from the sensor, which is unknown; centre it.
     face_gaps = np.minimum(points - (centre - half), (centre + half) - points)
     return centre, half, face_gaps.min(axis=1)
 
