@@ -1,9 +1,10 @@
 <!--
 One MASCOT agent: a point mass (double integrator) with one slide joint and one motor per axis.
 
-mascot_mj.scene loads this file once per agent, drops the z joint and motor in a planar scene, and
-sets the mass, radius, start position, gear and control range from the scenario; the values below
-are placeholders. Joint damping, armature and frictionloss are 0 so that qacc = qfrc / mass
+mascot_mj.physics.scene copies this body (every attribute of it, its joints, its one geom) and
+these motors once per agent, drops the z joint and motor in a planar scene, and sets the mass,
+radius, start position, gear and control range from the scenario; the values below are
+placeholders. Joint damping, armature and frictionloss are 0 so that qacc = qfrc / mass
 exactly, as the optimiser's dynamics assume.
 -->
 <mujoco model="agent">

@@ -16,7 +16,9 @@ import pytest
 import torch
 
 from mascot_mj.physics.scene import (
+    AXES,
     SceneIndex,
+    agent_prefix,
     build_spec,
     compile_scene,
     obstacle_name,
@@ -27,6 +29,7 @@ from mascot_mj.physics.simulate import Simulator, replay, simulation_report
 from mascot_mj.plan.costs import Problem
 from mascot_mj.plan.dynamics import rollout
 from mascot_mj.plan.optimise import solve
+from mascot_mj.resources import models_dir
 from mascot_mj.scenario import resolve
 
 STATE_TOLERANCE = 1e-9
@@ -286,6 +289,83 @@ def test_scene_xml_reloads_to_the_same_model(tmp_path):
     controls = rng.uniform(-1.0, 1.0, (30, 4, 3))
     assert np.array_equal(replay(scenario, controls, model=reloaded).positions,
                           replay(scenario, controls, model=compiled).positions)
+
+
+def attached_agents(scenario, scales) -> mujoco.MjModel:
+    """Reference scene: the arena with N copies of agent.xml set up as separate specs and
+    joined by ``MjSpec.attach`` (the documented way to compose models; quadratic in N)."""
+    spec = mujoco.MjSpec.from_file(str(models_dir() / "arena.xml"))
+    frame = spec.worldbody.add_frame()
+    d, agents = scenario.dimension, scenario.agents
+    for agent, (start, scale) in enumerate(zip(agents.start, scales, strict=True)):
+        child = mujoco.MjSpec.from_file(str(models_dir() / "agent.xml"))
+        for axis in AXES[d:]:
+            child.delete(child.actuator(axis))
+            child.delete(child.joint(axis))
+        child.body("body").pos = start if d == 3 else [*start, plane_height(scenario)]
+        child.body("body").mass = agents.mass * scale
+        child.geom("sphere").size[0] = agents.radius
+        for axis, coordinate in zip(AXES, start, strict=False):
+            child.joint(axis).ref = coordinate
+            child.actuator(axis).gear[0] = agents.mass
+            child.actuator(axis).ctrlrange = [-agents.max_accel, agents.max_accel]
+        spec.attach(child, prefix=agent_prefix(agent), frame=frame)
+    return spec.compile()
+
+
+MODEL_PREFIXES = ("body_", "jnt_", "dof_", "actuator_")
+
+
+@pytest.mark.parametrize("which", ["planar", "spatial"])
+def test_scene_agents_equal_attached_copies_of_agent_xml(which):
+    scenario = contact_scenario()[0] if which == "planar" else roundtrip_scenario()
+    scales = np.linspace(0.5, 2.0, scenario.agents.count)
+    built = compile_scene(scenario, mass_scale=scales)
+    reference = attached_agents(scenario, scales)
+    assert (built.nbody, built.njnt, built.nu) == (reference.nbody, reference.njnt, reference.nu)
+    compared = 0
+    for field in dir(reference):
+        value = getattr(reference, field)
+        if not (field.startswith(MODEL_PREFIXES) and isinstance(value, np.ndarray)):
+            continue
+        ours = getattr(built, field)
+        if field.startswith("body_"):
+            # Row 0 is the world, which also holds the obstacles and markers, and the geom and
+            # BVH addresses of the agents' bodies count those world geoms first.
+            ours, value = ours[1:], value[1:]
+            if field.endswith("adr"):
+                ours, value = ours - ours[0], value - value[0]
+        assert np.array_equal(ours, value), field
+        compared += 1
+    assert compared > 60
+    for kind, count in ((mujoco.mjtObj.mjOBJ_BODY, reference.nbody),
+                        (mujoco.mjtObj.mjOBJ_JOINT, reference.njnt),
+                        (mujoco.mjtObj.mjOBJ_ACTUATOR, reference.nu)):
+        assert ([mujoco.mj_id2name(built, kind, i) for i in range(count)]
+                == [mujoco.mj_id2name(reference, kind, i) for i in range(count)])
+    # Agent geoms, row by row (the built scene also has obstacles and markers).
+    for agent in range(scenario.agents.count):
+        name = agent_prefix(agent) + "sphere"
+        ours, theirs = built.geom(name), reference.geom(name)
+        for field in ("type", "size", "contype", "conaffinity", "condim", "solref", "solimp",
+                      "solmix", "friction", "margin", "gap", "priority", "rgba", "group",
+                      "pos", "quat", "bodyid"):
+            assert np.array_equal(getattr(ours, field), getattr(theirs, field)), (name, field)
+
+
+def test_thousand_agent_scene_replays_a_plan_exactly():
+    start = lattice(1000, 2, 0.5)
+    scenario = point_scenario(start, steps=4, substeps=2)
+    model = compile_scene(scenario)
+    assert model.nbody == 1001 and model.nu == 2000
+    # |u| <= 1 m/s^2 over 1 s moves an agent at most 0.5 m per axis: 0.5 m apart, radius
+    # 0.05, and the same direction for neighbours keep the agents apart.
+    controls = np.tile(np.random.default_rng(3).uniform(-1.0, 1.0, (4, 1, 2)), (1, 1000, 1))
+    result = replay(scenario, controls, model=model)
+    positions, velocities = plan_states(scenario, controls)
+    assert not result.contacts.agent_pairs
+    assert np.abs(result.positions - positions).max() <= STATE_TOLERANCE
+    assert np.abs(result.velocities - velocities).max() <= STATE_TOLERANCE
 
 
 def test_scene_layout_follows_the_scenario():

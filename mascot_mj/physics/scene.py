@@ -1,8 +1,9 @@
 """The MuJoCo scene of a scenario: agents, obstacles and reference markers on the arena.
 
-Each agent is ``models/agent.xml`` attached with the prefix ``agent<i>/``. Its body sits at the
-start position and every slide joint's ``ref`` is the start coordinate, so ``qpos`` is the world
-position (the plan's coordinates) and :func:`mujoco.mj_resetData` puts the agents at the start.
+Each agent is a copy of ``models/agent.xml`` (its body, joints, geom and motors, every attribute
+read from the file) with the names prefixed ``agent<i>/``. Its body sits at the start position
+and every slide joint's ``ref`` is the start coordinate, so ``qpos`` is the world position (the
+plan's coordinates) and :func:`mujoco.mj_resetData` puts the agents at the start.
 A planar (d = 2) scene keeps the x and y joints and moves the agents in the plane z = radius,
 just above the visual floor. Motors have ``gear = mass``, so ``ctrl`` is an acceleration in
 m/s^2, and ``ctrlrange = +-max_accel``.
@@ -89,27 +90,109 @@ def _mass_scales(scenario: Scenario, mass_scale) -> np.ndarray:
     return scales
 
 
-def _agent_spec(scenario: Scenario, agent: int, mass_scale: float, template: str
-                ) -> mujoco.MjSpec:
-    spec = mujoco.MjSpec.from_string(template)
-    d = scenario.dimension
+#: Attributes a copied element never takes from the template: names are prefixed per agent,
+#: a default class or plugin belongs to the template's own spec, a motor's target is the copied
+#: joint, and ``info`` is the template's line number.
+_NOT_COPIED = frozenset({"name", "classname", "plugin", "target", "info"})
+
+
+def _same(value, fresh) -> bool:
+    """Whether an MjSpec attribute value equals ``fresh``'s: arrays (NaN equal to NaN),
+    numbers, enums and strings, vectors (``userdata``), and compounds (an orientation) field by
+    field."""
+    if isinstance(value, np.ndarray):
+        return value.shape == np.shape(fresh) and np.array_equal(value, fresh, equal_nan=True)
+    if isinstance(value, (bool, int, float, str)):  # enums are ints
+        return value == fresh
+    if hasattr(value, "__len__"):
+        return list(value) == list(fresh)
+    fields = [name for name, member in vars(type(value)).items() if isinstance(member, property)]
+    return bool(fields) and all(_same(getattr(value, name), getattr(fresh, name))
+                                for name in fields)
+
+
+def _template_attributes(element, fresh) -> dict[str, object]:
+    """The writable attributes of MjSpec element ``element`` whose values differ from those of
+    ``fresh``, a new element of the same kind: what a copy must set.
+
+    Setting only these keeps the copy cheap (a setattr costs microseconds, and an element has
+    20 to 40 attributes).
+    """
+    changed = {}
+    for name, member in vars(type(element)).items():
+        if isinstance(member, property) and member.fset is not None and name not in _NOT_COPIED:
+            value = getattr(element, name)
+            if not _same(value, getattr(fresh, name)):
+                changed[name] = value.copy() if isinstance(value, np.ndarray) else value
+    return changed
+
+
+@dataclass(frozen=True)
+class _AgentTemplate:
+    """What an agent copies from ``models/agent.xml``: the body's, its geom's, and (per axis,
+    axes beyond d dropped) the joints' and motors' attributes, with the element names."""
+
+    body: tuple[str, dict[str, object]]
+    geom: tuple[str, dict[str, object]]
+    joints: tuple[tuple[str, dict[str, object]], ...]
+    #: Name, attributes and the name of the joint it drives, per motor.
+    motors: tuple[tuple[str, dict[str, object], str], ...]
+
+    @classmethod
+    def read(cls, dimension: int) -> _AgentTemplate:
+        spec = mujoco.MjSpec.from_file(str(models_dir() / "agent.xml"))
+        # Fresh elements carry MuJoCo's defaults, as the scene's own do (arena.xml sets none).
+        scratch = mujoco.MjSpec()
+        fresh_body = scratch.worldbody.add_body()
+        fresh = {"body": fresh_body, "geom": fresh_body.add_geom(),
+                 "joint": fresh_body.add_joint(), "actuator": scratch.add_actuator()}
+
+        def entry(element, kind: str) -> tuple[str, dict[str, object]]:
+            return element.name, _template_attributes(element, fresh[kind])
+
+        body = spec.body("body")
+        (geom,) = body.geoms
+        axes = AXES[:dimension]
+        return cls(entry(body, "body"), entry(geom, "geom"),
+                   tuple(entry(spec.joint(axis), "joint") for axis in axes),
+                   tuple((*entry(spec.actuator(axis), "actuator"), spec.actuator(axis).target)
+                         for axis in axes))
+
+
+def _new(add, name: str, attributes: dict[str, object]):
+    """A new element made by ``add()``, named ``name``, with ``attributes`` set."""
+    element = add()
+    element.name = name
+    for attribute, value in attributes.items():
+        setattr(element, attribute, value)
+    return element
+
+
+def _add_agents(spec: mujoco.MjSpec, scenario: Scenario, scales: np.ndarray) -> None:
+    """Add the N agents to ``spec``, each a copy of agent.xml's elements set for the scenario.
+
+    Copying into the one spec is linear in N; ``MjSpec.attach`` of N templates was quadratic in
+    mujoco 4.0.1 (2.4 s at N = 1000).
+    """
+    template = _AgentTemplate.read(scenario.dimension)
     agents = scenario.agents
-    for axis in AXES[d:]:
-        spec.delete(spec.actuator(axis))
-        spec.delete(spec.joint(axis))
-    start = agents.start[agent]
-    body = spec.body("body")
-    body.pos = to_world(scenario, start)
-    # The true mass may differ from the controller's belief (mass_scale): the gear stays the
-    # nominal mass, so a mass mismatch scales the realised acceleration by 1 / mass_scale.
-    body.mass = agents.mass * mass_scale
-    spec.geom("sphere").size[0] = agents.radius
-    for k, axis in enumerate(AXES[:d]):
-        spec.joint(axis).ref = start[k]
-        motor = spec.actuator(axis)
-        motor.gear[0] = agents.mass
-        motor.ctrlrange = [-agents.max_accel, agents.max_accel]
-    return spec
+    for agent, (start, scale) in enumerate(zip(agents.start, scales, strict=True)):
+        prefix = agent_prefix(agent)
+        name, attributes = template.body
+        body = _new(spec.worldbody.add_body, prefix + name, attributes)
+        body.pos = to_world(scenario, start)
+        # The true mass may differ from the controller's belief (mass_scale): the gear stays
+        # the nominal mass, so a mass mismatch scales the realised acceleration by 1 / scale.
+        body.mass = agents.mass * scale
+        for (name, attributes), coordinate in zip(template.joints, start, strict=True):
+            _new(body.add_joint, prefix + name, attributes).ref = coordinate
+        name, attributes = template.geom
+        _new(body.add_geom, prefix + name, attributes).size[0] = agents.radius
+        for name, attributes, joint in template.motors:
+            motor = _new(spec.add_actuator, prefix + name, attributes)
+            motor.target = prefix + joint
+            motor.gear[0] = agents.mass
+            motor.ctrlrange = [-agents.max_accel, agents.max_accel]
 
 
 def _obstacle_geometry(scenario: Scenario, obstacle: Obstacle, heights: tuple[float, float]
@@ -200,13 +283,7 @@ def build_spec(scenario: Scenario, *, include_unmodelled: bool = True,
     spec.geom("floor").pos = [0.0, 0.0, 0.0 if scenario.dimension == 2 else low[2]]
     _frame_cameras(spec, low, high)
 
-    # Attaching costs O(size of the scene) in mujoco 4.0.1, so building is quadratic in N
-    # (0.4 s at N = 400, 2.3 s at N = 1000 here); the template is read once.
-    template = (models_dir() / "agent.xml").read_text(encoding="utf-8")
-    frame = spec.worldbody.add_frame()
-    for agent in range(scenario.agents.count):
-        child = _agent_spec(scenario, agent, scales[agent], template)
-        spec.attach(child, prefix=agent_prefix(agent), frame=frame)
+    _add_agents(spec, scenario, scales)
 
     contact = spec.geom(agent_prefix(0) + "sphere")
     for index, obstacle in enumerate(scenario.obstacles):
