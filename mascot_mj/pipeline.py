@@ -15,7 +15,6 @@ from tqdm.auto import tqdm
 
 from mascot_mj import io, metrics
 from mascot_mj.errors import MascotError
-from mascot_mj.physics import scene, simulate, track
 from mascot_mj.plan.costs import TERMS, Problem
 from mascot_mj.plan.optimise import Solution, solve
 from mascot_mj.scenario import Scenario, load_scenario
@@ -106,6 +105,8 @@ def replay_plan(directory: str | Path) -> dict:
     Disturbances and unmodelled obstacles act in the tracking stage, which also runs the plan
     open loop among them.
     """
+    from mascot_mj.physics import scene, simulate  # MuJoCo only in the stages that use it
+
     scenario, plan = load_run(directory)
     nominal = scene.compile_scene(scenario, include_unmodelled=False)
     result = simulate.replay(scenario, plan["controls"], model=nominal)
@@ -126,6 +127,8 @@ def replay_plan(directory: str | Path) -> dict:
 
 def write_model(scenario: Scenario, path: str | Path) -> Path:
     """Write the compiled MuJoCo scene of a scenario as MJCF (viewable in MuJoCo's viewer)."""
+    from mascot_mj.physics import scene  # MuJoCo only in the stages that use it
+
     path = Path(path)
     with io.atomic_path(path) as temporary:
         scene.write_scene_xml(scenario, temporary)
@@ -139,6 +142,8 @@ def track_plan(directory: str | Path, *, mode: str | None = None, progress: bool
     The same plan is also run open loop under the same disturbances, for comparison
     (``open_loop_terminal_shape_emd``; its states are ``open_loop_states`` in track.npz).
     """
+    from mascot_mj.physics import track  # MuJoCo only in the stages that use it
+
     scenario, plan = load_run(directory)
     positions = positions_of(plan["states"])
     velocities = plan["states"][..., positions.shape[-1]:]
