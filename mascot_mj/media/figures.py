@@ -1,14 +1,20 @@
 """PNG figures of a run: trajectories in the paper's style, cost history, deviation from the plan.
 
 Figures are drawn on matplotlib's Agg canvas directly (no pyplot), so nothing here touches
-matplotlib's global backend or needs a display. 3D scenarios are drawn in their x-y projection.
-Each ``*_png`` function builds its figure with the matching ``*_figure`` function and writes it
-atomically.
+matplotlib's global backend or needs a display. A planar scenario is drawn in the x-y plane with
+agents as discs of their radius; a 3D scenario on mplot3d axes (x, y, z in metres, equal aspect).
+Legends sit outside the axes, below the data. Each ``*_png`` function builds its figure with
+the matching ``*_figure`` function and writes it atomically.
+
+Building blocks for further figures: :func:`new_figure` (2D or 3D axes), :func:`draw_agents`
+(a formation at one instant, sized for its agent count), :func:`draw_references`,
+:func:`draw_obstacles`, :func:`legend_outside` and :func:`save_png`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +23,10 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import EllipseCollection
 from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
+from matplotlib.legend import Legend
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Rectangle
+from mpl_toolkits.mplot3d import Axes3D
 
 from mascot_mj.io import atomic_path
 from mascot_mj.scenario import Obstacle, Scenario
@@ -30,17 +38,37 @@ DPI = 100
 START_COLOUR = "tab:blue"
 FINAL_COLOUR = "tab:orange"
 INTERMEDIATE_ALPHA = 0.12
+#: Reference points: thin translucent crosses under the agents, so an agent on its target
+#: covers it and a cross never hides an agent.
 REFERENCE_COLOUR = "black"
+REFERENCE_ALPHA = 0.6
 OBSTACLE_COLOUR = "0.55"
 HIDDEN_COLOUR = "tab:red"
+#: Drawing order: intermediate instants, references, obstacles, start, final agents on top.
+ZORDER = {"intermediate": 1.0, "reference": 1.5, "obstacle": 1.8, "start": 2.0, "final": 2.5}
 #: Margin around the drawn content, in agent radii.
 MARGIN_RADII = 3.0
+#: Least drawn agent radius, in points; smaller agents are drawn at this size (and say so).
+MIN_AGENT_POINTS = 1.0
+#: A reference cross spans this fraction of an agent's drawn diameter.
+REFERENCE_SPAN = 0.8
+#: 3D view: elevation and azimuth, degrees.
+VIEW_3D = (25.0, -60.0)
+POINTS_PER_INCH = 72.0
 
 
-def _figure() -> tuple[Figure, Axes]:
+def new_figure(*, dimension: int = 2) -> tuple[Figure, Axes]:
+    """A FIGURE_SIZE figure on its own Agg canvas, with 2D axes or (``dimension = 3``) mplot3d
+    axes drawn in the order of their artists' ``zorder``."""
+    if dimension not in (2, 3):
+        raise ValueError(f"dimension must be 2 or 3, got {dimension!r}")
     figure = Figure(figsize=FIGURE_SIZE, dpi=DPI, layout="constrained")
     FigureCanvasAgg(figure)  # attaches itself: Agg, whatever pyplot's backend is
-    return figure, figure.add_subplot()
+    if dimension == 2:
+        return figure, figure.add_subplot()
+    axes = figure.add_subplot(projection="3d", computed_zorder=False)
+    axes.view_init(*VIEW_3D)
+    return figure, axes
 
 
 def save_png(figure: Figure, path: str | Path) -> Path:
@@ -51,12 +79,79 @@ def save_png(figure: Figure, path: str | Path) -> Path:
     return path
 
 
-def _discs(axes: Axes, centres: np.ndarray, radius: float, colour, alpha: float) -> None:
-    """Agents as discs of their true radius at ``centres`` (K, 2), in data units."""
-    diameters = np.full(len(centres), 2 * radius)
+#: Legend entries fit side by side below the axes up to this many characters in all.
+LEGEND_ROW_CHARACTERS = 72
+
+
+def legend_outside(figure: Figure, handles: Sequence) -> Legend:
+    """A legend of ``handles`` below the axes, never on the data (the constrained layout
+    shrinks the axes to make room): as many columns as fit LEGEND_ROW_CHARACTERS."""
+    labels = [handle.get_label() for handle in handles]
+    if sum(len(label) + 6 for label in labels) <= LEGEND_ROW_CHARACTERS:
+        columns = len(labels)
+    else:
+        columns = LEGEND_ROW_CHARACTERS // (max(map(len, labels)) + 6)
+    return figure.legend(handles=handles, loc="outside lower center",
+                         ncols=max(1, min(columns, len(labels))), fontsize="small")
+
+
+@dataclass(frozen=True)
+class AgentSize:
+    """How big agents are drawn: ``radius`` in data units (m) and ``points`` (their radius in
+    typographic points); ``enlarged`` when the true radius would be below MIN_AGENT_POINTS."""
+
+    radius: float
+    points: float
+    enlarged: bool
+
+
+def agent_size(axes: Axes, radius: float) -> AgentSize:
+    """Drawn size of agents of ``radius`` m on ``axes``, whose limits and aspect are final.
+
+    The true radius when it is at least MIN_AGENT_POINTS on the page, else that minimum: at a
+    thousand agents in a wide arena true discs would be invisible dots.
+    """
+    figure = axes.get_figure()
+    figure.draw_without_rendering()  # runs the layout, so the axes' size is final
+    box = axes.get_window_extent()
+    if isinstance(axes, Axes3D):
+        # mplot3d fits the unit box diagonal into the axes: a conservative scale.
+        spans = np.ptp([axes.get_xlim3d(), axes.get_ylim3d(), axes.get_zlim3d()], axis=1)
+        pixels_per_unit = min(box.width, box.height) / (np.sqrt(3) * spans.max())
+    else:
+        origin, unit = axes.transData.transform([[0.0, 0.0], [1.0, 1.0]])
+        pixels_per_unit = np.abs(unit - origin).min()
+    points_per_unit = pixels_per_unit * POINTS_PER_INCH / figure.dpi
+    points = radius * points_per_unit
+    if points >= MIN_AGENT_POINTS:
+        return AgentSize(radius, points, enlarged=False)
+    return AgentSize(MIN_AGENT_POINTS / points_per_unit, MIN_AGENT_POINTS, enlarged=True)
+
+
+def draw_agents(axes: Axes, centres: np.ndarray, size: AgentSize, colour, *, alpha: float = 1.0,
+                zorder: float = ZORDER["final"]) -> None:
+    """Agents at ``centres`` (K, d): discs of ``size.radius`` in data units on 2D axes, points
+    of ``size.points`` on 3D axes."""
+    centres = np.asarray(centres, dtype=float)
+    if isinstance(axes, Axes3D):
+        axes.scatter(*centres.T, s=(2 * size.points) ** 2, color=colour, alpha=alpha,
+                     edgecolors="none", depthshade=False, zorder=zorder)
+        return
+    diameters = np.full(len(centres), 2 * size.radius)
     axes.add_collection(EllipseCollection(
-        diameters, diameters, np.zeros(len(centres)), units="xy", offsets=centres,
-        offset_transform=axes.transData, facecolors=colour, edgecolors="none", alpha=alpha))
+        diameters, diameters, np.zeros(len(centres)), units="xy", offsets=centres[:, :2],
+        offset_transform=axes.transData, facecolors=colour, edgecolors="none", alpha=alpha,
+        zorder=zorder))
+
+
+def draw_references(axes: Axes, points: np.ndarray, size: AgentSize) -> None:
+    """Reference points (M, d) as thin translucent crosses a little smaller than an agent,
+    under the agents."""
+    span = REFERENCE_SPAN * 2 * size.points
+    axes.scatter(*np.asarray(points, dtype=float).T, marker="+", s=span ** 2,
+                 linewidths=float(np.clip(span / 8, 0.3, 1.0)), color=REFERENCE_COLOUR,
+                 alpha=REFERENCE_ALPHA, zorder=ZORDER["reference"],
+                 **({"depthshade": False} if isinstance(axes, Axes3D) else {}))
 
 
 def _footprint(obstacle: Obstacle) -> np.ndarray:
@@ -65,26 +160,111 @@ def _footprint(obstacle: Obstacle) -> np.ndarray:
     return np.stack([obstacle.centre[:2] - half, obstacle.centre[:2] + half])
 
 
+def _obstacle_style(obstacle: Obstacle) -> dict:
+    """Modelled obstacles filled grey, unmodelled ones dashed red."""
+    return (dict(facecolor=OBSTACLE_COLOUR, edgecolor=OBSTACLE_COLOUR) if obstacle.modelled
+            else dict(facecolor="none", edgecolor=HIDDEN_COLOUR, linestyle="--", linewidth=1.5))
+
+
 def _obstacle_patch(obstacle: Obstacle) -> Circle | Rectangle:
-    """x-y footprint of an obstacle: modelled filled grey, unmodelled dashed red."""
-    style = (dict(facecolor=OBSTACLE_COLOUR, edgecolor=OBSTACLE_COLOUR) if obstacle.modelled
-             else dict(facecolor="none", edgecolor=HIDDEN_COLOUR, linestyle="--", linewidth=1.5))
+    """x-y footprint of an obstacle."""
+    style = _obstacle_style(obstacle)
     if obstacle.half_size is None:
-        return Circle(obstacle.centre[:2], obstacle.radius, **style)
+        return Circle(obstacle.centre[:2], obstacle.radius, zorder=ZORDER["obstacle"], **style)
     low, high = _footprint(obstacle)
-    return Rectangle(low, *(high - low), **style)
+    return Rectangle(low, *(high - low), zorder=ZORDER["obstacle"], **style)
+
+
+def _obstacle_wireframe(axes: Axes3D, obstacle: Obstacle, heights: tuple[float, float]) -> None:
+    """A 3D obstacle as a wireframe; a cylinder spans ``heights`` (it is infinite along z)."""
+    style = _obstacle_style(obstacle)
+    options = dict(color=style["edgecolor"], linewidth=0.6, linestyle=style.get("linestyle", "-"),
+                   zorder=ZORDER["obstacle"])
+    centre = obstacle.centre
+    if obstacle.kind == "box":
+        low, high = centre - obstacle.half_size, centre + obstacle.half_size
+        corners = np.array([[x, y, z] for x in (low[0], high[0]) for y in (low[1], high[1])
+                            for z in (low[2], high[2])])
+        for a in range(8):
+            for b in range(a + 1, 8):
+                if np.count_nonzero(corners[a] != corners[b]) == 1:  # an edge of the box
+                    axes.plot(*corners[[a, b]].T, **options)
+        return
+    angle = np.linspace(0.0, 2 * np.pi, 25)
+    if obstacle.kind == "cylinder":
+        around, height = np.meshgrid(angle, np.linspace(*heights, 5))
+        x, y, z = (centre[0] + obstacle.radius * np.cos(around),
+                   centre[1] + obstacle.radius * np.sin(around), height)
+    else:
+        around, polar = np.meshgrid(angle, np.linspace(0.0, np.pi, 13))
+        x = centre[0] + obstacle.radius * np.cos(around) * np.sin(polar)
+        y = centre[1] + obstacle.radius * np.sin(around) * np.sin(polar)
+        z = centre[2] + obstacle.radius * np.cos(polar)
+    axes.plot_wireframe(x, y, z, rstride=2, cstride=2, **options)
+
+
+def _obstacle_bounds(obstacle: Obstacle, dimension: int) -> np.ndarray:
+    """Corners (2, d), low then high, of an obstacle's bounding box (a cylinder's footprint)."""
+    half = (np.full(dimension, obstacle.radius) if obstacle.half_size is None
+            else obstacle.half_size)
+    if obstacle.kind == "cylinder" and dimension == 3:
+        half = np.array([*half[:2], 0.0])
+    return np.stack([obstacle.centre - half, obstacle.centre + half])
+
+
+def draw_obstacles(axes: Axes, scenario: Scenario) -> None:
+    """Every obstacle: x-y footprints on 2D axes, wireframes on 3D axes."""
+    if not isinstance(axes, Axes3D):
+        for obstacle in scenario.obstacles:
+            axes.add_patch(_obstacle_patch(obstacle))
+        return
+    heights = axes.get_zlim3d()
+    for obstacle in scenario.obstacles:
+        _obstacle_wireframe(axes, obstacle, heights)
 
 
 def _label_weights(axes: Axes, references: np.ndarray, weights: np.ndarray, *,
                    centre: np.ndarray) -> None:
-    """Write each reference point's weight beside it (M, 2), on the side facing ``centre``,
+    """Write each reference point's weight beside it (M, d), on the side facing ``centre``,
     so that labels of points on the edge stay inside the axes."""
+    box = dict(boxstyle="round", facecolor="white", alpha=0.8, linewidth=0)
     for point, weight in zip(references, weights, strict=True):
-        right, up = point >= centre
-        axes.annotate(f"b = {weight:.3g}", point, xytext=(-8 if right else 8, -8 if up else 8),
+        text = f"b = {weight:.3g}"
+        if isinstance(axes, Axes3D):
+            axes.text(*point, text, fontsize="small", bbox=box)
+            continue
+        right, up = point[:2] >= centre[:2]
+        axes.annotate(text, point[:2], xytext=(-8 if right else 8, -8 if up else 8),
                       textcoords="offset points", ha="right" if right else "left",
-                      va="top" if up else "bottom", fontsize="small",
-                      bbox=dict(boxstyle="round", facecolor="white", alpha=0.8, linewidth=0))
+                      va="top" if up else "bottom", fontsize="small", bbox=box)
+
+
+def _set_limits(axes: Axes, points: np.ndarray, margin: float) -> None:
+    """Equal-aspect limits around ``points`` (K, d), ``margin`` data units beyond them, and
+    axis labels in metres."""
+    low, high = points.min(axis=0) - margin, points.max(axis=0) + margin
+    axes.set_xlim(low[0], high[0])
+    axes.set_ylim(low[1], high[1])
+    axes.set(xlabel="x (m)", ylabel="y (m)")
+    if isinstance(axes, Axes3D):
+        axes.set_zlim(low[2], high[2])
+        axes.set_zlabel("z (m)")
+    axes.set_aspect("equal")
+
+
+def _legend_handles(scenario: Scenario, size: AgentSize) -> list:
+    note = f" (drawn enlarged; radius {scenario.agents.radius:.3g} m)" if size.enlarged else ""
+    handles = [Line2D([], [], marker="o", linestyle="", color=START_COLOUR, label="start"),
+               Line2D([], [], marker="o", linestyle="", color=FINAL_COLOUR,
+                      label=f"final{note}"),
+               Line2D([], [], marker="+", linestyle="", color=REFERENCE_COLOUR,
+                      alpha=REFERENCE_ALPHA, label="reference")]
+    if any(o.modelled for o in scenario.obstacles):
+        handles.append(Patch(color=OBSTACLE_COLOUR, label="obstacle"))
+    if any(not o.modelled for o in scenario.obstacles):
+        handles.append(Patch(facecolor="none", edgecolor=HIDDEN_COLOUR, linestyle="--",
+                             label="unmodelled obstacle"))
+    return handles
 
 
 def trajectories_figure(scenario: Scenario, positions: np.ndarray, *, title: str | None = None,
@@ -94,10 +274,11 @@ def trajectories_figure(scenario: Scenario, positions: np.ndarray, *, title: str
     Parameters
     ----------
     scenario : Scenario
-        The problem: agent radius, terminal reference points (crosses, labelled with their
-        weight when the weights differ), obstacles (modelled grey, unmodelled dashed red).
+        The problem: agent radius, terminal reference points (crosses under the agents,
+        labelled with their weight when the weights differ), obstacles (modelled grey,
+        unmodelled dashed red).
     positions : np.ndarray
-        Positions (T, N, d); only x and y are drawn.
+        Positions (T, N, d), d the scenario's dimension: d = 2 on x-y axes, d = 3 on 3D axes.
     title : str, optional
         Axes title; default the scenario name.
     snapshots : int
@@ -107,46 +288,38 @@ def trajectories_figure(scenario: Scenario, positions: np.ndarray, *, title: str
     -------
     Figure
     """
-    positions = np.asarray(positions, dtype=float)[..., :2]
-    radius = scenario.agents.radius
-    figure, axes = _figure()
+    positions = np.asarray(positions, dtype=float)
+    d = scenario.dimension
+    if positions.ndim != 3 or positions.shape[1:] != (scenario.agents.count, d):
+        raise ValueError(f"positions must have shape (T, {scenario.agents.count}, {d}), "
+                         f"got {positions.shape}")
+    figure, axes = new_figure(dimension=d)
+    references = scenario.terminal.placed_shape.points
+    # Limits, labels and legend first: the drawn agent size depends on the final layout.
+    points = np.concatenate([positions.reshape(-1, d), references,
+                             *(_obstacle_bounds(o, d) for o in scenario.obstacles)])
+    _set_limits(axes, points, MARGIN_RADII * scenario.agents.radius)
+    axes.set_title(scenario.name if title is None else title)
+    legend = legend_outside(figure, _legend_handles(scenario, agent_size(axes, 1.0)))
+    size = agent_size(axes, scenario.agents.radius)
+    legend.remove()
+    legend_outside(figure, _legend_handles(scenario, size))
+
     # Intermediate instants shade from the start colour to the final one, to show the direction.
     start_rgb, final_rgb = np.array(to_rgb(START_COLOUR)), np.array(to_rgb(FINAL_COLOUR))
     inner = np.unique(np.linspace(0, len(positions) - 1, snapshots + 2).round().astype(int))[1:-1]
     for step in inner:
         fade = step / (len(positions) - 1)
-        _discs(axes, positions[step], radius, (1 - fade) * start_rgb + fade * final_rgb,
-               INTERMEDIATE_ALPHA)
-    _discs(axes, positions[0], radius, START_COLOUR, 1.0)
-    _discs(axes, positions[-1], radius, FINAL_COLOUR, 1.0)
-
-    references = scenario.terminal.placed_shape.points[:, :2]
-    axes.scatter(*references.T, marker="x", color=REFERENCE_COLOUR, s=30, zorder=3)
-    for obstacle in scenario.obstacles:
-        axes.add_patch(_obstacle_patch(obstacle))
-    # Discs are collections, which do not update the data limits: set them from the content.
-    points = np.concatenate([positions.reshape(-1, 2), references,
-                             *(_footprint(o) for o in scenario.obstacles)])
-    margin = MARGIN_RADII * radius
-    axes.set_xlim(points[:, 0].min() - margin, points[:, 0].max() + margin)
-    axes.set_ylim(points[:, 1].min() - margin, points[:, 1].max() + margin)
-    axes.set_aspect("equal")
+        draw_agents(axes, positions[step], size, (1 - fade) * start_rgb + fade * final_rgb,
+                    alpha=INTERMEDIATE_ALPHA, zorder=ZORDER["intermediate"])
+    draw_references(axes, references, size)
+    draw_obstacles(axes, scenario)
+    draw_agents(axes, positions[0], size, START_COLOUR, zorder=ZORDER["start"])
+    draw_agents(axes, positions[-1], size, FINAL_COLOUR, zorder=ZORDER["final"])
     weights = scenario.terminal.shape.weights
     if not np.allclose(weights, weights[0]):
-        _label_weights(axes, references, weights, centre=(points.min(axis=0)
-                                                          + points.max(axis=0)) / 2)
-
-    handles = [Line2D([], [], marker="o", linestyle="", color=START_COLOUR, label="start"),
-               Line2D([], [], marker="o", linestyle="", color=FINAL_COLOUR, label="final"),
-               Line2D([], [], marker="x", linestyle="", color=REFERENCE_COLOUR,
-                      label="reference")]
-    if any(o.modelled for o in scenario.obstacles):
-        handles.append(Patch(color=OBSTACLE_COLOUR, label="obstacle"))
-    if any(not o.modelled for o in scenario.obstacles):
-        handles.append(Patch(facecolor="none", edgecolor=HIDDEN_COLOUR, linestyle="--",
-                             label="unmodelled obstacle"))
-    axes.legend(handles=handles, loc="best", fontsize="small")
-    axes.set(xlabel="x (m)", ylabel="y (m)", title=scenario.name if title is None else title)
+        _label_weights(axes, references, weights,
+                       centre=(points.min(axis=0) + points.max(axis=0)) / 2)
     return figure
 
 
@@ -167,7 +340,7 @@ def cost_history_figure(history: np.ndarray, names: Sequence[str], *,
     if history.ndim != 2 or history.shape[1] != len(names):
         raise ValueError(f"history must have shape (K, {len(names)}) to match names, "
                          f"got {history.shape}")
-    figure, axes = _figure()
+    figure, axes = new_figure()
     for column, name in enumerate(names):
         values = history[:, column]
         if not np.any(values):
@@ -176,7 +349,7 @@ def cost_history_figure(history: np.ndarray, names: Sequence[str], *,
         axes.plot(np.arange(len(values)), values, label=str(name), **style)
     axes.set_yscale("log")
     axes.set(xlabel="iteration", ylabel="cost", title=title)
-    axes.legend(fontsize="small")
+    legend_outside(figure, axes.get_lines())
     return figure
 
 
@@ -186,24 +359,44 @@ def cost_history_png(history: np.ndarray, names: Sequence[str], path: str | Path
     return save_png(cost_history_figure(history, names, title=title), path)
 
 
+#: Styles of successive deviation curves, so that coinciding curves all stay visible.
+CURVE_STYLES = (dict(linestyle="-", marker="o"), dict(linestyle="--", marker="s"),
+                dict(linestyle=":", marker="^"), dict(linestyle="-.", marker="D"))
+#: Markers per curve, staggered between curves.
+CURVE_MARKERS = 12
+#: Curves closer than this (m, or this fraction of their largest value) are called identical.
+IDENTICAL_ABSOLUTE, IDENTICAL_RELATIVE = 1e-12, 1e-9
+
+
 def deviation_figure(times: np.ndarray, curves: Mapping[str, np.ndarray], *,
                      title: str | None = None) -> Figure:
     """Deviation from the plan against time, one line per run (open loop, tracked, ...).
 
     ``times`` is (T,), s; ``curves`` maps a label to its deviation (T,), m, e.g. the largest
-    ``|p_run - p_plan|`` over agents at each instant.
+    ``|p_run - p_plan|`` over agents at each instant. Every curve has its own line style and
+    staggered markers, and a curve equal to an earlier one is labelled ``(identical to ...)``,
+    so that no curve hides another (without disturbances open loop and tracked coincide).
     """
     times = np.asarray(times, dtype=float)
-    figure, axes = _figure()
-    for label, deviation in curves.items():
+    figure, axes = new_figure()
+    drawn: dict[str, np.ndarray] = {}
+    for number, (label, deviation) in enumerate(curves.items()):
         deviation = np.asarray(deviation, dtype=float)
         if deviation.shape != times.shape:
             raise ValueError(f"curve {label!r} must have shape {times.shape} like times, "
                              f"got {deviation.shape}")
-        axes.plot(times, deviation, label=label)
+        twins = [other for other, values in drawn.items() if np.allclose(
+            deviation, values, rtol=0,
+            atol=IDENTICAL_ABSOLUTE + IDENTICAL_RELATIVE * np.abs(values).max())]
+        legend_label = f"{label} (identical to {twins[0]})" if twins else label
+        every = max(1, len(times) // CURVE_MARKERS)
+        style = CURVE_STYLES[number % len(CURVE_STYLES)]
+        axes.plot(times, deviation, label=legend_label, markevery=(number * every // 4, every),
+                  markersize=4, fillstyle="none", **style)
+        drawn[label] = deviation
     axes.set(xlabel="time (s)", ylabel="deviation from plan (m)", title=title)
     axes.set_ylim(bottom=0)
-    axes.legend(fontsize="small")
+    legend_outside(figure, axes.get_lines())
     return figure
 
 

@@ -5,8 +5,10 @@ Frames are kinematic playback: positions are written into ``qpos`` of the scenar
 translucent red)
 and :func:`mujoco.mj_forward` places the geoms, so any (T, N, d) position array renders the same
 way whatever produced it. Agents are coloured by the reference point they are assigned to (a
-qualitative palette, so a split shows as two colours) and leave fading trails; a caption gives
-the time, the stage and the number of re-solves so far.
+qualitative palette without the colours of markers and obstacles, so a split shows as two
+colours) and leave fading trails; a caption gives the time, the stage and the number of re-solves
+so far. Agents and markers too small for the frame are drawn enlarged to MIN_AGENT_PIXELS, and
+trails thin out as the agent count grows, so a thousand agents stay readable.
 
 MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` once, when it is first imported; importing
 ``mascot_mj`` first defaults it to headless EGL (:mod:`mascot_mj.media.glbackend`). When no
@@ -23,6 +25,7 @@ Examples
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -39,18 +42,74 @@ from PIL import Image, ImageDraw, ImageFont
 from mascot_mj.errors import MascotError
 from mascot_mj.io import atomic_path
 from mascot_mj.media import glbackend
-from mascot_mj.physics.scene import SceneIndex, compile_scene, to_world
+from mascot_mj.physics.scene import (
+    HIDDEN_RGBA,
+    MARKER_GROUP,
+    MARKER_RGBA,
+    OBSTACLE_RGBA,
+    SceneIndex,
+    compile_scene,
+    scene_bounds,
+    to_world,
+)
 from mascot_mj.scenario import Scenario
 
-#: Qualitative palette (RGBA rows) of the reference groups; group j gets row j modulo its length.
-GROUP_COLOURS = np.array([[*rgb, 1.0] for rgb in matplotlib.colormaps["tab10"].colors])
+#: Colours (RGB) an agent must not take: reference markers, obstacles, unmodelled obstacles.
+RESERVED_COLOURS = np.array([MARKER_RGBA[:3], OBSTACLE_RGBA[:3], HIDDEN_RGBA[:3]])
+#: Least Euclidean RGB distance (channels in [0, 1]) of an agent colour from a reserved one.
+MIN_COLOUR_DISTANCE = 0.25
 
-#: A trail is this many line segments, fading from TRAIL_ALPHA (newest) to transparent.
+
+def distinct_palette(colours: np.ndarray, reserved: np.ndarray, *, minimum: float) -> np.ndarray:
+    """The colours (K, 3) at least ``minimum`` away from every reserved colour (R, 3), in RGB
+    distance, as opaque RGBA rows (K', 4), in their order."""
+    colours, reserved = np.asarray(colours, dtype=float), np.asarray(reserved, dtype=float)
+    distances = np.linalg.norm(colours[:, None] - reserved[None], axis=-1).min(axis=1)
+    kept = colours[distances >= minimum]
+    if not len(kept):
+        raise ValueError(f"no colour is at least minimum = {minimum} from the reserved ones")
+    return np.column_stack([kept, np.ones(len(kept))])
+
+
+#: Qualitative palette (RGBA rows) of the reference groups; group j gets row j modulo its length.
+#: tab10 without red and grey, which unmodelled and modelled obstacles wear.
+GROUP_COLOURS = distinct_palette(matplotlib.colormaps["tab10"].colors, RESERVED_COLOURS,
+                                 minimum=MIN_COLOUR_DISTANCE)
+
+#: Least radius, in pixels at the scene's centre, of a drawn agent; smaller agents (and their
+#: markers, in proportion) are drawn enlarged. Playback is kinematic, so sizes are visual only.
+MIN_AGENT_PIXELS = 2.0
+
+#: A trail is up to TRAIL_SEGMENTS line segments, fading from TRAIL_ALPHA (newest) to
+#: transparent; all trails together use at most TRAIL_GEOMS segments (fewer per agent as N
+#: grows: each is a Python-built geom, and a thousand long trails hide the agents).
 TRAIL_SEGMENTS = 10
+TRAIL_GEOMS = 2000
+#: Newest-segment opacity, lowered by sqrt(TRAIL_CROWD / N) above TRAIL_CROWD agents, so that
+#: many crossing trails stay a haze behind the agents rather than a solid mat.
 TRAIL_ALPHA = 0.6
-#: Trail line width in pixels per pixel of frame height (3 px at 480). Lines, not capsules:
-#: 250 translucent capsules made a 640 x 480 frame 5x dearer in software rendering.
+TRAIL_CROWD = 100
+#: Trail line width in pixels per pixel of frame height (3 px at 480), at most the agent's drawn
+#: radius. Lines, not capsules: 250 translucent capsules made a 640 x 480 frame 5x dearer in
+#: software rendering.
 TRAIL_WIDTH = 1 / 160
+
+
+#: Sphere and cylinder tessellation: slices per pixel of drawn agent radius, from MIN_SLICES
+#: (obstacles stay round) to MuJoCo's default; 28 slices on 2-pixel spheres made a 1000-agent
+#: frame 3x dearer in software rendering.
+SLICES_PER_PIXEL = 4
+MIN_SLICES = 12
+
+
+def trail_segments(count: int) -> int:
+    """Segments per trail for ``count`` agents: TRAIL_SEGMENTS, fewer past TRAIL_GEOMS in all."""
+    return max(1, min(TRAIL_SEGMENTS, TRAIL_GEOMS // max(count, 1)))
+
+
+def trail_alpha(count: int) -> float:
+    """Opacity of the newest trail segment for ``count`` agents."""
+    return TRAIL_ALPHA * min(1.0, math.sqrt(TRAIL_CROWD / max(count, 1)))
 
 #: Caption text height, as a fraction of the frame height (at least CAPTION_MIN_PIXELS).
 CAPTION_HEIGHT = 1 / 28
@@ -175,7 +234,7 @@ class _Panel:
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, str]:
         """Positions (N, d), trail (K + 1, N, 3) world, newest first, colours (N, 4) or None,
         and the caption at instant ``t``."""
-        lags = np.linspace(0.0, self.trail, TRAIL_SEGMENTS + 1)
+        lags = np.linspace(0.0, self.trail, trail_segments(self.scenario.agents.count) + 1)
         samples = interpolate(self.positions, self.times, t - lags)
         colours = None
         if self.colours is not None:
@@ -198,16 +257,19 @@ def _add_trails(scene: mujoco.MjvScene, trails: np.ndarray, colours: np.ndarray,
                 width: float) -> None:
     """Append fading lines ``width`` pixels wide along ``trails`` (K + 1, N, 3), newest first.
 
-    Each agent's line has its colour from ``colours`` (N, 4), alpha replaced by the fade.
+    Each agent's line has its colour from ``colours`` (N, 4), alpha replaced by the fade from
+    :func:`trail_alpha`.
     """
+    newest = trail_alpha(trails.shape[1])
     identity = np.eye(3).ravel()
+    # Zero-length segments (before the start, or at rest) would draw as blobs.
+    moving = np.any(trails[:-1] != trails[1:], axis=-1)
     for segment in range(len(trails) - 1):
-        alpha = TRAIL_ALPHA * (1 - segment / (len(trails) - 1))
-        for agent, (near, far) in enumerate(zip(trails[segment], trails[segment + 1],
-                                                strict=True)):
-            # Zero-length segments (before the start, or at rest) would draw as blobs.
-            if scene.ngeom == scene.maxgeom or np.array_equal(near, far):
-                continue
+        alpha = newest * (1 - segment / (len(trails) - 1))
+        for agent in np.flatnonzero(moving[segment]):
+            if scene.ngeom == scene.maxgeom:
+                return
+            near, far = trails[segment, agent], trails[segment + 1, agent]
             geom = scene.geoms[scene.ngeom]
             rgba = np.array([*colours[agent, :3], alpha], dtype=np.float32)
             mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3),
@@ -233,13 +295,30 @@ def _caption(frame: np.ndarray, text: str) -> np.ndarray:
     return np.asarray(image)
 
 
+def _pixels_per_metre(model: mujoco.MjModel, data: mujoco.MjData, scenario: Scenario,
+                      camera: int, height: int) -> float:
+    """Image pixels per metre, for a frame ``height`` pixels high, at the centre of the scene's
+    bounding box seen from camera id ``camera`` (``data`` after :func:`mujoco.mj_forward`)."""
+    centre = np.mean(scene_bounds(scenario), axis=0)
+    distance = np.linalg.norm(data.cam_xpos[camera] - centre)
+    return height / 2 / np.tan(np.radians(model.cam_fovy[camera]) / 2) / distance
+
+
+def _drawn_radius(model: mujoco.MjModel, data: mujoco.MjData, scenario: Scenario, camera: int,
+                  height: int) -> float:
+    """Radius to draw the agents with: their own, or MIN_AGENT_PIXELS if that is larger."""
+    scale = _pixels_per_metre(model, data, scenario, camera, height)
+    return max(scenario.agents.radius, MIN_AGENT_PIXELS / scale)
+
+
 def _frames(scenario: Scenario, panels: Sequence[_Panel], *, fps: float, width: int,
             height: int, camera: str) -> Iterator[np.ndarray]:
     """Frames (height, width * len(panels), 3) uint8 at :func:`frame_times` of the first panel's
     times, the panels side by side."""
     at = frame_times(panels[0].times, fps=fps)
     model = compile_scene(scenario)
-    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera) < 0:
+    camera_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+    if camera_id < 0:
         raise ValueError(f"camera must be 'top' or 'perspective', got {camera!r}")
     index = SceneIndex.from_model(model, scenario)
     is_agent = index.geom_agent >= 0
@@ -247,9 +326,19 @@ def _frames(scenario: Scenario, panels: Sequence[_Panel], *, fps: float, width: 
     agent_geoms[index.geom_agent[is_agent]] = np.flatnonzero(is_agent)
     own_colours = model.geom_rgba[agent_geoms].copy()
     data = mujoco.MjData(model)
-    trail_width = max(1.0, TRAIL_WIDTH * height)
+    mujoco.mj_forward(model, data)
+    drawn = _drawn_radius(model, data, scenario, camera_id, height)
+    model.geom_size[agent_geoms, 0] = drawn
+    model.geom_size[model.geom_group == MARKER_GROUP, 0] *= drawn / scenario.agents.radius
+    drawn_pixels = drawn * _pixels_per_metre(model, data, scenario, camera_id, height)
+    quality = model.vis.quality
+    slices = int(np.clip(round(SLICES_PER_PIXEL * drawn_pixels), MIN_SLICES, quality.numslices))
+    quality.numstacks = max(MIN_SLICES // 2, round(quality.numstacks * slices / quality.numslices))
+    quality.numslices = slices
+    trail_width = float(np.clip(TRAIL_WIDTH * height, 1.0, max(1.0, drawn_pixels)))
+    trail_geoms = scenario.agents.count * trail_segments(scenario.agents.count)
     with _open_renderer(model, width=width, height=height,
-                        max_geom=model.ngeom + scenario.agents.count * TRAIL_SEGMENTS) as renderer:
+                        max_geom=model.ngeom + trail_geoms) as renderer:
         for t in at:
             images = []
             for panel in panels:

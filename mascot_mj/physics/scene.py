@@ -48,7 +48,10 @@ MARKER_GROUP = 2
 
 OBSTACLE_RGBA = (0.45, 0.45, 0.5, 1.0)
 HIDDEN_RGBA = (0.9, 0.15, 0.1, 0.45)
-MARKER_RGBA = (0.1, 0.7, 0.3, 0.35)
+#: Reference markers: small dark translucent dots, so that an agent (opaque, coloured, twice
+#: the size) covers the marker it reaches and is never mistaken for one.
+MARKER_RGBA = (0.05, 0.05, 0.05, 0.55)
+MARKER_RADIUS_FRACTION = 0.5
 
 #: Margin around the scene's bounding box when framing the cameras.
 CAMERA_MARGIN = 1.2
@@ -300,7 +303,8 @@ def build_spec(scenario: Scenario, *, include_unmodelled: bool = True,
     for j, point in enumerate(to_world(scenario, scenario.terminal.placed_shape.points)):
         spec.worldbody.add_geom(
             name=f"marker{j}", type=mujoco.mjtGeom.mjGEOM_SPHERE,
-            size=[scenario.agents.radius, 0, 0], pos=point, rgba=MARKER_RGBA,
+            size=[MARKER_RADIUS_FRACTION * scenario.agents.radius, 0, 0], pos=point,
+            rgba=MARKER_RGBA,
             contype=0, conaffinity=0, group=MARKER_GROUP)
     return spec
 
