@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import imageio_ffmpeg
+import matplotlib.colors
 import matplotlib.image
 import mujoco
 import numpy as np
@@ -240,3 +241,149 @@ def test_deviation_figure_is_a_png(tmp_path):
     times = np.linspace(0.0, 2.0, 101)
     curves = {"open loop": 0.01 * times ** 2, "tracked": 0.002 * np.sin(times) ** 2}
     assert_png(figures.deviation_png(times, curves, tmp_path / "deviation.png"))
+
+
+def test_trajectory_figure_of_a_3d_scenario_is_3d_with_labelled_equal_axes(scenario_3d):
+    from mpl_toolkits.mplot3d import Axes3D
+
+    positions, _ = straight_lines(scenario_3d)
+    figure = figures.trajectories_figure(scenario_3d, positions)
+    (axes,) = figure.axes
+    assert isinstance(axes, Axes3D)
+    assert (axes.get_xlabel(), axes.get_ylabel(), axes.get_zlabel()) == ("x (m)", "y (m)",
+                                                                         "z (m)")
+    spans = np.ptp([axes.get_xlim3d(), axes.get_ylim3d(), axes.get_zlim3d()], axis=1)
+    box = np.asarray(axes.get_box_aspect())
+    np.testing.assert_allclose(box / box.max(), spans / spans.max(), rtol=1e-6)
+    # The data's z range is drawn: the final agents are at z = 1.
+    final = axes.collections[-1].get_offsets()  # x-y of the last scatter: the final agents
+    assert len(final) == scenario_3d.agents.count and spans[2] > 0.5
+
+
+def test_planar_trajectory_figure_has_labelled_equal_axes(scenario):
+    positions, _ = straight_lines(scenario)
+    (axes,) = figures.trajectories_figure(scenario, positions).axes
+    assert (axes.get_xlabel(), axes.get_ylabel()) == ("x (m)", "y (m)")
+    assert axes.get_aspect() == 1.0
+
+
+def ring_at_the_end(make_scenario, count, radius):
+    """``count`` agents from a grid onto a ring of ``count`` points, positions (S + 1, N, 2)
+    ending exactly on the references."""
+    rows = max(r for r in range(1, math.isqrt(count) + 1) if count % r == 0)
+    scenario = make_scenario({
+        "agents": {"count": count, "radius": radius,
+                   "start": {"layout": "grid", "rows": rows, "cols": count // rows,
+                             "spacing": 4 * radius}},
+        "terminal": {"shape": {"kind": "ring", "centre": [0.0, 0.0],
+                               "radius": count * 2.5 * radius / math.pi, "count": count}},
+    })
+    start, end = scenario.agents.start, scenario.terminal.placed_shape.points
+    fraction = np.linspace(0.0, 1.0, scenario.horizon.steps + 1)[:, None, None]
+    return scenario, (1 - fraction) * start + fraction * end
+
+
+def figure_pixels(figure):
+    """The figure's RGB pixels (H, W, 3), floats in [0, 1], as save_png writes them."""
+    figure.canvas.draw()
+    return np.asarray(figure.canvas.buffer_rgba())[..., :3] / 255.0
+
+
+@pytest.mark.parametrize("count", [25, 250])
+def test_reference_crosses_never_hide_the_agents_on_them(make_scenario, count):
+    scenario, positions = ring_at_the_end(make_scenario, count, 0.05)
+    figure = figures.trajectories_figure(scenario, positions)
+    pixels = figure_pixels(figure)
+    axes = figure.axes[0]
+    centres = axes.transData.transform(positions[-1])
+    rows = np.floor(pixels.shape[0] - centres[:, 1]).astype(int)
+    columns = np.floor(centres[:, 0]).astype(int)
+    final = np.array(matplotlib.colors.to_rgb(figures.FINAL_COLOUR))
+    distance = np.linalg.norm(pixels[rows, columns] - final, axis=-1)
+    # Every final agent shows its colour at its centre, though a cross lies under each.
+    assert np.all(distance < 0.1), np.sort(distance)[-5:]
+
+
+def test_agents_too_small_to_see_are_drawn_enlarged_and_say_so(make_scenario):
+    normal, positions = ring_at_the_end(make_scenario, 25, 0.05)
+    axes = figures.trajectories_figure(normal, positions).axes[0]
+    assert figures.agent_size(axes, 0.05) == figures.AgentSize(
+        0.05, pytest.approx(figures.agent_size(axes, 0.05).points), enlarged=False)
+
+    tiny, positions = ring_at_the_end(make_scenario, 1000, 0.002)
+    figure = figures.trajectories_figure(tiny, positions)
+    size = figures.agent_size(figure.axes[0], 0.002)
+    assert size.enlarged and size.points == figures.MIN_AGENT_POINTS and size.radius > 0.002
+    labels = [text.get_text() for text in figure.legends[0].get_texts()]
+    assert any("drawn enlarged" in label for label in labels), labels
+    # The final ring is visibly orange: at least a pixel per agent.
+    final = np.array(matplotlib.colors.to_rgb(figures.FINAL_COLOUR))
+    orange = np.linalg.norm(figure_pixels(figure) - final, axis=-1) < 0.15
+    assert orange.sum() > 1000
+
+
+def overlaps(one, other) -> bool:
+    return one.x0 < other.x1 and other.x0 < one.x1 and one.y0 < other.y1 and other.y0 < one.y1
+
+
+def test_legends_sit_outside_the_axes(scenario):
+    positions, _ = straight_lines(scenario)
+    times = np.linspace(0.0, 1.0, 11)
+    built = [figures.trajectories_figure(scenario, positions),
+             figures.cost_history_figure(np.geomspace(10, 1, 11)[:, None], ["total"]),
+             figures.deviation_figure(times, {"open loop": times, "tracked": times / 2})]
+    for figure in built:
+        figure.canvas.draw()
+        (legend,) = figure.legends
+        renderer = figure.canvas.get_renderer()
+        assert not overlaps(legend.get_window_extent(renderer),
+                            figure.axes[0].get_window_extent(renderer))
+
+
+def test_coinciding_deviation_curves_are_all_drawn_and_named():
+    times = np.linspace(0.0, 2.0, 101)
+    zero = np.zeros_like(times)
+    curves = {"open loop, nominal world": zero, "open loop, disturbed": zero.copy(),
+              "tracked": zero + 1e-16}
+    lines = figures.deviation_figure(times, curves).axes[0].get_lines()
+    assert len(lines) == 3
+    assert len({line.get_linestyle() for line in lines}) == 3
+    assert len({line.get_marker() for line in lines}) == 3
+    assert [line.get_label() for line in lines] == [
+        "open loop, nominal world",
+        "open loop, disturbed (identical to open loop, nominal world)",
+        "tracked (identical to open loop, nominal world)"]
+    # Markers are staggered, so that coinciding curves show each other's markers.
+    starts = {line.get_markevery()[0] for line in lines}
+    assert len(starts) == 3
+
+
+def test_agent_palette_keeps_clear_of_marker_and_obstacle_colours():
+    distances = np.linalg.norm(render.GROUP_COLOURS[:, None, :3]
+                               - render.RESERVED_COLOURS[None], axis=-1)
+    assert distances.min() >= render.MIN_COLOUR_DISTANCE == 0.25
+    assert len(render.GROUP_COLOURS) >= 6
+
+
+def test_markers_look_unlike_any_agent(gl, scenario):
+    positions, times = straight_lines(scenario)
+    frame = next(render.render_frames(scenario, positions, times, stage="plan", width=WIDTH,
+                                      height=HEIGHT, trail=0.0)).astype(float)
+    palette = 255 * render.GROUP_COLOURS[:, :3]
+    # Ring markers (no agent there at t = 0) against every colour an agent can take.
+    for point in scenario.terminal.placed_shape.points:
+        world = np.array([*point, scenario.agents.radius])
+        pixel = frame[pixel_of(scenario, "top", world)]
+        assert np.linalg.norm(palette - pixel, axis=1).min() > 80, pixel
+
+
+def test_a_thousand_small_agents_stay_visible_in_a_frame(gl, make_scenario):
+    scenario, positions = ring_at_the_end(make_scenario, 1000, 0.01)
+    times = scenario.horizon.times[-2:]
+    frames = list(render.render_frames(
+        scenario, positions[-2:], times, stage="plan", assignment=np.zeros((2, 1000), int),
+        fps=1 / np.diff(times)[0], width=WIDTH, height=HEIGHT, trail=0.0))
+    blue = 255 * render.GROUP_COLOURS[0, :3]
+    agent_pixels = np.linalg.norm(frames[-1].astype(float) - blue, axis=-1) < 60
+    # On the ring at the end; at their true radius (a tenth of a pixel) they would vanish.
+    assert agent_pixels.sum() > 1000
