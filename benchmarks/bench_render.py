@@ -1,22 +1,56 @@
-"""Benchmark: offscreen rendering and encoding speed of a 2 s trajectory.
+"""Benchmark: offscreen rendering and encoding speed, and how it grows with the agent count.
 
-Renders the plan of ``flying-v-obstacle`` (25 agents, obstacle, trails, caption) with the
-top-down camera at 640 x 480 and 1280 x 720, 30 fps (61 frames), and prints milliseconds per
-frame for rendering alone and seconds for the whole video written with mediapy.
+1. Renders the plan of ``flying-v-obstacle`` (25 agents, obstacle, trails, caption) with the
+   top-down camera at 640 x 480 and 1280 x 720, 30 fps (61 frames), and prints milliseconds per
+   frame for rendering alone and seconds for the whole video written with mediapy.
+2. Renders straight-line playback (grid to ring, 2 s, 15 fps, trails on, agents coloured in five
+   groups) at N = 25 and N = 1000 at 640 x 480 in the same run, and prints ms per frame and the
+   ratio: the cost of agents, markers and trails as N grows.
 
     python benchmarks/bench_render.py
 """
 
 from __future__ import annotations
 
+import math
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 from mascot_mj import pipeline
 from mascot_mj.media.render import render_frames, render_trajectory
 from mascot_mj.plan.costs import Problem
 from mascot_mj.plan.optimise import solve
+from mascot_mj.scenario import resolve
+
+COUNTS = (25, 1000)
+GROUPS = 5
+
+
+def grid_to_ring(count: int):
+    """A planar scenario of ``count`` agents (radius 0.05 m, grid 0.3 m apart) and straight-line
+    positions (S + 1, N, 2) from the grid to a ring of ``count`` points."""
+    rows = max(r for r in range(1, math.isqrt(count) + 1) if count % r == 0)
+    scenario = resolve({
+        "agents": {"count": count, "start": {"layout": "grid", "rows": rows,
+                                             "cols": count // rows, "spacing": 0.3}},
+        "horizon": {"duration": 2.0, "steps": 100},
+        "terminal": {"shape": {"kind": "ring", "radius": 0.3 * count / rows,
+                               "count": count}},
+    }, name=f"grid-to-ring-{count}")
+    fraction = np.linspace(0.0, 1.0, scenario.horizon.steps + 1)[:, None, None]
+    end = scenario.terminal.placed_shape.points
+    return scenario, (1 - fraction) * scenario.agents.start + fraction * end
+
+
+def per_frame(scenario, positions, **options) -> float:
+    """Seconds per frame of rendering ``positions`` (no encoding)."""
+    started = time.perf_counter()
+    frames = sum(1 for _ in render_frames(scenario, positions, scenario.horizon.times,
+                                          **options))
+    return (time.perf_counter() - started) / frames
 
 
 def main() -> None:
@@ -26,15 +60,21 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as folder:
         for width, height in ((640, 480), (1280, 720)):
             options = dict(stage="plan", width=width, height=height, fps=30)
-            started = time.perf_counter()
-            frames = sum(1 for _ in render_frames(scenario, plan.positions, times, **options))
-            per_frame = (time.perf_counter() - started) / frames
+            frame = per_frame(scenario, plan.positions, **options)
             started = time.perf_counter()
             render_trajectory(scenario, plan.positions, times, path=Path(folder) / "v.mp4",
                               **options)
             video = time.perf_counter() - started
-            print(f"{width} x {height}: {frames} frames, {per_frame * 1e3:.1f} ms/frame "
-                  f"rendered, {video:.2f} s for the video (render + encode)")
+            print(f"{width} x {height}: {frame * 1e3:.1f} ms/frame rendered, {video:.2f} s for "
+                  f"the 61-frame video (render + encode)")
+    costs = {}
+    for count in COUNTS:
+        scenario, positions = grid_to_ring(count)
+        assignment = np.tile(np.arange(count) % GROUPS, (len(positions), 1))
+        costs[count] = per_frame(scenario, positions, stage="plan", assignment=assignment,
+                                 fps=15)
+        print(f"N = {count:5d}: {costs[count] * 1e3:.1f} ms/frame at 640 x 480 (trails on)")
+    print(f"N = {COUNTS[-1]} / N = {COUNTS[0]}: {costs[COUNTS[-1]] / costs[COUNTS[0]]:.1f}x")
 
 
 if __name__ == "__main__":
