@@ -252,8 +252,8 @@ def _set_limits(axes: Axes, points: np.ndarray, margin: float) -> None:
     axes.set_aspect("equal")
 
 
-def _legend_handles(scenario: Scenario, size: AgentSize) -> list:
-    note = f" (drawn enlarged; radius {scenario.agents.radius:.3g} m)" if size.enlarged else ""
+def _legend_handles(scenario: Scenario, *, enlarged: bool) -> list:
+    note = f" (drawn enlarged; radius {scenario.agents.radius:.3g} m)" if enlarged else ""
     handles = [Line2D([], [], marker="o", linestyle="", color=START_COLOUR, label="start"),
                Line2D([], [], marker="o", linestyle="", color=FINAL_COLOUR,
                       label=f"final{note}"),
@@ -300,10 +300,11 @@ def trajectories_figure(scenario: Scenario, positions: np.ndarray, *, title: str
                              *(_obstacle_bounds(o, d) for o in scenario.obstacles)])
     _set_limits(axes, points, MARGIN_RADII * scenario.agents.radius)
     axes.set_title(scenario.name if title is None else title)
-    legend = legend_outside(figure, _legend_handles(scenario, agent_size(axes, 1.0)))
+    legend = legend_outside(figure, _legend_handles(scenario, enlarged=False))
     size = agent_size(axes, scenario.agents.radius)
-    legend.remove()
-    legend_outside(figure, _legend_handles(scenario, size))
+    if size.enlarged:
+        legend.remove()
+        legend_outside(figure, _legend_handles(scenario, enlarged=True))
 
     # Intermediate instants shade from the start colour to the final one, to show the direction.
     start_rgb, final_rgb = np.array(to_rgb(START_COLOUR)), np.array(to_rgb(FINAL_COLOUR))
