@@ -20,10 +20,21 @@ from mascot_mj.scenario.schema import schema_markdown, schema_rows
 EXIT_USAGE = 2
 EXIT_NO_VIDEO = 3
 EXIT_INTERRUPTED = 130
+#: Lists longer than this print as their length, least, mean and largest value.
+SUMMARY_LIST_LIMIT = 8
 
 
 def _first_line(text: str) -> str:
     return text.strip().splitlines()[0] if text.strip() else ""
+
+
+def _summary_value(value) -> str:
+    """A report value for a terminal line: long lists (one per agent or reference point, up to
+    thousands) condensed to their length and range; report.json holds them whole."""
+    if isinstance(value, list) and len(value) > SUMMARY_LIST_LIMIT:
+        return (f"{len(value)} values, min {min(value):.4g}, mean {sum(value) / len(value):.4g}, "
+                f"max {max(value):.4g} (all in report.json)")
+    return str(value)
 
 
 def _cmd_list(_args) -> int:
@@ -57,7 +68,7 @@ def _cmd_optimise(args) -> int:
           f"{solution.method} iterations ({status}, {solution.wall_seconds:.2f} s)")
     for key in ("terminal_shape_emd", "split_fractions", "min_separation", "obstacle_clearance",
                 "role_switches", "max_control"):
-        print(f"  {key:20s} {report[key]}")
+        print(f"  {key:20s} {_summary_value(report[key])}")
     print(f"  wrote {args.out}/plan.npz, scenario.toml, report.json")
     return 0
 
