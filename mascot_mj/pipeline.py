@@ -14,13 +14,11 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
-import mujoco
 import numpy as np
 from tqdm.auto import tqdm
 
 from mascot_mj import io, metrics, runcheck, rundir, signals
 from mascot_mj.errors import MascotError, OptionError, ScenarioError
-from mascot_mj.physics import scene, simulate, track
 from mascot_mj.plan.costs import TERMS, Problem
 from mascot_mj.plan.optimise import Solution, solve
 from mascot_mj.resources import models_dir
@@ -182,6 +180,8 @@ def replay_plan(directory: str | Path) -> dict:
     Disturbances and unmodelled obstacles act in the tracking stage, which also runs the plan
     open loop among them.
     """
+    from mascot_mj.physics import scene, simulate  # MuJoCo only in the stages that use it
+
     with rundir.lock(directory, create=False) as directory:
         scenario, plan = load_run(directory)
         stamp = rundir.plan_stamp(directory)
@@ -213,6 +213,8 @@ def write_model(scenario: Scenario, path: str | Path) -> Path:
     """Write the compiled MuJoCo scene of a scenario as MJCF (viewable in MuJoCo's viewer)."""
     if os.fspath(path).strip() == "":
         raise MascotError("the scene file is an empty path; give one, e.g. --out scene.xml")
+    from mascot_mj.physics import scene  # MuJoCo only in the stages that use it
+
     path = Path(path)
     if path.is_dir():
         raise MascotError(f"{path} is a directory; give the scene file to write, e.g. "
@@ -233,6 +235,8 @@ def track_plan(directory: str | Path, *, mode: str | None = None, progress: bool
     The same plan is also run open loop under the same disturbances, for comparison
     (``open_loop_terminal_shape_emd``; its states are ``open_loop_states`` in track.npz).
     """
+    from mascot_mj.physics import track  # MuJoCo only in the stages that use it
+
     with rundir.lock(directory, create=False) as directory:
         scenario, plan = load_run(directory)
         stamp = rundir.plan_stamp(directory)
@@ -264,6 +268,8 @@ CAMERAS = ("top", "perspective")
 def offscreen_buffer() -> tuple[int, int]:
     """Largest frame (width, height) the scene can render: the arena's offscreen buffer
     (``<visual><global offwidth offheight>`` of models/arena.xml)."""
+    import mujoco  # MuJoCo only in the stages that use it
+
     arena = mujoco.MjSpec.from_file(str(models_dir() / "arena.xml")).visual.global_
     return int(arena.offwidth), int(arena.offheight)
 
