@@ -64,8 +64,7 @@ def test_gradient_matches_central_differences(make_scenario, placement):
     rng = np.random.default_rng(1)
     controls = torch.tensor(rng.normal(scale=0.8, size=problem.shape), requires_grad=True)
     total, terms, plans = problem.evaluate(controls)
-    assert all(terms[name].item() > 0 for name in TERMS
-               if name != "terminal_mean" or placement == "mean")
+    assert all(terms[name].item() > 0 for name in TERMS if name in changes["costs"])
     (gradient,) = torch.autograd.grad(total, controls)
     eps = 1e-6
     with torch.no_grad():

@@ -15,13 +15,15 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from mascot_mj.plan import limits
 from mascot_mj.plan.dynamics import rollout
 from mascot_mj.plan.transport import exact_plans
-from mascot_mj.scenario import Scenario, Shape
+from mascot_mj.scenario import Keyframe, Scenario, Shape
 from mascot_mj.scenario.geometry import surface_distances
 
 TERMS = ("terminal_shape", "terminal_velocity", "terminal_mean", "effort", "running_shape",
-         "congestion", "obstacle")
+         "congestion", "obstacle", "keyframe_hold", "separation", "speed_limit", "accel_limit",
+         "altitude")
 
 #: Sharpness of the obstacle penalty, in units of 1 / obstacle_margin.
 OBSTACLE_SHARPNESS = 8.0
@@ -87,6 +89,20 @@ class References:
 
 
 @dataclass(frozen=True)
+class KeyframeTerm:
+    """A keyframe as the objective sees it: the rollout state ``index`` where its shape and
+    mean are costed, its ``references``, ``mean_target`` (d,), the ``hold`` states whose
+    velocities are costed, and ``key``, its name in the plans dict (``"terminal"`` for the last
+    keyframe, ``"keyframe<k>"`` before it)."""
+
+    index: int
+    references: References
+    mean_target: torch.Tensor
+    hold: slice
+    key: str
+
+
+@dataclass(frozen=True)
 class ShapeMatch:
     """Exact plans (..., N, M) and the differentiable transport cost (...)."""
 
@@ -126,7 +142,7 @@ class Problem:
         self.agent_weights = np.full(scenario.agents.count, 1.0 / scenario.agents.count)
         self.costs = scenario.costs
         self.obstacles = scenario.modelled_obstacles
-        self.mean_target = self.tensor(scenario.terminal.mean_target)
+        self._keyframes = self._keyframe_terms(scenario.keyframes)
         self._terminal = self._references(scenario.terminal.shape,
                                           centre=scenario.terminal.placement == "mean")
         self._running = self._references(scenario.running.shape, centre=True,
@@ -150,6 +166,24 @@ class Problem:
             points = box_normalised(points)
         return References(points, shape.weights, centre, normalise,
                           spread=float(shape.weights @ (points ** 2).sum(dim=-1).cpu().numpy()))
+
+    def _keyframe_terms(self, keyframes: tuple[Keyframe, ...]) -> list[KeyframeTerm]:
+        """Keyframes on this problem's steps: a re-solve over the last ``steps`` control steps
+        drops the keyframes already passed (their state is fixed) and the passed part of holds."""
+        offset = self.scenario.horizon.steps - self.steps
+        terms = []
+        for k, keyframe in enumerate(keyframes):
+            index = keyframe.step - offset
+            end = min(index + keyframe.hold_steps, self.steps)
+            if end < 1:
+                continue
+            hold = slice(max(index, 1), end + 1) if keyframe.hold_steps else slice(0, 0)
+            terms.append(KeyframeTerm(
+                index=index,
+                references=self._references(keyframe.shape, centre=keyframe.placement == "mean"),
+                mean_target=self.tensor(keyframe.mean_target), hold=hold,
+                key="terminal" if k == len(keyframes) - 1 else f"keyframe{k}"))
+        return terms
 
     def rollout(self, controls: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Positions and velocities (..., S + 1, N, d) under ``controls`` (..., S, N, d)."""
@@ -218,8 +252,14 @@ class Problem:
         controls : torch.Tensor
             Accelerations (S, N, d).
         plans : dict, optional
-            ``{"terminal": (N, M), "running": (S, N, M)}`` to hold plans fixed (as for finite
-            differences); default: fresh exact plans.
+            ``{"terminal": (N, M), "running": (S, N, M)}`` (and ``"keyframe<k>"``: (N, M) for
+            every keyframe before the last) to hold plans fixed (as for finite differences);
+            default: fresh exact plans.
+
+        Notes
+        -----
+        The shape and mean terms are costed at every keyframe's state (the terminal shape is
+        the last keyframe; a scenario without ``[[keyframes]]`` has that one keyframe at T).
         """
         plans = plans or {}
         positions, velocities = self.rollout(controls)
@@ -227,15 +267,22 @@ class Problem:
         terms: dict[str, torch.Tensor] = {}
         used: dict[str, np.ndarray] = {}
         zero = controls.new_zeros(())
-        if costs.terminal_shape > 0:
-            match = self.terminal_match(positions[-1], plans.get("terminal"))
-            terms["terminal_shape"] = costs.terminal_shape * match.cost
-            used["terminal"] = match.plans
+        for keyframe in self._keyframes:
+            state = positions[keyframe.index]
+            if costs.terminal_shape > 0:
+                match = self._match(state, keyframe.references, plans.get(keyframe.key))
+                terms["terminal_shape"] = terms.get("terminal_shape", zero) + (
+                    costs.terminal_shape * match.cost)
+                used[keyframe.key] = match.plans
+            if costs.terminal_mean > 0:
+                terms["terminal_mean"] = terms.get("terminal_mean", zero) + costs.terminal_mean * (
+                    (state.mean(dim=0) - keyframe.mean_target) ** 2).sum()
+            if costs.keyframe_hold > 0 and keyframe.hold.stop > keyframe.hold.start:
+                terms["keyframe_hold"] = terms.get("keyframe_hold", zero) + (
+                    costs.keyframe_hold * 0.5 * (velocities[keyframe.hold] ** 2).sum(dim=-1)
+                    .mean(dim=-1).sum())
         terms["terminal_velocity"] = costs.terminal_velocity * 0.5 * (
             velocities[-1] ** 2).sum(dim=-1).mean()
-        if costs.terminal_mean > 0:
-            terms["terminal_mean"] = costs.terminal_mean * (
-                (positions[-1].mean(dim=0) - self.mean_target) ** 2).sum()
         terms["effort"] = costs.effort * dt * 0.5 * (controls ** 2).sum()
         path = positions[1:]
         if costs.running_shape > 0:
@@ -246,5 +293,6 @@ class Problem:
             terms["congestion"] = costs.congestion * dt * self.congestion(path).sum()
         if costs.obstacle > 0 and self.obstacles:
             terms["obstacle"] = costs.obstacle * dt * self.obstacle_penalty(path).sum()
+        terms.update(limits.limit_terms(self.scenario, path, velocities[1:], controls, dt=dt))
         terms = {name: terms.get(name, zero) for name in TERMS}
         return sum(terms.values()), terms, used

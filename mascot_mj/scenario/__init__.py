@@ -10,8 +10,10 @@ from mascot_mj.scenario.load import (
     Costs,
     Disturbance,
     Horizon,
+    Keyframe,
     OptimiserOptions,
     Running,
+    Safety,
     Scenario,
     Shape,
     Terminal,
@@ -22,6 +24,6 @@ from mascot_mj.scenario.load import (
 )
 from mascot_mj.scenario.obstacles import Obstacle
 
-__all__ = ["Agents", "Costs", "Disturbance", "Horizon", "Obstacle", "OptimiserOptions", "Running",
-           "Scenario", "Shape", "Terminal", "TrackingOptions", "apply_overrides", "load_scenario",
-           "resolve"]
+__all__ = ["Agents", "Costs", "Disturbance", "Horizon", "Keyframe", "Obstacle", "OptimiserOptions",
+           "Running", "Safety", "Scenario", "Shape", "Terminal", "TrackingOptions",
+           "apply_overrides", "load_scenario", "resolve"]

@@ -30,6 +30,7 @@ from mascot_mj.scenario import shapes
 from mascot_mj.scenario.geometry import surface_distances_np
 from mascot_mj.scenario.obstacles import Obstacle
 from mascot_mj.scenario.schema import (
+    KEYFRAME_FIELDS,
     REQUIRED,
     SCHEMA,
     SHAPE_KINDS,
@@ -127,6 +128,34 @@ class Terminal:
 
 
 @dataclass(frozen=True)
+class Keyframe(Terminal):
+    """A formation reached at ``time`` (s, control step ``step``) and held still for ``hold`` s
+    (``hold_steps`` control steps). The last keyframe of a scenario is its terminal shape."""
+
+    time: float
+    hold: float
+    step: int
+    hold_steps: int
+
+
+@dataclass(frozen=True)
+class Safety:
+    """Show limits: distances and altitudes in m, speeds in m/s, acceleration in m/s^2.
+
+    ``min_altitude`` and ``max_altitude`` are None when unbounded; ``margin`` is the fraction
+    inside each limit where the optimiser's penalties begin.
+    """
+
+    min_distance: float
+    max_speed_xy: float
+    max_speed_z: float
+    max_accel: float
+    min_altitude: float | None
+    max_altitude: float | None
+    margin: float
+
+
+@dataclass(frozen=True)
 class Running:
     shape: Shape
     normalise: str
@@ -143,6 +172,11 @@ class Costs:
     congestion_sigma: float
     obstacle: float
     obstacle_margin: float
+    keyframe_hold: float
+    separation: float
+    speed_limit: float
+    accel_limit: float
+    altitude: float
 
 
 @dataclass(frozen=True)
@@ -189,12 +223,27 @@ class Scenario:
     optimiser: OptimiserOptions
     tracking: TrackingOptions
     disturbances: tuple[Disturbance, ...]
+    keyframes: tuple[Keyframe, ...]
+    safety: Safety | None
+    ground: bool
     config: dict
 
     @property
     def modelled_obstacles(self) -> tuple[Obstacle, ...]:
         """Obstacles the optimiser knows about."""
         return tuple(o for o in self.obstacles if o.modelled)
+
+    @property
+    def altitude_bounds(self) -> tuple[float | None, float | None]:
+        """Lowest and highest centre z an agent may take (3D), None where unbounded: the floor
+        plus the radius with ``arena.ground``, and ``safety.min_altitude`` / ``max_altitude``."""
+        low = self.agents.radius if self.ground else None
+        high = None
+        if self.safety is not None:
+            if self.safety.min_altitude is not None:
+                low = max(low or 0.0, self.safety.min_altitude)
+            high = self.safety.max_altitude
+        return low, high
 
 
 # ---------------------------------------------------------------------------------------------
@@ -350,6 +399,8 @@ def _build_shape(table: dict, path: str) -> Shape:
         points = shapes.flying_v(tip=arrays["tip"], count=arrays["count"],
                                  spacing=arrays["spacing"], half_angle=arrays["half_angle"],
                                  heading=heading)
+    elif kind in SHOW_SHAPES:
+        points = _build_show_shape(kind, arrays, path)
     else:
         points = {"line": shapes.line, "grid": shapes.grid, "ring": shapes.ring}[kind](**arrays)
     return Shape(points, np.full(len(points), 1.0 / len(points)))
@@ -402,8 +453,12 @@ def _check_start(start: np.ndarray, radius: float, obstacles: tuple[Obstacle, ..
                                                        "move the obstacle or the agents")
 
 
-def resolve(raw: dict, *, name: str = "scenario") -> Scenario:
+def resolve(raw: dict, *, name: str = "scenario", base_dir: str | Path | None = None
+            ) -> Scenario:
     """Validate a parsed TOML document and build the :class:`Scenario`.
+
+    ``base_dir`` is where relative ``points_file`` paths are found (default the working
+    directory).
 
     Raises
     ------
@@ -415,6 +470,7 @@ def resolve(raw: dict, *, name: str = "scenario") -> Scenario:
     config = _resolve_fields(raw, top, "", 2, extra=tuple(tables))
     dim = config["dimension"]
     config.setdefault("name", name)
+    raw = _inline_point_files(raw, dim, base_dir)
 
     agents_schema = {k: v for k, v in SCHEMA["agents"].items() if isinstance(v, Field)}
     agents = _resolve_fields(raw.get("agents", {}), agents_schema, "agents", dim,
@@ -425,6 +481,8 @@ def resolve(raw: dict, *, name: str = "scenario") -> Scenario:
     agents["start"] = _resolve_kind(agents["start"], START_LAYOUTS, "agents.start", dim,
                                     key="layout")
     horizon = _resolve_fields(raw.get("horizon", {}), SCHEMA["horizon"], "horizon", dim)
+    keyframes, keyframe_tables = _show_keyframes(raw, horizon, dim)
+    raw = _with_keyframe_terminal(raw)
 
     terminal_schema = {k: v for k, v in SCHEMA["terminal"].items() if isinstance(v, Field)}
     terminal = _resolve_fields(raw.get("terminal", {}), terminal_schema, "terminal", dim,
@@ -474,6 +532,14 @@ def resolve(raw: dict, *, name: str = "scenario") -> Scenario:
         config["obstacles"] = obstacle_tables
     if disturbance_tables:
         config["disturbances"] = disturbance_tables
+    terminal_keyframe = Keyframe(terminal_shape, terminal["placement"], mean_target,
+                                 time=horizon["duration"], hold=0.0, step=horizon["steps"],
+                                 hold_steps=0)
+    if keyframe_tables:
+        del config["terminal"]
+        config["keyframes"] = keyframe_tables
+    keyframes = keyframes or (terminal_keyframe,)
+    safety, ground = _show_limits(raw, config, start, agents["radius"], keyframes)
     return Scenario(
         name=config["name"], description=config["description"], seed=config["seed"],
         dimension=dim,
@@ -487,6 +553,9 @@ def resolve(raw: dict, *, name: str = "scenario") -> Scenario:
         optimiser=OptimiserOptions(**optimiser),
         tracking=TrackingOptions(**tracking),
         disturbances=disturbances,
+        keyframes=keyframes,
+        safety=safety,
+        ground=ground,
         config=config,
     )
 
@@ -555,4 +624,194 @@ def load_scenario(source: str | Path, *, overrides: dict | None = None) -> Scena
         raise ScenarioError("", f"{path}: not valid TOML ({error})") from None
     except UnicodeDecodeError:
         raise ScenarioError("", f"{path}: not a text file; expected TOML") from None
-    return resolve(apply_overrides(raw, overrides or {}), name=path.stem)
+    return resolve(apply_overrides(raw, overrides or {}), name=path.stem, base_dir=path.parent)
+
+
+# ---------------------------------------------------------------------------------------------
+# Shows: keyframes, text / sphere / points-file shapes, ground and safety limits
+
+#: Shape kinds built by :func:`_build_show_shape`.
+SHOW_SHAPES = ("text", "sphere")
+
+#: How far (in control steps) a keyframe time may sit off the control grid.
+STEP_TOLERANCE = 1e-6
+
+
+def _build_show_shape(kind: str, arrays: dict, path: str) -> np.ndarray:
+    dim = arrays["centre"].shape[0]
+    if kind == "sphere":
+        if dim != 3:
+            raise ScenarioError(f"{path}.kind", "a sphere needs dimension = 3; use a ring in 2D")
+        return shapes.sphere(centre=arrays["centre"], radius=arrays["radius"],
+                             count=arrays["count"])
+    if not arrays["text"].strip():
+        raise ScenarioError(f"{path}.text", "is empty; give at least one visible character")
+    if dim == 2 and "normal" in arrays:
+        raise ScenarioError(f"{path}.normal", "only applies in 3D (dimension = 3)")
+    for key in ("up", "normal"):
+        if key in arrays and np.linalg.norm(arrays[key]) == 0:
+            raise ScenarioError(f"{path}.{key}", "must be a non-zero vector")
+    try:
+        outline = shapes.glyph_outline(arrays["text"], weight=arrays["weight"])
+        right_up = shapes.text_frame(dimension=dim, up=arrays.get("up"),
+                                     normal=arrays.get("normal"))
+    except ValueError as error:
+        raise ScenarioError(f"{path}.text", str(error)) from None
+    try:
+        planar, _ = shapes.glyph_grid(outline, arrays["count"])
+    except ValueError as error:
+        raise ScenarioError(f"{path}.count", str(error)) from None
+    right, up = right_up
+    return arrays["centre"] + arrays["height"] * (planar[:, :1] * right + planar[:, 1:] * up)
+
+
+def _read_points_file(table: dict, path: str, dim: int, base_dir: str | Path | None) -> dict:
+    """The ``points`` shape table of a points-file shape (its weights in an extra column)."""
+    from mascot_mj.scenario.schema import SHAPE_KINDS as kinds
+
+    resolved = _resolve_fields(table, kinds["points-file"], path, dim, extra=("kind",))
+    where = f"{path}.points_file"
+    file = Path(base_dir or ".") / resolved["points_file"]
+    if not file.is_file():
+        raise ScenarioError(where, f"{file} not found (paths are relative to the scenario file)")
+    try:
+        rows = np.loadtxt(file, delimiter=",", comments="#", ndmin=2)
+    except ValueError as error:
+        raise ScenarioError(where, f"{file}: not a CSV of numbers ({error})") from None
+    if rows.shape[0] == 0 or rows.shape[1] not in (dim, dim + 1):
+        raise ScenarioError(where, f"{file}: expected rows of {dim} coordinates (and optionally "
+                                   f"a weight), got shape {rows.shape}")
+    if not np.all(np.isfinite(rows)):
+        raise ScenarioError(where, f"{file}: every value must be finite")
+    shape = {"kind": "points", "points": rows[:, :dim].tolist()}
+    if rows.shape[1] == dim + 1:
+        shape["weights"] = rows[:, dim].tolist()
+    return shape
+
+
+def _inline_point_files(raw: dict, dim: int, base_dir: str | Path | None) -> dict:
+    """``raw`` with every points-file shape replaced by the points it reads, so the resolved
+    scenario (written beside a run) holds the points and reloads without the file."""
+    def inlined(table: Any, path: str) -> Any:
+        if isinstance(table, dict) and table.get("kind") == "points-file":
+            return _read_points_file(table, path, dim, base_dir)
+        return table
+
+    document = dict(raw)
+    for section in ("terminal", "running"):
+        if isinstance(raw.get(section), dict) and "shape" in raw[section]:
+            document[section] = {**raw[section],
+                                 "shape": inlined(raw[section]["shape"], f"{section}.shape")}
+    if isinstance(raw.get("keyframes"), list):
+        document["keyframes"] = [
+            {**frame, "shape": inlined(frame["shape"], f"keyframes[{i}].shape")}
+            if isinstance(frame, dict) and "shape" in frame else frame
+            for i, frame in enumerate(raw["keyframes"])]
+    return document
+
+
+def _with_keyframe_terminal(raw: dict) -> dict:
+    """A show gives its terminal formation as its last keyframe: the terminal table is built from
+    it (and checked as any terminal), and the show's keyframes come from
+    :func:`_show_keyframes`."""
+    if "keyframes" not in raw:
+        return raw
+    if "terminal" in raw:
+        raise ScenarioError("terminal", "a show with [[keyframes]] ends in its last keyframe; "
+                                        "remove [terminal]")
+    last = raw["keyframes"][-1]
+    terminal = {key: last[key] for key in ("placement", "mean_target", "shape") if key in last}
+    return {**raw, "terminal": terminal}
+
+
+def _on_step(value: float, dt: float, path: str) -> int:
+    steps = value / dt
+    if abs(steps - round(steps)) > STEP_TOLERANCE:
+        raise ScenarioError(path, f"{value:g} s is not a multiple of horizon.dt = {dt:g} s; "
+                                  "put it on a control step")
+    return int(round(steps))
+
+
+def _show_keyframes(raw: dict, horizon: dict, dim: int
+                    ) -> tuple[tuple[Keyframe, ...], list[dict]]:
+    """The keyframes of a show and their resolved tables; empty without ``[[keyframes]]`` (the
+    loader then makes the terminal shape the one keyframe at T)."""
+    if "keyframes" not in raw:
+        return (), []
+    frames = raw["keyframes"]
+    if not isinstance(frames, list) or not frames or not all(isinstance(frame, dict)
+                                                             for frame in frames):
+        raise ScenarioError("keyframes", "expected a non-empty array of tables: [[keyframes]]")
+    costs = _resolve_fields(raw.get("costs", {}), SCHEMA["costs"], "costs", dim)
+    duration = horizon["duration"]
+    dt = duration / horizon["steps"]
+    keyframes, tables = [], []
+    previous_end, previous = 0.0, "the start"
+    for i, frame in enumerate(frames):
+        path = f"keyframes[{i}]"
+        table = _resolve_fields(frame, KEYFRAME_FIELDS, path, dim, extra=("shape",))
+        if "shape" not in table:
+            raise ScenarioError(f"{path}.shape", "required table is missing (kind = points, "
+                                                 "ring, text, sphere, ...)")
+        table["shape"] = _resolve_kind(table["shape"], SHAPE_KINDS, f"{path}.shape", dim)
+        time, hold = table["time"], table["hold"]
+        if time <= previous_end:
+            raise ScenarioError(f"{path}.time", f"{time:g} s must come after {previous} "
+                                                f"({previous_end:g} s); list keyframes in order")
+        if time + hold > duration * (1 + 1e-12):
+            field = "hold" if time <= duration else "time"
+            raise ScenarioError(f"{path}.{field}", f"time + hold = {time + hold:g} s is beyond "
+                                                   f"horizon.duration = {duration:g} s")
+        shape = _build_shape(table["shape"], f"{path}.shape")
+        placement = table["placement"]
+        if placement == "mean" and costs["terminal_mean"] == 0:
+            raise ScenarioError("costs.terminal_mean", f'{path} has placement = "mean", which '
+                                                       "leaves the agents' position free; set "
+                                                       "terminal_mean > 0")
+        if placement == "absolute" and "mean_target" in table:
+            raise ScenarioError(f"{path}.mean_target", 'only applies with placement = "mean"')
+        keyframes.append(Keyframe(
+            shape, placement, np.asarray(table.get("mean_target", shape.centroid), dtype=float),
+            time=time, hold=hold, step=_on_step(time, dt, f"{path}.time"),
+            hold_steps=_on_step(hold, dt, f"{path}.hold")))
+        tables.append(table)
+        previous_end, previous = time + hold, f"the end of keyframes[{i}]"
+    return tuple(keyframes), tables
+
+
+def _show_limits(raw: dict, config: dict, start: np.ndarray, radius: float,
+                 keyframes: tuple[Keyframe, ...]) -> tuple[Safety | None, bool]:
+    """``[safety]`` (None when absent) and ``arena.ground``, checked against the start and the
+    keyframe formations."""
+    dim = config["dimension"]
+    arena = _resolve_fields(raw.get("arena", {}), SCHEMA["arena"], "arena", dim)
+    config["arena"] = arena
+    safety = None
+    if "safety" in raw:
+        table = _resolve_fields(raw["safety"], SCHEMA["safety"], "safety", dim)
+        low, high = table.get("min_altitude"), table.get("max_altitude")
+        if low is not None and high is not None and low >= high:
+            raise ScenarioError("safety.max_altitude", f"must exceed min_altitude = {low:g} m")
+        if dim == 2 and (low is not None or high is not None):
+            raise ScenarioError("safety.min_altitude" if low is not None else
+                                "safety.max_altitude", "altitude bounds only apply in 3D")
+        config["safety"] = table
+        safety = Safety(**{**{"min_altitude": None, "max_altitude": None}, **table})
+    if arena["ground"] and dim != 3:
+        raise ScenarioError("arena.ground", "only applies in 3D (dimension = 3)")
+    if arena["ground"]:
+        tolerance = 1e-9 * max(1.0, radius)
+        below = np.flatnonzero(start[:, 2] < radius - tolerance)
+        if below.size:
+            raise ScenarioError("agents.start", f"agent {below[0]} starts below the floor (z = "
+                                                f"{start[below[0], 2]:g} m < agents.radius = "
+                                                f"{radius:g} m); start on or above z = radius")
+        for i, keyframe in enumerate(keyframes):
+            points = keyframe.placed_shape.points
+            low_point = int(np.argmin(points[:, 2]))
+            if points[low_point, 2] < radius - tolerance:
+                where = "terminal.shape" if "keyframes" not in raw else f"keyframes[{i}].shape"
+                raise ScenarioError(where, f"point {low_point} lies below the floor (z = "
+                                           f"{points[low_point, 2]:g} m < agents.radius = "
+                                           f"{radius:g} m); raise the formation")
+    return safety, arena["ground"]

@@ -99,6 +99,30 @@ SHAPE_KINDS: dict[str, dict[str, Field]] = {
         "radius": Field("float", unit="m", minimum=0, strict_minimum=True),
         "count": Field("int", minimum=1),
     },
+    "text": {
+        "text": Field("str", doc="the characters to draw (matplotlib TextPath outlines)"),
+        "count": Field("int", minimum=1, doc="number of points, evenly spaced inside the glyphs"),
+        "height": Field("float", 1.0, "m", "height of the text's bounding box",
+                        minimum=0, strict_minimum=True),
+        "centre": Field("vector", _zeros, "m", "centre of the text's bounding box"),
+        "up": Field("vector", None, doc="direction of the letters' vertical; unset means +y in "
+                    "2D, +z in 3D"),
+        "normal": Field("vector", None, doc="3D only: direction the text faces (where it reads "
+                        "left to right); unset means -y"),
+        "weight": Field("str", "bold", doc="font weight (DejaVu Sans)",
+                        choices=("normal", "bold")),
+    },
+    "sphere": {
+        "centre": Field("vector", _zeros, "m"),
+        "radius": Field("float", unit="m", minimum=0, strict_minimum=True),
+        "count": Field("int", minimum=1, doc="points on the shell (Fibonacci lattice; 3D only)"),
+    },
+    "points-file": {
+        "points_file": Field("str", doc="CSV of reference points, one row of d comma-separated "
+                             "numbers each (an extra column: weights summing to 1), # comments; "
+                             "relative to the scenario file. The resolved scenario holds the "
+                             "points themselves"),
+    },
 }
 
 #: Fields of each start layout of the agents.
@@ -249,6 +273,17 @@ SCHEMA: dict[str, Any] = {
                           "surface-to-surface distance", minimum=0),
         "obstacle_margin": Field("float", 0.05, "m", "surface distance below which the obstacle "
                                  "penalty grows quadratically", minimum=0, strict_minimum=True),
+        "keyframe_hold": Field("float", 10.0, doc="weight of sum over the states of every "
+                               "keyframe hold of mean_i |v_i|^2 / 2", minimum=0),
+        "separation": Field("float", 0.0, doc="weight of dt sum_s sum over pairs closer than "
+                            "safety.min_distance of the squared shortfall", minimum=0),
+        "speed_limit": Field("float", 0.0, doc="weight of dt sum_s sum_i squared excess over "
+                             "safety.max_speed_xy and max_speed_z", minimum=0),
+        "accel_limit": Field("float", 0.0, doc="weight of dt sum_s sum_i squared excess of |u| "
+                             "over safety.max_accel", minimum=0),
+        "altitude": Field("float", 1000.0, doc="weight of dt sum_s sum_i squared excursion "
+                          "below the floor (z < agents.radius with arena.ground) or outside "
+                          "safety.min/max_altitude", minimum=0),
     },
     "optimiser": {
         "method": Field("str", "adam", doc="gd (the paper's), adam (exponential decay), lbfgs "
@@ -286,6 +321,38 @@ SCHEMA: dict[str, Any] = {
     },
     "obstacles": "obstacle-list",
     "disturbances": "disturbance-list",
+    "arena": {
+        "ground": Field("bool", False, doc="3D: a floor at z = 0 that agents collide with in "
+                        "MuJoCo, and the altitude term z >= agents.radius in the optimiser"),
+    },
+    "safety": {
+        "min_distance": Field("float", 3.0, "m", "smallest centre distance between two agents "
+                              "(Skybrush default)", minimum=0),
+        "max_speed_xy": Field("float", 10.0, "m/s", "horizontal speed bound (planar speed in "
+                              "2D; Skybrush default)", minimum=0, strict_minimum=True),
+        "max_speed_z": Field("float", 2.0, "m/s", "vertical speed bound (3D; Skybrush default)",
+                             minimum=0, strict_minimum=True),
+        "max_accel": Field("float", 4.0, "m/s^2", "bound on |acceleration| (Skybrush default)",
+                           minimum=0, strict_minimum=True),
+        "min_altitude": Field("float", None, "m", "lowest centre z (3D); unset means no bound",
+                              minimum=0),
+        "max_altitude": Field("float", None, "m", "highest centre z (3D); unset means no bound",
+                              minimum=0, strict_minimum=True),
+        "margin": Field("float", 0.1, doc="the optimiser's penalties start this fraction inside "
+                        "each limit, so that the plan keeps a reserve", minimum=0, maximum=0.5),
+    },
+    "keyframes": "keyframe-list",
+}
+
+#: Fields of each ``[[keyframes]]`` entry besides its ``shape`` table. A scenario with only
+#: ``[terminal]`` is the one keyframe at ``horizon.duration`` with these defaults.
+KEYFRAME_FIELDS: dict[str, Field] = {
+    "time": Field("float", unit="s", doc="when the formation is reached (on a control step, "
+                  "increasing, <= horizon.duration)", minimum=0, strict_minimum=True),
+    "hold": Field("float", 0.0, "s", "how long the formation is then held still (zero velocity "
+                  "over the hold)", minimum=0),
+    "placement": SCHEMA["terminal"]["placement"],
+    "mean_target": SCHEMA["terminal"]["mean_target"],
 }
 
 #: Lists of tagged tables (``[[obstacles]]``): the kinds and the fields every kind shares.
@@ -323,6 +390,10 @@ def schema_rows() -> list[tuple[str, str, str, str, str]]:
                              ", ".join(SHAPE_KINDS)))
                 for kind, sub in SHAPE_KINDS.items():
                     fields(f"{prefix}{key}.[{kind}] ", sub)
+            elif value == "keyframe-list":
+                fields(f"[[{prefix}{key}]].", KEYFRAME_FIELDS)
+                rows.append((f"[[{prefix}{key}]].shape.kind", "str", "", "required",
+                             "any shape kind above; the last keyframe is the terminal shape"))
             elif value in TAGGED_LISTS:
                 kinds, common = TAGGED_LISTS[value]
                 rows.append((f"[[{prefix}{key}]].kind", "str", "", "required",

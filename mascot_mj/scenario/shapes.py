@@ -90,3 +90,127 @@ def random_box(*, low: np.ndarray, high: np.ndarray, count: int, min_distance: f
             if placed == count:
                 return points
     return None
+
+
+def sphere(*, centre: np.ndarray, radius: float, count: int) -> np.ndarray:
+    """``count`` points spread evenly on a sphere's shell (Fibonacci lattice), (count, 3).
+
+    Point k sits at height ``1 - (2k + 1) / count`` of the unit sphere, successive points turned
+    by the golden angle, so every point covers about the same area ``4 pi r^2 / count``.
+    """
+    if centre.shape != (3,):
+        raise ValueError(f"centre must have shape (3,), got {centre.shape}")
+    heights = 1.0 - (2.0 * np.arange(count) + 1.0) / count
+    angles = np.pi * (3.0 - np.sqrt(5.0)) * np.arange(count)
+    rings = np.sqrt(1.0 - heights ** 2)
+    unit = np.stack([rings * np.cos(angles), rings * np.sin(angles), heights], axis=1)
+    return centre + radius * unit
+
+
+#: Finest grid searched when sampling glyphs: pitch = text height / this.
+TEXT_MAX_RESOLUTION = 400
+
+
+def glyph_outline(text: str, *, weight: str = "bold"):
+    """Outline of ``text`` as a matplotlib Path scaled to unit height, centred on its bounding
+    box (x to the right, y up)."""
+    from matplotlib.font_manager import FontProperties
+    from matplotlib.path import Path
+    from matplotlib.textpath import TextPath
+
+    outline = TextPath((0.0, 0.0), text, size=1.0,
+                       prop=FontProperties(family="DejaVu Sans", weight=weight))
+    vertices = outline.vertices
+    if len(vertices) == 0 or np.ptp(vertices[:, 1]) == 0:
+        raise ValueError(f"text {text!r} has no visible glyphs")
+    low, high = vertices.min(axis=0), vertices.max(axis=0)
+    scaled = (vertices - (low + high) / 2) / (high[1] - low[1])
+    return Path(scaled, outline.codes)
+
+
+def inside_glyphs(outline, points: np.ndarray) -> np.ndarray:
+    """Which (M, 2) points lie inside the glyphs of ``outline``, (M,) bool.
+
+    A glyph is the even-odd fill of its closed contours (holes such as the inside of an O are
+    outside), which is how fonts are drawn for the contours TextPath returns.
+    """
+    from matplotlib.path import Path
+
+    inside = np.zeros(len(points), dtype=bool)
+    for polygon in outline.to_polygons(closed_only=True):
+        inside ^= Path(polygon).contains_points(points)
+    return inside
+
+
+def glyph_grid(outline, count: int) -> tuple[np.ndarray, float]:
+    """``count`` points inside the glyphs, at least ``pitch`` apart; returns (points (count, 2),
+    pitch).
+
+    The pitch is the coarsest square-grid pitch (bisection) that still puts ``count`` grid points
+    inside the outline, so the points are as far apart as a grid inside the glyphs allows; when
+    the grid holds more than ``count``, the extra points are dropped by farthest-point sampling
+    from the centre, which keeps the retained ones evenly spread.
+    """
+    low, high = outline.vertices.min(axis=0), outline.vertices.max(axis=0)
+
+    def lattice(pitch: float) -> np.ndarray:
+        xs = np.arange(low[0] + pitch / 2, high[0], pitch)
+        ys = np.arange(low[1] + pitch / 2, high[1], pitch)
+        candidates = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+        return candidates[inside_glyphs(outline, candidates)]
+
+    fine = 1.0 / TEXT_MAX_RESOLUTION
+    if len(lattice(fine)) < count:
+        raise ValueError(f"{count} points do not fit inside the glyphs at a pitch of "
+                         f"{fine:g} text heights; ask for fewer points")
+    coarse = float(np.ptp(outline.vertices, axis=0).max())
+    for _ in range(40):
+        middle = np.sqrt(fine * coarse)
+        if len(lattice(middle)) >= count:
+            fine = middle
+        else:
+            coarse = middle
+    candidates = lattice(fine)
+    chosen = [int(np.argmin((candidates ** 2).sum(axis=1)))]
+    distance = np.linalg.norm(candidates - candidates[chosen[0]], axis=1)
+    for _ in range(count - 1):
+        chosen.append(int(np.argmax(distance)))
+        distance = np.minimum(distance, np.linalg.norm(candidates - candidates[chosen[-1]], axis=1))
+    return candidates[np.sort(chosen)], fine
+
+
+def text_frame(*, dimension: int, up: np.ndarray | None, normal: np.ndarray | None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Unit vectors (right, up) of the text plane, each (d,).
+
+    In 3D the text reads left to right seen from the ``normal`` side: right = up x normal after
+    ``up`` is made orthogonal to ``normal``.
+    """
+    if dimension == 2:
+        up = np.array([0.0, 1.0]) if up is None else np.asarray(up, dtype=float)
+        up = up / np.linalg.norm(up)
+        return np.array([up[1], -up[0]]), up
+    normal = np.array([0.0, -1.0, 0.0]) if normal is None else np.asarray(normal, dtype=float)
+    normal = normal / np.linalg.norm(normal)
+    up = np.array([0.0, 0.0, 1.0]) if up is None else np.asarray(up, dtype=float)
+    up = up - (up @ normal) * normal
+    norm = np.linalg.norm(up)
+    if norm < 1e-9:
+        raise ValueError("up must not be parallel to normal")
+    up = up / norm
+    return np.cross(up, normal), up
+
+
+def text(*, text: str, count: int, height: float, centre: np.ndarray,
+         up: np.ndarray | None = None, normal: np.ndarray | None = None,
+         weight: str = "bold") -> np.ndarray:
+    """``count`` points evenly spread inside the glyphs of ``text``, (count, d).
+
+    The text's bounding box is ``height`` m tall and centred on ``centre`` (d,), in the plane
+    spanned by :func:`text_frame`. Points are at least ``pitch * height`` apart, ``pitch`` from
+    :func:`glyph_grid`.
+    """
+    outline = glyph_outline(text, weight=weight)
+    planar, _ = glyph_grid(outline, count)
+    right, upward = text_frame(dimension=centre.shape[0], up=up, normal=normal)
+    return centre + height * (planar[:, :1] * right + planar[:, 1:] * upward)

@@ -1,0 +1,91 @@
+"""Soft show limits for the objective: separation, speed, acceleration and altitude penalties.
+
+Each is a weighted rectangle-rule integral of a squared excess, ``dt sum_s sum (excess)^2``, that
+starts ``safety.margin`` inside the limit, so a converged plan keeps a reserve that the checks of
+:mod:`mascot_mj.show.safety` (on the plan and on the MuJoCo run) can count on. The separation term
+costs only pairs closer than the cutoff, found on detached positions by one KD-tree over every
+instant at once (each instant lifted along an extra axis far beyond the cutoff, so no pair spans
+two instants): O(S N log N) instead of O(S N^2) at hundreds of agents.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from mascot_mj.scenario import Scenario
+
+
+def excess(values: torch.Tensor, bound: float) -> torch.Tensor:
+    """``max(values - bound, 0)``, with zero gradient (never NaN) below the bound."""
+    return torch.clamp(values - bound, min=0.0)
+
+
+def norm_excess(vectors: torch.Tensor, bound: float) -> torch.Tensor:
+    """``max(|v| - bound, 0)`` over the last axis, (..., k) -> (...), differentiable at v = 0."""
+    squared = (vectors ** 2).sum(dim=-1)
+    return squared.clamp(min=bound ** 2).sqrt() - bound
+
+
+def close_pairs(positions: np.ndarray, cutoff: float) -> np.ndarray:
+    """Pairs of agents closer than ``cutoff`` at the same instant, positions (S, N, d) ->
+    (P, 3) integer rows ``(instant, i, j)`` with i < j."""
+    steps, count, _ = positions.shape
+    if count < 2 or cutoff <= 0:
+        return np.zeros((0, 3), dtype=np.int64)
+    lift = 4.0 * cutoff + 1.0
+    instants = np.repeat(np.arange(steps), count)[:, None] * lift
+    flat = np.concatenate([positions.reshape(steps * count, -1), instants], axis=1)
+    pairs = cKDTree(flat).query_pairs(cutoff, output_type="ndarray")
+    if len(pairs) == 0:
+        return np.zeros((0, 3), dtype=np.int64)
+    pairs = np.sort(pairs, axis=1)
+    return np.stack([pairs[:, 0] // count, pairs[:, 0] % count, pairs[:, 1] % count], axis=1)
+
+
+def separation_penalty(positions: torch.Tensor, min_distance: float) -> torch.Tensor:
+    """``sum over close pairs (min_distance - |x_i - x_j|)^2`` for positions (S, N, d) -> ()."""
+    pairs = torch.as_tensor(close_pairs(positions.detach().cpu().numpy(), min_distance),
+                            device=positions.device)
+    gaps = positions[pairs[:, 0], pairs[:, 1]] - positions[pairs[:, 0], pairs[:, 2]]
+    return (excess(-torch.linalg.vector_norm(gaps, dim=-1), -min_distance) ** 2).sum()
+
+
+def limit_terms(scenario: Scenario, positions: torch.Tensor, velocities: torch.Tensor,
+                controls: torch.Tensor, *, dt: float) -> dict[str, torch.Tensor]:
+    """The weighted limit terms that apply to ``scenario``, by name.
+
+    Parameters
+    ----------
+    positions, velocities : torch.Tensor
+        States x_1 .. x_S and v_1 .. v_S, (S, N, d).
+    controls : torch.Tensor
+        Accelerations (S, N, d).
+    """
+    costs, safety, terms = scenario.costs, scenario.safety, {}
+    if safety is not None:
+        inside = 1.0 - safety.margin
+        if costs.separation > 0:
+            terms["separation"] = costs.separation * dt * separation_penalty(
+                positions, safety.min_distance * (1.0 + safety.margin))
+        if costs.speed_limit > 0:
+            planar = velocities[..., :2]
+            penalty = (norm_excess(planar, inside * safety.max_speed_xy) ** 2).sum()
+            if scenario.dimension == 3:
+                penalty = penalty + (excess(velocities[..., 2].abs(),
+                                            inside * safety.max_speed_z) ** 2).sum()
+            terms["speed_limit"] = costs.speed_limit * dt * penalty
+        if costs.accel_limit > 0:
+            terms["accel_limit"] = costs.accel_limit * dt * (
+                norm_excess(controls, inside * safety.max_accel) ** 2).sum()
+    low, high = scenario.altitude_bounds
+    if costs.altitude > 0 and scenario.dimension == 3 and (low is not None or high is not None):
+        heights = positions[..., 2]
+        penalty = heights.new_zeros(())
+        if low is not None:
+            penalty = penalty + (excess(-heights, -low) ** 2).sum()
+        if high is not None:
+            penalty = penalty + (excess(heights, high) ** 2).sum()
+        terms["altitude"] = costs.altitude * dt * penalty
+    return terms
