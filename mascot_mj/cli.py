@@ -17,6 +17,7 @@ from mascot_mj.errors import MascotError
 from mascot_mj.resources import shipped_scenarios
 from mascot_mj.scenario.schema import schema_markdown, schema_rows
 
+EXIT_LIMIT = 1
 EXIT_USAGE = 2
 EXIT_NO_VIDEO = 3
 EXIT_INTERRUPTED = 130
@@ -136,6 +137,49 @@ def _cmd_run(args) -> int:
     return status
 
 
+def _cmd_check(args) -> int:
+    from mascot_mj.show.safety import table
+
+    report = pipeline.check_safety(args.directory)
+    rows = table(report)
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    for row in rows:
+        print("  ".join(cell.ljust(width) for cell, width in zip(row, widths, strict=True)))
+    comparison = report["comparison"]
+    print(f"plan vs straight-line baseline ({comparison['baseline_profile']}):")
+    for key, value in comparison["plan"].items():
+        other = comparison["baseline"].get(key)
+        print(f"  {key:14s} plan {value:.4g}   baseline {other:.4g}")
+    print("all limits pass" if report["pass"] else
+          "limits FAIL: " + ", ".join(report["failures"]))
+    return 0 if report["pass"] else EXIT_LIMIT
+
+
+def _cmd_export(args) -> int:
+    paths = pipeline.export_run(args.directory, format=args.format, source=args.source,
+                                rate=args.rate, out=args.out)
+    where = paths[0] if len(paths) == 1 else f"{len(paths)} files in {paths[0].parent}"
+    print(f"wrote {where}")
+    return 0
+
+
+def _add_show_commands(commands) -> None:
+    check = commands.add_parser("check", help="show safety limits on a run's plan and MuJoCo "
+                                "runs (exit 1 when a limit fails)")
+    check.add_argument("directory", type=Path, help="run directory")
+    check.set_defaults(run=_cmd_check)
+    export = commands.add_parser("export", help="trajectories as CSV or Skybrush JSON")
+    export.add_argument("directory", type=Path, help="run directory")
+    export.add_argument("--format", choices=("csv", "skybrush-json"), default="csv")
+    export.add_argument("--source", choices=pipeline.EXPORT_SOURCES, default="physics",
+                        help="physics (tracked run, else the replay; default), simulation, "
+                        "tracking or plan")
+    export.add_argument("--rate", type=float, help="resample at this many Hz")
+    export.add_argument("--out", type=Path, help="file (csv) or folder (skybrush-json); "
+                        "default DIR/trajectories.csv or DIR/skybrush")
+    export.set_defaults(run=_cmd_export)
+
+
 def _add_solve_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--iterations", type=int, help="override optimiser.iterations")
     parser.add_argument("--method", choices=("gd", "adam", "lbfgs"),
@@ -194,6 +238,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_solve_options(run)
     _add_video_options(run)
     run.set_defaults(run=_cmd_run)
+    _add_show_commands(commands)
     return parser
 
 

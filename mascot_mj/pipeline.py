@@ -7,6 +7,8 @@
 
 from __future__ import annotations
 
+import shutil
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,6 +21,7 @@ from mascot_mj.physics import scene, simulate, track
 from mascot_mj.plan.costs import TERMS, Problem
 from mascot_mj.plan.optimise import Solution, solve
 from mascot_mj.scenario import Scenario, load_scenario
+from mascot_mj.show import baseline, export, safety
 
 PLAN_FILE = "plan.npz"
 SIM_FILE = "sim.npz"
@@ -282,5 +285,99 @@ def run(scenario: Scenario, out: str | Path, *, video: VideoOptions | None = Vid
     optimise(scenario, out, progress=progress)
     replay_plan(out)
     track_plan(out, progress=progress)
+    if scenario.safety is not None:
+        check_safety(out)
     outcome = render_run(out, video=video, progress=progress)
     return io.read_report(Path(out)), outcome
+
+
+# ---------------------------------------------------------------------------------------------
+# Shows: safety checks and export
+
+#: Stages whose MuJoCo states the safety check and the export read, and their files.
+PHYSICS_FILES = {"simulation": SIM_FILE, "tracking": TRACK_FILE}
+EXPORT_SOURCES = ("physics", "simulation", "tracking", "plan")
+
+
+def _stage_arrays(directory: Path, stage: str) -> dict[str, np.ndarray]:
+    if stage == "plan":
+        return io.read_npz(directory / PLAN_FILE)
+    path = directory / PHYSICS_FILES[stage]
+    if not path.is_file():
+        command = "simulate" if stage == "simulation" else "track"
+        raise MascotError(f"{path} not found; run mascot-mj {command} {directory} first")
+    return io.read_npz(path)
+
+
+def check_safety(directory: str | Path, *, baseline_profile: str = "smooth") -> dict:
+    """Check the show limits on a run's plan and on every MuJoCo run it holds (replay, tracked)
+    and compare the plan with the straight-line baseline; writes the report's ``safety``
+    section (see :func:`mascot_mj.show.safety.safety_report`)."""
+    directory = Path(directory)
+    scenario, plan = load_run(directory)
+    if scenario.safety is None:
+        raise MascotError(f"{directory / io.SCENARIO_FILE} has no [safety] table; add one "
+                          "(its defaults are Skybrush Studio's) and re-run")
+    dt = scenario.horizon.dt
+    runs = {"plan": safety.from_states(plan["times"], plan["states"], dt, plan["controls"])}
+    for stage, name in PHYSICS_FILES.items():
+        if (directory / name).is_file():
+            arrays = io.read_npz(directory / name)
+            runs[stage] = safety.from_states(arrays["times"], arrays["states"], dt)
+    reference = baseline.straight_line_baseline(scenario, profile=baseline_profile)
+    report = safety.safety_report(scenario, runs, reference, baseline_profile=baseline_profile)
+    io.update_report(directory, "safety", report)
+    return report
+
+
+def export_run(directory: str | Path, *, format: str = "csv", source: str = "physics",
+               rate: float | None = None, out: str | Path | None = None) -> list[Path]:
+    """Export a run's trajectories (:mod:`mascot_mj.show.export`).
+
+    Parameters
+    ----------
+    format : str
+        ``"csv"`` (default file DIR/trajectories.csv) or ``"skybrush-json"`` (default folder
+        DIR/skybrush, one file per drone).
+    source : str
+        ``"physics"`` (the tracked run when the directory holds one, else the open-loop
+        replay), ``"simulation"``, ``"tracking"`` or ``"plan"``.
+    rate : float, optional
+        Resample at this many Hz (cubic Hermite through positions and velocities).
+
+    Returns
+    -------
+    list of Path
+        The files written; each is complete (written aside and renamed into place).
+    """
+    directory = Path(directory)
+    if format not in export.FORMATS:
+        raise MascotError(f"--format must be one of {', '.join(export.FORMATS)}, got {format!r}")
+    if source not in EXPORT_SOURCES:
+        raise MascotError(f"--source must be one of {', '.join(EXPORT_SOURCES)}, got {source!r}")
+    if rate is not None and not rate > 0:
+        raise MascotError(f"--rate must be a positive number of Hz, got {rate!r}")
+    load_run(directory)
+    if source == "physics":
+        source = "tracking" if (directory / TRACK_FILE).is_file() else "simulation"
+    arrays = _stage_arrays(directory, source)
+    d = arrays["states"].shape[-1] // 2
+    times, positions, velocities = export.resample(
+        arrays["times"], arrays["states"][..., :d], arrays["states"][..., d:], rate)
+    if format == "csv":
+        path = Path(out) if out is not None else directory / "trajectories.csv"
+        with io.atomic_path(path) as temporary:
+            temporary.write_text(export.csv_text(times, positions, velocities), encoding="utf-8")
+        return [path]
+    folder = Path(out) if out is not None else directory / "skybrush"
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
+    try:
+        written = export.write_skybrush(staging, times, positions)
+        if folder.exists():
+            shutil.rmtree(folder)
+        staging.rename(folder)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return [folder / path.name for path in written]

@@ -140,8 +140,8 @@ def scene_bounds(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
     Cylinders count by their footprint: in 3D they are made as tall as this box.
     """
     radius = scenario.agents.radius
-    points = to_world(scenario, np.concatenate([scenario.agents.start,
-                                                scenario.terminal.placed_shape.points]))
+    formations = [keyframe.placed_shape.points for keyframe in scenario.keyframes]
+    points = to_world(scenario, np.concatenate([scenario.agents.start, *formations]))
     lows, highs = [points.min(axis=0) - radius], [points.max(axis=0) + radius]
     for obstacle in scenario.obstacles:
         centre = to_world(scenario, obstacle.centre)
@@ -197,7 +197,8 @@ def build_spec(scenario: Scenario, *, include_unmodelled: bool = True,
     spec.modelname = scenario.name
     spec.option.timestep = scenario.horizon.timestep
     low, high = scene_bounds(scenario)
-    spec.geom("floor").pos = [0.0, 0.0, 0.0 if scenario.dimension == 2 else low[2]]
+    spec.geom("floor").pos = [0.0, 0.0, 0.0 if scenario.dimension == 2 or scenario.ground
+                              else low[2]]
     _frame_cameras(spec, low, high)
 
     # Attaching costs O(size of the scene) in mujoco 4.0.1, so building is quadratic in N
@@ -209,6 +210,8 @@ def build_spec(scenario: Scenario, *, include_unmodelled: bool = True,
         spec.attach(child, prefix=agent_prefix(agent), frame=frame)
 
     contact = spec.geom(agent_prefix(0) + "sphere")
+    if scenario.ground:
+        _collidable_floor(spec.geom("floor"), contact)
     for index, obstacle in enumerate(scenario.obstacles):
         if not (obstacle.modelled or include_unmodelled):
             continue
@@ -226,6 +229,15 @@ def build_spec(scenario: Scenario, *, include_unmodelled: bool = True,
             size=[scenario.agents.radius, 0, 0], pos=point, rgba=MARKER_RGBA,
             contype=0, conaffinity=0, group=MARKER_GROUP)
     return spec
+
+
+def _collidable_floor(floor: mujoco.MjsGeom, agent: mujoco.MjsGeom) -> None:
+    """Give the visual floor the agents' contact bits and parameters (``arena.ground``): agents
+    then land on it, and an agent driven into it is stopped by a soft contact that
+    :class:`~mascot_mj.physics.simulate.ContactLog` counts."""
+    floor.contype, floor.conaffinity = agent.contype, agent.conaffinity
+    for attribute in CONTACT_ATTRIBUTES:
+        setattr(floor, attribute, getattr(agent, attribute))
 
 
 def compile_scene(scenario: Scenario, *, include_unmodelled: bool = True,
@@ -315,6 +327,8 @@ class SceneIndex:
         (ngeom,) agent of each geom, -1 for geoms that are not agents.
     geom_obstacle : np.ndarray
         (ngeom,) index in ``scenario.obstacles`` of each geom, -1 for non-obstacles.
+    floor : int
+        Geom id of the floor (agents collide with it only with ``arena.ground``).
     """
 
     qpos: np.ndarray
@@ -322,6 +336,7 @@ class SceneIndex:
     actuators: np.ndarray
     geom_agent: np.ndarray
     geom_obstacle: np.ndarray
+    floor: int = -1
 
     @classmethod
     def from_model(cls, model: mujoco.MjModel, scenario: Scenario) -> SceneIndex:
@@ -349,4 +364,5 @@ class SceneIndex:
             if geom >= 0:
                 geom_obstacle[geom] = k
         return cls(qpos=model.jnt_qposadr[joints], dofs=model.jnt_dofadr[joints],
-                   actuators=actuators, geom_agent=geom_agent, geom_obstacle=geom_obstacle)
+                   actuators=actuators, geom_agent=geom_agent, geom_obstacle=geom_obstacle,
+                   floor=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "floor"))

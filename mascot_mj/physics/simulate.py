@@ -32,12 +32,15 @@ class ContactLog:
         ``(i, j)`` with i < j -> time (s) of the first substep where agents i and j touched.
     obstacle_pairs : dict
         ``(agent, k)`` -> first time agent touched ``scenario.obstacles[k]``.
+    ground_agents : dict
+        agent -> first time it touched the floor (``arena.ground``).
     max_penetration : float
         Deepest overlap of any recorded contact, m (MuJoCo's contacts are soft).
     """
 
     agent_pairs: dict[tuple[int, int], float] = field(default_factory=dict)
     obstacle_pairs: dict[tuple[int, int], float] = field(default_factory=dict)
+    ground_agents: dict[int, float] = field(default_factory=dict)
     max_penetration: float = 0.0
 
     def record(self, index: SceneIndex, data: mujoco.MjData, when: float) -> None:
@@ -56,7 +59,10 @@ class ContactLog:
         for agent, obstacle in zip(agents[against].max(axis=1), obstacles[against].max(axis=1),
                                    strict=True):
             self.obstacle_pairs.setdefault((int(agent), int(obstacle)), when)
-        physical = both | against
+        on_floor = ((agents >= 0) & (geoms[:, ::-1] == index.floor)).any(axis=1)
+        for agent in agents[on_floor].max(axis=1):
+            self.ground_agents.setdefault(int(agent), when)
+        physical = both | against | on_floor
         if physical.any():
             self.max_penetration = max(self.max_penetration,
                                        float(-data.contact.dist[physical].min()))
@@ -64,7 +70,8 @@ class ContactLog:
     @property
     def first_time(self) -> float | None:
         """Time of the first contact of any kind, s; None without contacts."""
-        times = [*self.agent_pairs.values(), *self.obstacle_pairs.values()]
+        times = [*self.agent_pairs.values(), *self.obstacle_pairs.values(),
+                 *self.ground_agents.values()]
         return min(times) if times else None
 
     def summary(self) -> dict:
@@ -74,6 +81,8 @@ class ContactLog:
             "agent_contact_pairs": [list(pair) for pair in sorted(self.agent_pairs)],
             "obstacle_contacts": len(self.obstacle_pairs),
             "obstacle_contact_pairs": [list(pair) for pair in sorted(self.obstacle_pairs)],
+            "ground_contacts": len(self.ground_agents),
+            "ground_contact_agents": sorted(self.ground_agents),
             "first_contact_time": self.first_time,
             "max_penetration": self.max_penetration,
         }

@@ -15,6 +15,10 @@ import torch
 from scipy.spatial import cKDTree
 
 from mascot_mj.scenario import Scenario
+from mascot_mj.scenario.schema import SCHEMA
+
+#: Margin of the altitude term without a [safety] table: the schema's safety.margin default.
+DEFAULT_MARGIN = SCHEMA["safety"]["margin"].default
 
 
 def excess(values: torch.Tensor, bound: float) -> torch.Tensor:
@@ -81,11 +85,12 @@ def limit_terms(scenario: Scenario, positions: torch.Tensor, velocities: torch.T
                 norm_excess(controls, inside * safety.max_accel) ** 2).sum()
     low, high = scenario.altitude_bounds
     if costs.altitude > 0 and scenario.dimension == 3 and (low is not None or high is not None):
+        margin = DEFAULT_MARGIN if safety is None else safety.margin
         heights = positions[..., 2]
         penalty = heights.new_zeros(())
         if low is not None:
-            penalty = penalty + (excess(-heights, -low) ** 2).sum()
+            penalty = penalty + (excess(-heights, -low * (1.0 + margin)) ** 2).sum()
         if high is not None:
-            penalty = penalty + (excess(heights, high) ** 2).sum()
+            penalty = penalty + (excess(heights, high * (1.0 - margin)) ** 2).sum()
         terms["altitude"] = costs.altitude * dt * penalty
     return terms

@@ -1,0 +1,479 @@
+"""Shows: keyframes, text / sphere / points-file shapes, ground, safety limits, baseline, export."""
+
+from __future__ import annotations
+
+import copy
+import itertools
+import json
+import math
+
+import numpy as np
+import pytest
+import tomli_w
+import torch
+from scipy.spatial.distance import pdist
+
+from mascot_mj import pipeline
+from mascot_mj.cli import main
+from mascot_mj.physics import simulate
+from mascot_mj.plan.costs import Problem
+from mascot_mj.plan.limits import close_pairs
+from mascot_mj.scenario import resolve, shapes
+from mascot_mj.show import baseline, export, safety
+
+#: A small 3D show: takeoff grid on the floor, a ring held still, a sphere at T.
+SHOW = {
+    "dimension": 3,
+    "agents": {"count": 6, "radius": 0.1, "max_accel": 20.0,
+               "start": {"layout": "grid", "rows": 2, "cols": 3, "spacing": 0.5,
+                         "centre": [0.0, 0.0, 0.1]}},
+    "arena": {"ground": True},
+    "horizon": {"duration": 2.0, "steps": 10},
+    "safety": {"min_distance": 0.6, "max_speed_xy": 0.5, "max_speed_z": 0.3, "max_accel": 0.8,
+               "max_altitude": 1.0},
+    "costs": {"separation": 50.0, "speed_limit": 5.0, "accel_limit": 3.0, "altitude": 40.0,
+              "keyframe_hold": 2.0},
+    "keyframes": [
+        {"time": 0.8, "hold": 0.4,
+         "shape": {"kind": "ring", "centre": [0.0, 0.0, 0.8], "radius": 0.5, "count": 6}},
+        {"time": 2.0, "shape": {"kind": "sphere", "centre": [0.0, 0.0, 0.6], "radius": 0.5,
+                                "count": 6}},
+    ],
+}
+
+
+def _show(**changes) -> dict:
+    document = copy.deepcopy(SHOW)
+    document.update(changes)
+    return document
+
+
+def _semi_implicit(x0, controls, dt):
+    """Hand-written MuJoCo Euler, one substep per control step: (S+1, N, d) x and v."""
+    x, v = [x0], [np.zeros_like(x0)]
+    for u in controls:
+        v.append(v[-1] + dt * u)
+        x.append(x[-1] + dt * v[-1])
+    return np.array(x), np.array(v)
+
+
+def _emd_by_permutation(points, targets):
+    """Uniform EMD by brute force over assignments: min_pi mean_i |x_i - z_pi(i)|^2."""
+    return min(((points - targets[list(order)]) ** 2).sum(axis=1).mean()
+               for order in itertools.permutations(range(len(targets))))
+
+
+# ---------------------------------------------------------------------------------------------
+# Keyframes
+
+
+def test_keyframe_costs_fall_on_their_time_indices():
+    targets_a = [[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]]
+    targets_b = [[2.0, 2.0], [2.5, 2.0], [2.0, 2.5]]
+    scenario = resolve({
+        "agents": {"count": 3, "max_accel": 50.0,
+                   "start": {"layout": "points", "points": [[0, 0], [0.5, 0], [0, 0.5]]}},
+        "horizon": {"duration": 1.0, "steps": 5},
+        "costs": {"terminal_shape": 3.0, "terminal_velocity": 0.7, "effort": 0.2,
+                  "keyframe_hold": 5.0},
+        "keyframes": [
+            {"time": 0.4, "hold": 0.2, "shape": {"kind": "points", "points": targets_a}},
+            {"time": 1.0, "shape": {"kind": "points", "points": targets_b}},
+        ]})
+    assert [k.step for k in scenario.keyframes] == [2, 5]
+    assert [k.hold_steps for k in scenario.keyframes] == [1, 0]
+    problem = Problem(scenario)
+    controls = np.random.default_rng(3).normal(size=problem.shape)
+    _, terms, _ = problem.evaluate(problem.tensor(controls))
+    x, v = _semi_implicit(scenario.agents.start, controls, 0.2)
+    shape = 3.0 * (_emd_by_permutation(x[2], np.array(targets_a))
+                   + _emd_by_permutation(x[5], np.array(targets_b)))
+    hold = 5.0 * 0.5 * ((v[2] ** 2).sum(axis=1).mean() + (v[3] ** 2).sum(axis=1).mean())
+    np.testing.assert_allclose(terms["terminal_shape"].item(), shape, rtol=1e-12)
+    np.testing.assert_allclose(terms["keyframe_hold"].item(), hold, rtol=1e-12)
+    np.testing.assert_allclose(terms["terminal_velocity"].item(),
+                               0.7 * 0.5 * (v[5] ** 2).sum(axis=1).mean(), rtol=1e-12)
+
+
+@pytest.mark.parametrize("placement", ["absolute", "mean"])
+def test_one_keyframe_show_is_the_terminal_problem_exactly(make_scenario, placement):
+    shape = {"kind": "ring", "centre": [1.0, 0.2], "radius": 0.4, "count": 4}
+    extra = {"mean_target": [0.8, 0.1]} if placement == "mean" else {}
+    costs = {"terminal_mean": 2.0, "congestion": 0.5, "running_shape": 0.3}
+    terminal = make_scenario({"terminal": {"placement": placement, "shape": shape, **extra},
+                              "costs": costs})
+    document = copy.deepcopy(terminal.config)
+    del document["terminal"]
+    document["keyframes"] = [{"time": 1.0, "placement": placement, "shape": shape, **extra}]
+    show = resolve(document)
+    controls = np.random.default_rng(0).normal(size=(10, 4, 2))
+    results = []
+    for scenario in (terminal, show):
+        problem = Problem(scenario)
+        parameters = problem.tensor(controls).requires_grad_(True)
+        total, terms, _ = problem.evaluate(parameters)
+        (gradient,) = torch.autograd.grad(total, parameters)
+        results.append((total.item(), {k: t.item() for k, t in terms.items()}, gradient))
+    assert results[0][0] == results[1][0]
+    assert results[0][1] == results[1][1]
+    assert torch.equal(results[0][2], results[1][2])
+
+
+def test_resolve_drops_keyframes_already_passed():
+    scenario = resolve(_show())
+    full = Problem(scenario)
+    later = Problem(scenario, positions=scenario.agents.start, steps=5)  # from t = 1.0 s
+    assert [term.index for term in full._keyframes] == [4, 10]
+    # The ring keyframe (step 4, held to step 6) is passed but for one state of its hold.
+    assert [(term.index, term.hold) for term in later._keyframes] == [
+        (-1, slice(1, 2)), (5, slice(0, 0))]
+
+
+def test_limit_terms_have_exact_gradients():
+    problem = Problem(resolve(_show()))
+    rng = np.random.default_rng(1)
+    controls = torch.tensor(rng.normal(scale=0.8, size=problem.shape), requires_grad=True)
+    total, terms, plans = problem.evaluate(controls)
+    for name in ("separation", "speed_limit", "accel_limit", "altitude", "keyframe_hold"):
+        assert terms[name].item() > 0, name
+    (gradient,) = torch.autograd.grad(total, controls)
+    eps = 1e-6
+    for _ in range(15):
+        index = tuple(int(rng.integers(0, n)) for n in problem.shape)
+        shifted = [controls.detach().clone() for _ in range(2)]
+        shifted[0][index] += eps
+        shifted[1][index] -= eps
+        values = [problem.evaluate(c, plans=plans)[0].item() for c in shifted]
+        np.testing.assert_allclose((values[0] - values[1]) / (2 * eps), gradient[index].item(),
+                                   rtol=1e-6, atol=1e-6)
+
+
+def test_close_pairs_match_all_pairs():
+    positions = np.random.default_rng(2).uniform(0, 3, size=(7, 40, 3))
+    found = {tuple(row) for row in close_pairs(positions, 0.5)}
+    expected = {(s, i, j) for s in range(7) for i in range(40) for j in range(i + 1, 40)
+                if np.linalg.norm(positions[s, i] - positions[s, j]) < 0.5}
+    assert found == expected and expected
+
+
+# ---------------------------------------------------------------------------------------------
+# Shapes
+
+
+def test_text_points_are_inside_the_glyphs_and_spaced():
+    outline = shapes.glyph_outline("MASCOT")
+    points, pitch = shapes.glyph_grid(outline, 120)
+    assert points.shape == (120, 2)
+    assert shapes.inside_glyphs(outline, points).all()
+    assert pdist(points).min() >= pitch * (1 - 1e-12)
+    # The spacing is that of an even spread: at least half of sqrt(glyph area / count).
+    fine = np.stack(np.meshgrid(np.linspace(-4, 4, 1600), np.linspace(-0.5, 0.5, 200)),
+                    axis=-1).reshape(-1, 2)
+    area = shapes.inside_glyphs(outline, fine).mean() * 8.0
+    assert pitch >= 0.5 * math.sqrt(area / 120)
+    # An O has a hole: no point in its middle.
+    ring, _ = shapes.glyph_grid(shapes.glyph_outline("O"), 40)
+    assert np.linalg.norm(ring, axis=1).min() > 0.15
+
+
+def test_text_shape_is_oriented_and_sized():
+    centre = np.array([1.0, 2.0, 20.0])
+    points = shapes.text(text="MASCOT", count=80, height=12.0, centre=centre,
+                         normal=np.array([0.0, -1.0, 0.0]))
+    np.testing.assert_allclose(points[:, 1], 2.0, atol=1e-12)  # in the plane y = 2
+    assert 9.0 < np.ptp(points[:, 2]) <= 12.0
+    # Seen from -y the text reads left to right (+x) and upright (+z): mapped back to the
+    # glyphs' own coordinates every point is inside them (mirrored, most would not be).
+    planar = (points - centre)[:, [0, 2]] / 12.0
+    assert shapes.inside_glyphs(shapes.glyph_outline("MASCOT"), planar).all()
+    assert not shapes.inside_glyphs(shapes.glyph_outline("MASCOT"),
+                                    planar * [-1.0, 1.0]).all()
+
+
+def test_sphere_points_lie_on_the_shell_evenly():
+    centre = np.array([0.0, 1.0, 5.0])
+    points = shapes.sphere(centre=centre, radius=8.0, count=200)
+    np.testing.assert_allclose(np.linalg.norm(points - centre, axis=1), 8.0, rtol=1e-12)
+    assert pdist(points).min() > 0.7 * math.sqrt(4 * math.pi * 64 / 200)
+    np.testing.assert_allclose(points.mean(axis=0), centre, atol=0.1)
+
+
+def test_points_file_is_read_relative_to_the_scenario(tmp_path):
+    (tmp_path / "shapes").mkdir()
+    (tmp_path / "shapes" / "star.csv").write_text("# x, y, weight\n1,0,0.25\n0,1,0.75\n")
+    document = {
+        "agents": {"count": 4, "start": {"layout": "grid", "rows": 2, "cols": 2,
+                                         "spacing": 0.5}},
+        "horizon": {"duration": 1.0, "steps": 10},
+        "terminal": {"shape": {"kind": "points-file", "points_file": "shapes/star.csv"}}}
+    path = tmp_path / "show.toml"
+    path.write_text(tomli_w.dumps(document))
+    scenario = pipeline.load(path)
+    np.testing.assert_array_equal(scenario.terminal.shape.points, [[1, 0], [0, 1]])
+    np.testing.assert_array_equal(scenario.terminal.shape.weights, [0.25, 0.75])
+    # The resolved scenario holds the points, so a run directory reloads without the file.
+    assert resolve(scenario.config).terminal.shape.points.tolist() == [[1, 0], [0, 1]]
+
+
+# ---------------------------------------------------------------------------------------------
+# Bad input
+
+BAD_SHOWS = {
+    "out of order": (lambda d: d["keyframes"].reverse(), "keyframes[1].time"),
+    "overlapping hold": (lambda d: d["keyframes"][0].update(hold=1.2), "keyframes[1].time"),
+    "beyond horizon": (lambda d: d["keyframes"][1].update(time=2.4), "keyframes[1].time"),
+    "hold beyond horizon": (lambda d: d["keyframes"][1].update(hold=0.2), "keyframes[1].hold"),
+    "off the control grid": (lambda d: d["keyframes"][0].update(time=0.75),
+                             "keyframes[0].time"),
+    "empty text": (lambda d: d["keyframes"][0].update(
+        shape={"kind": "text", "text": " ", "count": 6}), "keyframes[0].shape.text"),
+    "missing points file": (lambda d: d["keyframes"][0].update(
+        shape={"kind": "points-file", "points_file": "nowhere.csv"}),
+        "keyframes[0].shape.points_file"),
+    "negative min distance": (lambda d: d["safety"].update(min_distance=-1.0),
+                              "safety.min_distance"),
+    "negative speed": (lambda d: d["safety"].update(max_speed_z=-2.0), "safety.max_speed_z"),
+    "negative accel": (lambda d: d["safety"].update(max_accel=-4.0), "safety.max_accel"),
+    "terminal and keyframes": (lambda d: d.update(terminal={"shape": SHOW["keyframes"][1][
+        "shape"]}), "terminal"),
+    "formation below the floor": (lambda d: d["keyframes"][1]["shape"].update(
+        centre=[0.0, 0.0, 0.2]), "keyframes[1].shape"),
+    "ground in 2D": (lambda d: d.update(dimension=2, agents={
+        **d["agents"], "start": {"layout": "grid", "rows": 2, "cols": 3, "spacing": 0.5}},
+        keyframes=[{"time": 2.0, "shape": {"kind": "ring", "radius": 0.5, "count": 6}}],
+        safety={}), "arena.ground"),
+    "sphere in 2D": (lambda d: d.update(dimension=2, arena={}, agents={
+        **d["agents"], "start": {"layout": "grid", "rows": 2, "cols": 3, "spacing": 0.5}},
+        keyframes=[{"time": 2.0, "shape": {"kind": "sphere", "radius": 0.5, "count": 6}}],
+        safety={}), "keyframes[0].shape.kind"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_SHOWS))
+def test_bad_show_input_gives_one_line_naming_the_field(case, tmp_path, capsys):
+    change, field = BAD_SHOWS[case]
+    document = _show()
+    change(document)
+    path = tmp_path / "show.toml"
+    path.write_text(tomli_w.dumps(document))
+    out = tmp_path / "out"
+    assert main(["optimise", str(path), "--out", str(out), "--quiet"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1
+    assert error.startswith(f"mascot-mj: error: {field}:"), error
+    assert not out.exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# Ground
+
+
+def _landing(ground: bool) -> dict:
+    """One agent dives to a floor-level target by t = 0.5 s, then coasts to T = 1 s."""
+    return {"dimension": 3,
+            "agents": {"count": 1, "radius": 0.1, "max_accel": 50.0,
+                       "start": {"layout": "points", "points": [[0.0, 0.0, 2.0]]}},
+            "arena": {"ground": ground},
+            "horizon": {"duration": 1.0, "steps": 20},
+            "costs": {"terminal_shape": 100.0, "terminal_velocity": 0.0, "effort": 0.01,
+                      "altitude": 1e4},
+            "optimiser": {"method": "adam", "iterations": 1500, "learning_rate": 0.5},
+            "keyframes": [{"time": 0.5, "shape": {"kind": "points",
+                                                  "points": [[0.0, 0.0, 0.1]]}}]}
+
+
+def test_plan_stays_above_the_floor_with_ground():
+    from mascot_mj.plan.optimise import solve
+
+    heights = {}
+    for ground in (False, True):
+        solution = solve(Problem(resolve(_landing(ground))), progress=False)
+        heights[ground] = solution.positions[..., 2].min()
+        assert abs(solution.positions[10, 0, 2] - 0.1) < 0.1  # the dive reaches the floor
+    assert heights[False] < 0.0  # without a floor the dive carries on below it
+    assert heights[True] >= 0.1 * (1 - 0.05)
+
+
+def test_a_plan_pushed_into_the_floor_makes_counted_contacts():
+    document = _show(horizon={"duration": 1.0, "steps": 10, "substeps": 5})
+    document["agents"]["start"]["centre"] = [0.0, 0.0, 0.3]
+    document["keyframes"] = [{"time": 1.0, "shape": SHOW["keyframes"][1]["shape"]}]
+    counts = {}
+    for ground in (False, True):
+        document["arena"] = {"ground": ground}
+        scenario = resolve(document)
+        down = np.zeros((10, 6, 3))
+        down[..., 2] = -3.0
+        result = simulate.replay(scenario, down)
+        report = simulate.simulation_report(scenario, result.positions, result)
+        counts[ground] = report["ground_contacts"]
+        if ground:
+            assert report["ground_contact_agents"] == list(range(6))
+            assert result.positions[..., 2].min() > 0.1 - 0.05  # stopped by the floor
+        else:
+            assert result.positions[..., 2].min() < 0.0  # fell through the visual floor
+    assert counts == {False: 0, True: 6}
+    assert simulate.replay(resolve(document), np.zeros((10, 6, 3))).contacts.ground_agents == {}
+
+
+# ---------------------------------------------------------------------------------------------
+# Safety
+
+
+def _trajectory(positions: np.ndarray, dt: float) -> baseline.Trajectory:
+    velocities = np.gradient(positions, dt, axis=0)
+    return baseline.Trajectory(np.arange(len(positions)) * dt, positions, velocities,
+                               np.diff(velocities, axis=0) / dt)
+
+
+def _safe_positions() -> np.ndarray:
+    """Three agents 5 m apart drifting slowly up, 101 instants 0.1 s apart."""
+    times = np.arange(101) * 0.1
+    base = np.array([[0.0, 0.0, 5.0], [5.0, 0.0, 5.0], [0.0, 5.0, 5.0]])
+    return base + 0.5 * times[:, None, None] * np.array([0.0, 0.0, 1.0])
+
+
+def test_a_safe_plan_passes():
+    scenario = resolve(_show(safety={"min_distance": 3.0, "max_altitude": 50.0}))
+    results = safety.check(scenario, _trajectory(_safe_positions(), 0.1))
+    assert safety.passed(results)
+    assert set(results) == {"min_distance", "max_speed_xy", "max_speed_z", "max_accel",
+                            "min_altitude", "max_altitude"}
+
+
+def test_too_fast_and_too_close_plans_are_flagged_with_agents_and_times():
+    scenario = resolve(_show(safety={"min_distance": 3.0, "max_altitude": 50.0}))
+    positions = _safe_positions()
+    # Agent 2 dashes along x at 20 m/s from t = 4.0 s to 4.5 s; agent 1 climbs at 3 m/s
+    # from 7.0 s to 7.5 s.
+    positions[41:46, 2, 0] += 2.0 * np.arange(1, 6)
+    positions[46:, 2, 0] += 10.0
+    positions[71:76, 1, 2] += 0.3 * np.arange(1, 6)
+    positions[76:, 1, 2] += 1.5
+    # Agents 0 and 1 pass 1 m apart at t = 6.0 s.
+    positions[60, 1, 0] = 1.0
+    results = safety.check(scenario, _trajectory(positions, 0.1))
+    assert results["max_speed_xy"]["agents"] == [2] and not results["max_speed_xy"]["pass"]
+    assert 4.0 <= results["max_speed_xy"]["time"] <= 4.6
+    np.testing.assert_allclose(results["max_speed_xy"]["worst"], 20.0)
+    assert results["max_speed_z"]["agents"] == [1] and not results["max_speed_z"]["pass"]
+    assert 7.0 <= results["max_speed_z"]["time"] <= 7.6
+    assert results["min_distance"]["agents"] == [0, 1] and not results["min_distance"]["pass"]
+    np.testing.assert_allclose([results["min_distance"]["worst"],
+                                results["min_distance"]["time"]], [1.0, 6.0])
+    assert not results["max_accel"]["pass"]
+    report = safety.safety_report(scenario, {"plan": _trajectory(positions, 0.1)},
+                                  baseline.straight_line_baseline(scenario),
+                                  baseline_profile="smooth")
+    assert not report["pass"] and "plan.min_distance" in report["failures"]
+
+
+def test_baseline_is_the_least_squares_assignment_on_straight_lines():
+    scenario = resolve(_show())
+    trajectory = baseline.straight_line_baseline(scenario)
+    start = scenario.agents.start
+    for keyframe in scenario.keyframes:
+        reached = trajectory.positions[keyframe.step]
+        targets = keyframe.placed_shape.points
+        np.testing.assert_allclose(_emd_by_permutation(reached, targets),
+                                   _emd_by_permutation(start, targets) * 0 +
+                                   ((reached - targets[np.argmin(
+                                       ((reached[:, None] - targets) ** 2).sum(-1), axis=1)])
+                                    ** 2).sum(1).mean(), atol=1e-12)
+        np.testing.assert_allclose(trajectory.velocities[keyframe.step], 0.0, atol=1e-12)
+        start = reached
+    # The first leg is the summed-squared-distance assignment, on a straight line.
+    first = scenario.keyframes[0]
+    best = min(itertools.permutations(range(6)), key=lambda order: (
+        (scenario.agents.start - first.placed_shape.points[list(order)]) ** 2).sum())
+    np.testing.assert_allclose(trajectory.positions[first.step],
+                               first.placed_shape.points[list(best)], atol=1e-12)
+    leg = trajectory.positions[:first.step + 1] - scenario.agents.start
+    direction = leg[-1] / np.linalg.norm(leg[-1], axis=-1, keepdims=True)
+    np.testing.assert_allclose(np.cross(leg, direction), 0.0, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------
+# Pipeline: check and export
+
+
+@pytest.fixture(scope="module")
+def show_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("show") / "run"
+    scenario = resolve(_show(optimiser={"method": "adam", "iterations": 5}), name="mini-show")
+    pipeline.optimise(scenario, out, progress=False)
+    pipeline.replay_plan(out)
+    return out
+
+
+def test_check_prints_the_table_and_exits_1_on_a_failed_limit(show_run, capsys):
+    status = main(["check", str(show_run)])
+    output = capsys.readouterr().out
+    report = json.loads((show_run / "report.json").read_text())["safety"]
+    assert status == (0 if report["pass"] else 1)
+    assert not report["pass"]  # five iterations leave the ring far too fast to fly
+    for limit in ("min_distance", "max_speed_xy", "max_speed_z", "max_accel"):
+        assert limit in output
+    assert "FAIL" in output and "baseline" in output
+    assert set(report) >= {"limits", "plan", "simulation", "comparison", "pass"}
+    assert {"min_distance", "max_accel", "effort"} <= set(report["comparison"]["baseline"])
+
+
+def test_check_passes_with_generous_limits(tmp_path, capsys):
+    generous = {"min_distance": 0.05, "max_speed_xy": 1e3, "max_speed_z": 1e3,
+                "max_accel": 1e3}
+    out = tmp_path / "run"
+    scenario = resolve(_show(safety=generous, optimiser={"method": "adam", "iterations": 3}))
+    pipeline.optimise(scenario, out, progress=False)
+    assert main(["check", str(out)]) == 0
+    assert "all limits pass" in capsys.readouterr().out
+
+
+def test_csv_export_reads_back_as_the_simulated_states(show_run, capsys):
+    assert main(["export", str(show_run), "--format", "csv"]) == 0
+    table = np.loadtxt(show_run / "trajectories.csv", delimiter=",", skiprows=1)
+    header = (show_run / "trajectories.csv").read_text().splitlines()[0]
+    assert header == "t,agent,x,y,z,vx,vy,vz"
+    sim = np.load(show_run / "sim.npz")
+    steps, count, _ = sim["states"].shape
+    assert table.shape == (steps * count, 8)
+    np.testing.assert_array_equal(table[:, 0], np.repeat(sim["times"], count))
+    np.testing.assert_array_equal(table[:, 1], np.tile(np.arange(count), steps))
+    np.testing.assert_array_equal(table[:, 2:].reshape(steps, count, 6), sim["states"])
+
+
+def test_skybrush_export_is_one_parsable_file_per_drone(show_run, capsys):
+    out = show_run / "sky"
+    assert main(["export", str(show_run), "--format", "skybrush-json", "--source", "plan",
+                 "--rate", "10", "--out", str(out)]) == 0
+    files = sorted(out.iterdir())
+    assert [f.name for f in files] == [f"drone_{k:03d}.json" for k in range(6)]
+    plan = np.load(show_run / "plan.npz")
+    for agent, path in enumerate(files):
+        document = json.loads(path.read_text())
+        assert document["version"] == 1
+        times = [point[0] for point in document["points"]]
+        np.testing.assert_allclose(times, np.arange(21) * 0.1, atol=1e-12)
+        # The 10 Hz grid contains every plan instant (dt = 0.2 s): those samples are exact.
+        np.testing.assert_allclose([point[1] for point in document["points"]][::2],
+                                   plan["states"][:, agent, :3], atol=1e-12)
+        assert all(point[2] == [] for point in document["points"])
+
+
+def test_hermite_resampling_is_exact_on_cubics():
+    times = np.linspace(0.0, 2.0, 5)
+    positions = (times ** 3 - times)[:, None, None] * np.ones((1, 2, 3))
+    velocities = (3 * times ** 2 - 1)[:, None, None] * np.ones((1, 2, 3))
+    grid, x, v = export.resample(times, positions, velocities, 7.0)
+    np.testing.assert_allclose(grid, np.arange(15) / 7.0)
+    np.testing.assert_allclose(x[:, 0, 0], grid ** 3 - grid, atol=1e-12)
+    np.testing.assert_allclose(v[:, 1, 2], 3 * grid ** 2 - 1, atol=1e-12)
+
+
+def test_export_of_a_missing_stage_is_a_one_line_error(tmp_path, capsys):
+    out = tmp_path / "run"
+    pipeline.optimise(resolve(_show(optimiser={"iterations": 1})), out, progress=False)
+    assert main(["export", str(out), "--source", "simulation"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1 and "sim.npz" in error
+    assert not (out / "trajectories.csv").exists()
