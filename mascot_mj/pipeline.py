@@ -22,6 +22,7 @@ from mascot_mj.plan.costs import TERMS, Problem
 from mascot_mj.plan.optimise import Solution, solve
 from mascot_mj.scenario import Scenario, load_scenario
 from mascot_mj.show import baseline, export, safety
+from mascot_mj.show.phases import formation_index
 
 PLAN_FILE = "plan.npz"
 SIM_FILE = "sim.npz"
@@ -59,7 +60,10 @@ def plan_report(scenario: Scenario, solution: Solution, assignment: np.ndarray) 
 def optimise(scenario: Scenario, out: str | Path, *, progress: bool = True) -> Solution:
     """Solve the scenario and write plan.npz, scenario.toml and the report's ``plan`` section."""
     problem = Problem(scenario)
-    solution = solve(problem, progress=progress, description=f"optimise {scenario.name}")
+    initial = (baseline.baseline_controls(scenario)
+               if scenario.optimiser.initial == "straight-lines" else None)
+    solution = solve(problem, initial_controls=initial, progress=progress,
+                     description=f"optimise {scenario.name}")
     assignment = problem.assignment(problem.tensor(solution.positions))
     out = Path(out)
     history = np.stack([solution.history[name] for name in ("total", *TERMS)], axis=1)
@@ -216,6 +220,10 @@ def render_run(directory: str | Path, *, video: VideoOptions | None = VideoOptio
         files.append(figures.trajectories_png(
             scenario, positions_of(physics["states"]), directory / "trajectories_physics.png",
             title=f"{scenario.name}: MuJoCo, {label}"))
+    if len(scenario.keyframes) > 1:
+        files.append(figures.keyframe_strip_png(scenario, plan_positions,
+                                                directory / "keyframes.png",
+                                                title=f"{scenario.name}: keyframes (plan)"))
     files.append(figures.cost_history_png(plan["cost_history"], list(plan["cost_terms"]),
                                           directory / "cost_history.png",
                                           title=f"{scenario.name}: cost history"))
@@ -246,7 +254,11 @@ def render_run(directory: str | Path, *, video: VideoOptions | None = VideoOptio
         for name, positions, stage, assignment, resolves in tqdm(
                 jobs, desc=f"render {scenario.name}", disable=None if progress else True,
                 leave=False):
-            if assignment is None:
+            if len(scenario.keyframes) > 1:
+                # A show's agents glow like LEDs in one colour per keyframe formation.
+                assignment = np.repeat(formation_index(scenario.keyframes, times)[:, None],
+                                       scenario.agents.count, axis=1)
+            elif assignment is None:
                 assignment = problem.assignment(problem.tensor(positions))
             files.append(render.render_trajectory(
                 scenario, positions, times, path=directory / name, stage=stage,

@@ -477,3 +477,25 @@ def test_export_of_a_missing_stage_is_a_one_line_error(tmp_path, capsys):
     error = capsys.readouterr().err.strip()
     assert len(error.splitlines()) == 1 and "sim.npz" in error
     assert not (out / "trajectories.csv").exists()
+
+
+def test_formation_index_changes_when_each_formation_is_released():
+    from mascot_mj.show.phases import formation_index
+
+    scenario = resolve(_show())
+    index = formation_index(scenario.keyframes, scenario.horizon.times)
+    # Ring reached at 0.8 s, held to 1.2 s; the sphere from then on.
+    assert index.tolist() == [0] * 7 + [1] * 4
+
+
+def test_keyframe_strip_has_one_3d_panel_per_keyframe():
+    from mascot_mj.media import figures
+
+    scenario = resolve(_show())
+    positions = baseline.straight_line_baseline(scenario).positions
+    figure = figures.keyframe_strip_figure(scenario, positions)
+    panels = figure.get_axes()
+    assert len(panels) == 2 and all(axes.name == "3d" for axes in panels)
+    assert [axes.get_zlabel() for axes in panels] == ["z (m)"] * 2
+    assert "t = 0.8 s, hold 0.4 s" in panels[0].get_title()
+    assert "worst miss 0 m" in panels[1].get_title()  # the baseline lands on the sphere

@@ -211,3 +211,58 @@ def deviation_png(times: np.ndarray, curves: Mapping[str, np.ndarray], path: str
                   title: str | None = None) -> Path:
     """Write :func:`deviation_figure` of ``curves`` (label -> (T,)) to ``path``; return it."""
     return save_png(deviation_figure(times, curves, title=title), path)
+
+
+#: Width of one keyframe panel in a keyframe strip, inches.
+KEYFRAME_PANEL_WIDTH = 3.2
+
+
+def keyframe_strip_figure(scenario: Scenario, positions: np.ndarray, *,
+                          title: str | None = None) -> Figure:
+    """The formation at each keyframe, one panel per keyframe, in the scenario's dimension.
+
+    Each panel shows the agents (dots) at the keyframe's state of ``positions`` (S + 1, N, d) and
+    the keyframe's reference points placed as the agents must end there (crosses), captioned
+    with the keyframe's time, hold and worst miss (largest distance from an agent to
+    its nearest reference point). 3D panels are perspective views with equal axis scales and
+    labelled x, y, z axes in metres.
+    """
+    keyframes = scenario.keyframes
+    count = len(keyframes)
+    three_d = scenario.dimension == 3
+    figure = Figure(figsize=(KEYFRAME_PANEL_WIDTH * count, KEYFRAME_PANEL_WIDTH + 0.8), dpi=DPI,
+                    layout="constrained")
+    FigureCanvasAgg(figure)
+    colours = [f"C{k % 10}" for k in range(count)]
+    everything = np.concatenate([positions.reshape(-1, scenario.dimension),
+                                 *(k.placed_shape.points for k in keyframes)])
+    pad = 0.05 * (everything.max(axis=0) - everything.min(axis=0)).max() + scenario.agents.radius
+    low, high = everything.min(axis=0) - pad, everything.max(axis=0) + pad
+    for k, keyframe in enumerate(keyframes):
+        axes = figure.add_subplot(1, count, k + 1, projection="3d" if three_d else None)
+        agents = positions[keyframe.step]
+        references = keyframe.placed_shape.points
+        miss = np.sqrt(((agents[:, None] - references[None]) ** 2).sum(-1).min(axis=1)).max()
+        axes.scatter(*references.T, marker="x", color=REFERENCE_COLOUR, s=14, linewidths=0.8)
+        axes.scatter(*agents.T, color=colours[k], s=10)
+        hold = f", hold {keyframe.hold:g} s" if keyframe.hold else ""
+        axes.set_title(f"t = {keyframe.time:g} s{hold}\nworst miss {miss:.2g} m", fontsize=9)
+        axes.set_xlabel("x (m)")
+        axes.set_ylabel("y (m)")
+        for axis, setter in enumerate(("set_xlim", "set_ylim", "set_zlim")[:scenario.dimension]):
+            getattr(axes, setter)(low[axis], high[axis])
+        if three_d:
+            axes.set_zlabel("z (m)")
+            axes.set_box_aspect(tuple(high - low), zoom=0.85)  # metres equal on every axis
+            axes.view_init(elev=20, azim=-70)
+        else:
+            axes.set_aspect("equal")
+    if title:
+        figure.suptitle(title)
+    return figure
+
+
+def keyframe_strip_png(scenario: Scenario, positions: np.ndarray, path: str | Path, *,
+                       title: str | None = None) -> Path:
+    """:func:`keyframe_strip_figure` written to ``path``."""
+    return save_png(keyframe_strip_figure(scenario, positions, title=title), path)

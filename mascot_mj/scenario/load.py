@@ -190,6 +190,7 @@ class OptimiserOptions:
     history_size: int
     device: str
     dtype: str
+    initial: str
 
 
 @dataclass(frozen=True)

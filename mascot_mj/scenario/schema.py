@@ -297,6 +297,9 @@ SCHEMA: dict[str, Any] = {
         "history_size": Field("int", 20, doc="L-BFGS memory", minimum=1),
         "device": Field("str", "cpu", doc="torch device (cpu, cuda, cuda:1, ...)"),
         "dtype": Field("str", "float64", doc="torch dtype", choices=("float64", "float32")),
+        "initial": Field("str", "zeros", doc="initial controls: zeros, or straight-lines (the "
+                         "synchronised straight-line baseline through the keyframes, for shows)",
+                         choices=("zeros", "straight-lines")),
     },
     "tracking": {
         "mode": Field("str", "divergence", doc="divergence: re-solve when the simulation "
