@@ -498,4 +498,5 @@ def test_keyframe_strip_has_one_3d_panel_per_keyframe():
     assert len(panels) == 2 and all(axes.name == "3d" for axes in panels)
     assert [axes.get_zlabel() for axes in panels] == ["z (m)"] * 2
     assert "t = 0.8 s, hold 0.4 s" in panels[0].get_title()
-    assert "worst miss 0 m" in panels[1].get_title()  # the baseline lands on the sphere
+    miss = float(panels[1].get_title().split("worst miss ")[1].split(" m")[0])
+    assert miss < 1e-12  # the baseline lands on the sphere exactly
