@@ -109,6 +109,10 @@ def sphere(*, centre: np.ndarray, radius: float, count: int) -> np.ndarray:
 
 #: Finest grid searched when sampling glyphs: pitch = text height / this.
 TEXT_MAX_RESOLUTION = 400
+#: Bisection steps on the grid pitch (each halves its log-interval: 2^-20 relative).
+BISECTION_STEPS = 20
+#: Coarsest pitch, relative to the bisection's, scanned for a better fit.
+PITCH_SCAN = 1.3
 
 
 def glyph_outline(text: str, *, weight: str = "bold"):
@@ -146,8 +150,8 @@ def glyph_grid(outline, count: int) -> tuple[np.ndarray, float]:
     """``count`` points inside the glyphs, at least ``pitch`` apart; returns (points (count, 2),
     pitch).
 
-    The pitch is the coarsest square-grid pitch (bisection) that still puts ``count`` grid points
-    inside the outline, so the points are as far apart as a grid inside the glyphs allows; when
+    The pitch is the coarsest square-grid pitch found (bisection, then a scan above it) that still
+    puts ``count`` grid points inside the outline, so the points are as far apart as a grid inside the glyphs allows; when
     the grid holds more than ``count``, the extra points are dropped by farthest-point sampling
     from the centre, which keeps the retained ones evenly spread.
     """
@@ -159,17 +163,26 @@ def glyph_grid(outline, count: int) -> tuple[np.ndarray, float]:
         candidates = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
         return candidates[inside_glyphs(outline, candidates)]
 
-    fine = 1.0 / TEXT_MAX_RESOLUTION
-    if len(lattice(fine)) < count:
-        raise ValueError(f"{count} points do not fit inside the glyphs at a pitch of "
-                         f"{fine:g} text heights; ask for fewer points")
+    # Halve the pitch from the whole text's extent until the grid holds count points, then
+    # bisect (geometrically) between that pitch and twice it.
     coarse = float(np.ptp(outline.vertices, axis=0).max())
-    for _ in range(40):
+    fine = coarse / 2
+    while len(lattice(fine)) < count:
+        coarse, fine = fine, fine / 2
+        if fine < 1.0 / TEXT_MAX_RESOLUTION:
+            raise ValueError(f"{count} points do not fit inside the glyphs at a pitch of "
+                             f"{1.0 / TEXT_MAX_RESOLUTION:g} text heights; ask for fewer "
+                             "points")
+    for _ in range(BISECTION_STEPS):
         middle = np.sqrt(fine * coarse)
         if len(lattice(middle)) >= count:
             fine = middle
         else:
             coarse = middle
+    # The count inside is not monotonic in the pitch (the grid's phase against the strokes
+    # changes), so coarser pitches just above the bisection's answer may fit too.
+    fine = max(pitch for pitch in fine * np.linspace(1.0, PITCH_SCAN, 41)
+               if len(lattice(pitch)) >= count)
     candidates = lattice(fine)
     chosen = [int(np.argmin((candidates ** 2).sum(axis=1)))]
     distance = np.linalg.norm(candidates - candidates[chosen[0]], axis=1)
