@@ -150,10 +150,10 @@ def glyph_grid(outline, count: int) -> tuple[np.ndarray, float]:
     """``count`` points inside the glyphs, at least ``pitch`` apart; returns (points (count, 2),
     pitch).
 
-    The pitch is the coarsest square-grid pitch found (bisection, then a scan above it) that still
-    puts ``count`` grid points inside the outline, so the points are as far apart as a grid inside the glyphs allows; when
-    the grid holds more than ``count``, the extra points are dropped by farthest-point sampling
-    from the centre, which keeps the retained ones evenly spread.
+    The pitch is the coarsest square-grid pitch found (bisection, then a scan above it) that
+    still puts ``count`` grid points inside the outline, so the points are about as far apart as
+    a grid inside the glyphs allows; when the grid holds more than ``count``, the extra points
+    are dropped by farthest-point sampling from the centre, which keeps the rest evenly spread.
     """
     low, high = outline.vertices.min(axis=0), outline.vertices.max(axis=0)
 
