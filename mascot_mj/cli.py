@@ -1,8 +1,8 @@
 """``mascot-mj``: optimise, simulate, track and render MASCOT scenarios from the shell.
 
-Exit status: 0 on success, 2 for a user mistake (one line on stderr naming what to fix),
-3 when every output but the videos was written because no OpenGL context could be created,
-130 when interrupted.
+Exit status: 0 on success, 1 when ``check`` finds a failed limit, 2 for a user mistake (one
+line on stderr naming what to fix), 3 when every output but the videos was written because no
+OpenGL context could be created, 130 when interrupted.
 """
 
 from __future__ import annotations

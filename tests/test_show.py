@@ -126,7 +126,23 @@ def test_resolve_drops_keyframes_already_passed():
     assert [term.index for term in full._keyframes] == [4, 10]
     # The ring keyframe (step 4, held to step 6) is passed but for one state of its hold.
     assert [(term.index, term.hold) for term in later._keyframes] == [
-        (-1, slice(1, 2)), (5, slice(0, 0))]
+        (None, slice(1, 2)), (5, slice(0, 0))]
+    controls = later.tensor(np.random.default_rng(4).normal(size=later.shape))
+    _, terms, plans = later.evaluate(controls)
+    assert set(plans) == {"terminal"}  # only the sphere's shape is still to be reached
+    _, velocities = later.rollout(controls)
+    np.testing.assert_allclose(terms["keyframe_hold"].item(),
+                               2.0 * 0.5 * (velocities[1] ** 2).sum(-1).mean().item())
+
+
+def test_a_show_round_trips_through_its_resolved_config():
+    show = resolve(_show())
+    again = resolve(show.config)
+    assert "terminal" not in show.config and len(show.config["keyframes"]) == 2
+    for first, second in zip(show.keyframes, again.keyframes, strict=True):
+        assert (first.time, first.hold, first.step) == (second.time, second.hold, second.step)
+        np.testing.assert_array_equal(first.shape.points, second.shape.points)
+    assert again.safety == show.safety and again.ground
 
 
 def test_limit_terms_have_exact_gradients():

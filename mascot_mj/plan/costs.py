@@ -91,11 +91,12 @@ class References:
 @dataclass(frozen=True)
 class KeyframeTerm:
     """A keyframe as the objective sees it: the rollout state ``index`` where its shape and
-    mean are costed, its ``references``, ``mean_target`` (d,), the ``hold`` states whose
-    velocities are costed, and ``key``, its name in the plans dict (``"terminal"`` for the last
-    keyframe, ``"keyframe<k>"`` before it)."""
+    mean are costed (None when a re-solve starts after it, its hold still running), its
+    ``references``, ``mean_target`` (d,), the ``hold`` states whose velocities are costed, and
+    ``key``, its name in the plans dict (``"terminal"`` for the last keyframe, ``"keyframe<k>"``
+    before it)."""
 
-    index: int
+    index: int | None
     references: References
     mean_target: torch.Tensor
     hold: slice
@@ -179,7 +180,7 @@ class Problem:
                 continue
             hold = slice(max(index, 1), end + 1) if keyframe.hold_steps else slice(0, 0)
             terms.append(KeyframeTerm(
-                index=index,
+                index=index if index >= 1 else None,
                 references=self._references(keyframe.shape, centre=keyframe.placement == "mean"),
                 mean_target=self.tensor(keyframe.mean_target), hold=hold,
                 key="terminal" if k == len(keyframes) - 1 else f"keyframe{k}"))
@@ -268,13 +269,13 @@ class Problem:
         used: dict[str, np.ndarray] = {}
         zero = controls.new_zeros(())
         for keyframe in self._keyframes:
-            state = positions[keyframe.index]
-            if costs.terminal_shape > 0:
+            state = None if keyframe.index is None else positions[keyframe.index]
+            if state is not None and costs.terminal_shape > 0:
                 match = self._match(state, keyframe.references, plans.get(keyframe.key))
                 terms["terminal_shape"] = terms.get("terminal_shape", zero) + (
                     costs.terminal_shape * match.cost)
                 used[keyframe.key] = match.plans
-            if costs.terminal_mean > 0:
+            if state is not None and costs.terminal_mean > 0:
                 terms["terminal_mean"] = terms.get("terminal_mean", zero) + costs.terminal_mean * (
                     (state.mean(dim=0) - keyframe.mean_target) ** 2).sum()
             if costs.keyframe_hold > 0 and keyframe.hold.stop > keyframe.hold.start:
