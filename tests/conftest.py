@@ -8,6 +8,18 @@ import pytest
 
 from mascot_mj.scenario import resolve
 
+#: Largest agents x control steps a unit test plans; larger shipped scenarios (show-500) are
+#: planned by benchmarks/bench_show.py.
+UNIT_TEST_SIZE = 100_000
+
+
+def skip_if_too_large(scenario) -> None:
+    """Skip a test over shipped scenarios for one too large to plan in a unit test."""
+    size = scenario.agents.count * scenario.horizon.steps
+    if size > UNIT_TEST_SIZE:
+        pytest.skip(f"{scenario.name}: {size} agent-steps, planned by benchmarks/bench_show.py")
+
+
 BASE = {
     "seed": 0,
     "agents": {"count": 4, "radius": 0.05, "mass": 1.0, "max_accel": 50.0,

@@ -7,6 +7,7 @@ import numpy as np
 import ot
 import pytest
 import torch
+from conftest import skip_if_too_large
 from reference import semi_implicit_loop, terminal_only_optimum
 
 from mascot_mj import pipeline
@@ -174,10 +175,14 @@ def test_split_sends_exactly_ten_up_and_fifteen_down(tmp_path):
 @pytest.mark.parametrize("name", sorted(shipped_scenarios()))
 def test_shipped_scenario_converges(name, tmp_path):
     scenario = pipeline.load(name)
+    skip_if_too_large(scenario)
     solution = pipeline.optimise(scenario, tmp_path, progress=False)
     assert solution.converged, solution.stop_reason
     history = solution.history["total"]
-    assert np.all(np.isfinite(history)) and history[-1] < 0.5 * history[0]
+    # A show starts from the straight-line baseline, already near its keyframes: it must improve
+    # on it; from zero controls the cost must at least halve.
+    target = history[0] if scenario.optimiser.initial == "straight-lines" else 0.5 * history[0]
+    assert np.all(np.isfinite(history)) and history[-1] < target
     assert solution.costs["total"] == pytest.approx(history[-1], rel=1e-12)
     assert np.abs(solution.controls).max() < scenario.agents.max_accel
     plan = np.load(tmp_path / "plan.npz")

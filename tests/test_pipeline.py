@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import ot
 import pytest
+from conftest import skip_if_too_large
 from scipy.spatial.distance import pdist
 
 from mascot_mj import pipeline
@@ -111,13 +112,15 @@ def test_interrupted_run_leaves_no_partial_file(tmp_path):
 def test_shipped_replay_report_matches_sim_npz(name, tmp_path):
     """Every shipped scenario replays, and its report is what sim.npz recomputes to."""
     scenario = pipeline.load(name, overrides={"optimiser.iterations": 20})
+    skip_if_too_large(scenario)
     pipeline.optimise(scenario, tmp_path, progress=False)
     report = pipeline.replay_plan(tmp_path)
     sim, plan = np.load(tmp_path / "sim.npz"), np.load(tmp_path / "plan.npz")
     d = scenario.dimension
     positions, plan_positions = sim["states"][..., :d], plan["states"][..., :d]
     assert positions.shape == plan_positions.shape
-    np.testing.assert_allclose(sim["times"], plan["times"], rtol=0, atol=1e-12)
+    # MuJoCo's time is a running sum of timesteps: relative rounding grows with the substeps.
+    np.testing.assert_allclose(sim["times"], plan["times"], rtol=1e-12, atol=1e-12)
     deviation = np.linalg.norm(positions - plan_positions, axis=-1)
     assert report["max_deviation"] == pytest.approx(deviation.max(), rel=1e-12, abs=1e-15)
     final = positions[-1]
