@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 import numbers
 import os
+import shutil
+import tempfile
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -23,6 +25,8 @@ from mascot_mj.plan.costs import TERMS, Problem
 from mascot_mj.plan.optimise import Solution, solve
 from mascot_mj.resources import models_dir
 from mascot_mj.scenario import Scenario, feasibility, load_scenario
+from mascot_mj.show import baseline, export, safety
+from mascot_mj.show.phases import formation_index
 
 PLAN_FILE = rundir.PLAN_FILE
 SIM_FILE = "sim.npz"
@@ -38,6 +42,10 @@ rundir.register_stage("simulation", files=(SIM_FILE,), after=("plan",))
 rundir.register_stage("tracking", files=(TRACK_FILE,), after=("plan",))
 rundir.register_stage("render", files=FIGURE_FILES + VIDEO_FILES,
                       after=("plan", "simulation", "tracking"))
+rundir.register_stage("safety", after=("plan", "simulation", "tracking"))
+# Exports at their default places (DIR/trajectories.csv, DIR/skybrush/) are listed in the
+# report's ``export`` section, so a new plan or physics run removes them too.
+rundir.register_stage("export", after=("plan", "simulation", "tracking"))
 
 
 def load(source: str | Path, *, overrides: dict | None = None) -> Scenario:
@@ -80,7 +88,10 @@ def optimise(scenario: Scenario, out: str | Path, *, progress: bool = True) -> S
     """
     with rundir.lock(out) as out:
         problem = Problem(scenario)
-        solution = solve(problem, progress=progress, description=f"optimise {scenario.name}")
+        initial = (baseline.baseline_controls(scenario)
+                   if scenario.optimiser.initial == "straight-lines" else None)
+        solution = solve(problem, initial_controls=initial, progress=progress,
+                         description=f"optimise {scenario.name}")
         assignment = problem.assignment(problem.tensor(solution.positions))
         with signals.deferred():  # a plan is never left without its scenario, or beside an old one
             _write_plan(scenario, solution, assignment, out)
@@ -373,6 +384,10 @@ def _render(directory: Path, scenario: Scenario, plan: dict, sim: dict | None,
         files.append(figures.trajectories_png(
             scenario, positions_of(physics["states"]), directory / "trajectories_physics.png",
             title=f"{scenario.name}: MuJoCo, {label}"))
+    if len(scenario.keyframes) > 1:
+        files.append(figures.keyframe_strip_png(scenario, plan_positions,
+                                                directory / "keyframes.png",
+                                                title=f"{scenario.name}: keyframes (plan)"))
     files.append(figures.cost_history_png(plan["cost_history"], list(plan["cost_terms"]),
                                           directory / "cost_history.png",
                                           title=f"{scenario.name}: cost history"))
@@ -403,7 +418,11 @@ def _render(directory: Path, scenario: Scenario, plan: dict, sim: dict | None,
         for name, positions, stage, assignment, resolves in tqdm(
                 jobs, desc=f"render {scenario.name}", disable=None if progress else True,
                 leave=False):
-            if assignment is None:
+            if len(scenario.keyframes) > 1:
+                # A show's agents glow like LEDs in one colour per keyframe formation.
+                assignment = np.repeat(formation_index(scenario.keyframes, times)[:, None],
+                                       scenario.agents.count, axis=1)
+            elif assignment is None:
                 assignment = problem.assignment(problem.tensor(positions))
             files.append(render.render_trajectory(
                 scenario, positions, times, path=directory / name, stage=stage,
@@ -456,5 +475,116 @@ def run(scenario: Scenario, out: str | Path, *, video: VideoOptions | None = Vid
         optimise(scenario, out, progress=progress)
         replay_plan(out)
         track_plan(out, progress=progress)
+        if scenario.safety is not None:
+            check_safety(out)
         outcome = render_run(out, video=video, progress=progress)
         return io.read_report(out), outcome
+
+
+# ---------------------------------------------------------------------------------------------
+# Shows: safety checks and export
+
+#: Stages whose MuJoCo states the safety check and the export read, and their files.
+PHYSICS_FILES = {"simulation": SIM_FILE, "tracking": TRACK_FILE}
+EXPORT_SOURCES = ("physics", "simulation", "tracking", "plan")
+
+
+def _stage_arrays(directory: Path, stage: str) -> dict[str, np.ndarray]:
+    if stage == "plan":
+        return io.read_npz(directory / PLAN_FILE)
+    path = directory / PHYSICS_FILES[stage]
+    if not path.is_file():
+        command = "simulate" if stage == "simulation" else "track"
+        raise MascotError(f"{path} not found; run mascot-mj {command} {directory} first")
+    return io.read_npz(path)
+
+
+def check_safety(directory: str | Path, *, baseline_profile: str = "smooth") -> dict:
+    """Check the show limits on a run's plan and on every MuJoCo run it holds (replay, tracked)
+    and compare the plan with the straight-line baseline; writes the report's ``safety``
+    section (see :func:`mascot_mj.show.safety.safety_report`)."""
+    with rundir.lock(directory, create=False) as directory:
+        return _check_safety(directory, baseline_profile=baseline_profile)
+
+
+def _check_safety(directory: Path, *, baseline_profile: str) -> dict:
+    scenario, plan = load_run(directory)
+    if scenario.safety is None:
+        raise MascotError(f"{directory / io.SCENARIO_FILE} has no [safety] table; add one "
+                          "(its defaults are Skybrush Studio's) and re-run")
+    dt = scenario.horizon.dt
+    runs = {"plan": safety.from_states(plan["times"], plan["states"], dt, plan["controls"])}
+    for stage, name in PHYSICS_FILES.items():
+        if (directory / name).is_file():
+            arrays = io.read_npz(directory / name)
+            runs[stage] = safety.from_states(arrays["times"], arrays["states"], dt)
+    reference = baseline.straight_line_baseline(scenario, profile=baseline_profile)
+    report = safety.safety_report(scenario, runs, reference, baseline_profile=baseline_profile)
+    rundir.write_section(directory, "safety", report, stamp=rundir.plan_stamp(directory))
+    return report
+
+
+def export_run(directory: str | Path, *, format: str = "csv", source: str = "physics",
+               rate: float | None = None, out: str | Path | None = None) -> list[Path]:
+    """Export a run's trajectories (:mod:`mascot_mj.show.export`).
+
+    Parameters
+    ----------
+    format : str
+        ``"csv"`` (default file DIR/trajectories.csv) or ``"skybrush-json"`` (default folder
+        DIR/skybrush, one file per drone).
+    source : str
+        ``"physics"`` (the tracked run when the directory holds one, else the open-loop
+        replay), ``"simulation"``, ``"tracking"`` or ``"plan"``.
+    rate : float, optional
+        Resample at this many Hz (cubic Hermite through positions and velocities).
+
+    Returns
+    -------
+    list of Path
+        The files written; each is complete (written aside and renamed into place).
+    """
+    if format not in export.FORMATS:
+        raise MascotError(f"--format must be one of {', '.join(export.FORMATS)}, got {format!r}")
+    if source not in EXPORT_SOURCES:
+        raise MascotError(f"--source must be one of {', '.join(EXPORT_SOURCES)}, got {source!r}")
+    if rate is not None and not rate > 0:
+        raise MascotError(f"--rate must be a positive number of Hz, got {rate!r}")
+    with rundir.lock(directory, create=False) as directory:
+        written = _export(directory, format=format, source=source, rate=rate, out=out)
+        # The file, or the per-drone folder, when it lies in the run directory.
+        inside = {path.name if path.parent == directory else path.parent.name
+                  for path in written if directory in (path.parent, path.parent.parent)}
+        if inside:
+            previous = io.read_report(directory).get("export", {}).get("files", [])
+            rundir.write_section(directory, "export", {"files": sorted(inside | set(previous))},
+                                 stamp=rundir.plan_stamp(directory))
+    return written
+
+
+def _export(directory: Path, *, format: str, source: str, rate: float | None,
+            out: str | Path | None) -> list[Path]:
+    load_run(directory)
+    if source == "physics":
+        source = "tracking" if (directory / TRACK_FILE).is_file() else "simulation"
+    arrays = _stage_arrays(directory, source)
+    d = arrays["states"].shape[-1] // 2
+    times, positions, velocities = export.resample(
+        arrays["times"], arrays["states"][..., :d], arrays["states"][..., d:], rate)
+    if format == "csv":
+        path = Path(out) if out is not None else directory / "trajectories.csv"
+        with io.atomic_path(path) as temporary:
+            temporary.write_text(export.csv_text(times, positions, velocities), encoding="utf-8")
+        return [path]
+    folder = Path(out) if out is not None else directory / "skybrush"
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
+    try:
+        written = export.write_skybrush(staging, times, positions)
+        if folder.exists():
+            shutil.rmtree(folder)
+        staging.rename(folder)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return [folder / path.name for path in written]

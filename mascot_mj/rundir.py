@@ -20,6 +20,7 @@ import fcntl
 import hashlib
 import os
 import re
+import shutil
 import tempfile
 import threading
 from collections.abc import Iterable, Iterator
@@ -212,6 +213,8 @@ def clear_derived(directory: str | os.PathLike, section: str) -> None:
             target = directory / Path(file).name
             if target.is_file():
                 target.unlink()
+            elif target.is_dir() and file in listed:  # a folder a stage listed (an export)
+                shutil.rmtree(target)
     if any(name in report for name in stale):
         io.write_report(directory, {key: value for key, value in report.items()
                                     if key not in stale})
