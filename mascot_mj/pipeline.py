@@ -15,6 +15,7 @@ import tempfile
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
+from xml.etree import ElementTree
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -278,11 +279,12 @@ CAMERAS = ("top", "perspective")
 @lru_cache(maxsize=1)
 def offscreen_buffer() -> tuple[int, int]:
     """Largest frame (width, height) the scene can render: the arena's offscreen buffer
-    (``<visual><global offwidth offheight>`` of models/arena.xml)."""
-    import mujoco  # MuJoCo only in the stages that use it
-
-    arena = mujoco.MjSpec.from_file(str(models_dir() / "arena.xml")).visual.global_
-    return int(arena.offwidth), int(arena.offheight)
+    (``<visual><global offwidth offheight>`` of models/arena.xml, MuJoCo's 640 x 480 where
+    unset). Read as XML: default render options are built at import, which must not load
+    MuJoCo (planning runs without it)."""
+    buffer = ElementTree.parse(models_dir() / "arena.xml").find("visual/global")
+    attributes = {} if buffer is None else buffer.attrib
+    return int(attributes.get("offwidth", 640)), int(attributes.get("offheight", 480))
 
 
 @dataclass(frozen=True)
