@@ -52,7 +52,7 @@ def _cmd_optimise(args) -> int:
     scenario = pipeline.load(args.scenario, overrides=_overrides(args))
     solution = pipeline.optimise(scenario, args.out, progress=not args.quiet)
     report = pipeline.io.read_report(Path(args.out))["plan"]
-    status = "converged" if solution.converged else "stopped at the iteration cap"
+    status = "converged" if solution.converged else f"not converged: {solution.stop_reason}"
     print(f"{scenario.name}: J = {solution.costs['total']:.6g} after {solution.iterations} "
           f"{solution.method} iterations ({status}, {solution.wall_seconds:.2f} s)")
     for key in ("terminal_shape_emd", "split_fractions", "min_separation", "obstacle_clearance",

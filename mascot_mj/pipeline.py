@@ -47,6 +47,11 @@ def plan_report(scenario: Scenario, solution: Solution, assignment: np.ndarray) 
         "evaluations": solution.evaluations,
         "converged": solution.converged,
         "stop_reason": solution.stop_reason,
+        "gradient_norm": solution.gradient_norm,
+        "relative_gradient": solution.relative_gradient,
+        "gtol": solution.gtol,
+        "diverged": solution.diverged,
+        "interrupted": solution.interrupted,
         "method": solution.method,
         "wall_seconds": solution.wall_seconds,
         "costs": solution.costs,
@@ -77,6 +82,8 @@ def optimise(scenario: Scenario, out: str | Path, *, progress: bool = True) -> S
     )
     io.write_toml(out / io.SCENARIO_FILE, scenario.config)
     io.update_report(out, "plan", plan_report(scenario, solution, assignment))
+    if solution.interrupted:
+        raise KeyboardInterrupt  # the best plan so far is saved; the caller still stops
     return solution
 
 

@@ -3,13 +3,18 @@ differences, POT's own EMD, and the analytic optimum of terminal-only problems."
 
 from __future__ import annotations
 
+import os
+import signal
+
 import numpy as np
 import ot
 import pytest
 import torch
 from reference import semi_implicit_loop, terminal_only_optimum
+from scipy.optimize import minimize
 
 from mascot_mj import pipeline
+from mascot_mj.plan import optimise
 from mascot_mj.plan.costs import TERMS, Problem
 from mascot_mj.plan.dynamics import rollout
 from mascot_mj.plan.optimise import solve
@@ -177,6 +182,9 @@ def test_shipped_scenario_converges(name, tmp_path):
     scenario = pipeline.load(name)
     solution = pipeline.optimise(scenario, tmp_path, progress=False)
     assert solution.converged, solution.stop_reason
+    measured = measured_relative_gradient(scenario, solution.controls)
+    assert measured == pytest.approx(solution.relative_gradient, rel=1e-6)
+    assert measured <= scenario.optimiser.gtol
     history = solution.history["total"]
     assert np.all(np.isfinite(history)) and history[-1] < 0.5 * history[0]
     assert solution.costs["total"] == pytest.approx(history[-1], rel=1e-12)
@@ -190,6 +198,11 @@ def test_shipped_scenario_converges(name, tmp_path):
     assert plan["cost_history"].shape == (len(history), len(TERMS) + 1)
     reloaded = pipeline.load(tmp_path / "scenario.toml")
     assert reloaded.config == scenario.config
+    report = pipeline.io.read_report(tmp_path)["plan"]
+    assert report["converged"] and not report["diverged"] and not report["interrupted"]
+    assert report["relative_gradient"] == pytest.approx(measured, rel=1e-6)
+    assert report["gtol"] == scenario.optimiser.gtol
+    assert report["gradient_norm"] == pytest.approx(solution.gradient_norm, rel=1e-12)
 
 
 def test_float32_and_float64_agree(make_scenario):
@@ -229,3 +242,174 @@ def test_flying_v_tip_and_reassignment_around_the_obstacle(tmp_path):
     assert tips["flying-v-obstacle"][0] == middle_of_right_column
     assert tips["flying-v-obstacle"][-1] != middle_of_right_column
     assert tips["flying-v-obstacle switches"] > 0
+
+
+def measured_relative_gradient(scenario, controls: np.ndarray, problem=None) -> float:
+    """max |dJ/dtheta| * max_accel / J at ``controls``, from dJ/du and the chain rule of
+    u = a tanh(theta / a) (dJ/dtheta = dJ/du (1 - (u / a)^2)), independently of the solver."""
+    problem = problem or Problem(scenario)
+    bound = scenario.agents.max_accel
+    u = problem.tensor(controls).requires_grad_(True)
+    total, _, _ = problem.evaluate(u)
+    (gradient,) = torch.autograd.grad(total, u)
+    chain = gradient * (1 - (u.detach() / bound) ** 2)
+    return chain.abs().max().item() * bound / total.item()
+
+
+def scipy_optimum(problem: Problem, bound: float) -> float:
+    """J at the optimum that scipy's L-BFGS-B finds on the same parameterisation: an optimiser
+    independent of torch.optim, run to a tight tolerance."""
+    def objective(theta: np.ndarray):
+        parameters = problem.tensor(theta.reshape(problem.shape)).requires_grad_(True)
+        total, _, _ = problem.evaluate(bound * torch.tanh(parameters / bound))
+        (gradient,) = torch.autograd.grad(total, parameters)
+        return total.item(), gradient.numpy().ravel()
+    result = minimize(objective, np.zeros(int(np.prod(problem.shape))), jac=True,
+                      method="L-BFGS-B", options={"maxiter": 5000, "ftol": 1e-15, "gtol": 1e-11})
+    return float(result.fun)
+
+
+#: Issue 8's case: agents start on their targets with congestion on, so every step first moves
+#: them apart; steep terminal weights make the first full L-BFGS step overshoot.
+ON_TARGET = {
+    "agents": {"count": 2, "max_accel": 10.0,
+               "start": {"layout": "points", "points": [[0.0, 0.0], [0.12, 0.0]]}},
+    "horizon": {"duration": 2.0, "steps": 20, "substeps": 1},
+    "terminal": {"shape": {"kind": "points", "points": [[0.0, 0.0], [0.12, 0.0]]}},
+    "costs": {"congestion": 1.0, "congestion_sigma": 0.15, "terminal_shape": 1000.0,
+              "terminal_velocity": 1000.0},
+}
+
+
+def test_lbfgs_line_search_leaves_a_rejected_first_step(make_scenario):
+    """Without trial steps (torch's max_eval = 1) L-BFGS stopped at the initial guess and called
+    it converged; with its line search it reaches the optimum scipy finds."""
+    scenario = make_scenario(ON_TARGET)
+    problem = Problem(scenario)
+    solution = solve(problem, progress=False)
+    reference = scipy_optimum(problem, scenario.agents.max_accel)
+    assert solution.history["total"][0] > 1.7 * reference
+    assert solution.converged, solution.stop_reason
+    assert solution.costs["total"] == pytest.approx(reference, rel=1e-6)
+    assert measured_relative_gradient(scenario, solution.controls) <= scenario.optimiser.gtol
+
+
+def test_a_stall_with_a_large_gradient_is_not_converged(make_scenario, monkeypatch):
+    monkeypatch.setattr(optimise, "LINE_SEARCH_EVALUATIONS", 1)  # the old, search-free L-BFGS
+    scenario = make_scenario(ON_TARGET)
+    solution = solve(Problem(scenario), progress=False)
+    assert solution.stop_reason == "no descent"
+    assert not solution.converged
+    measured = measured_relative_gradient(scenario, solution.controls)
+    assert measured == pytest.approx(solution.relative_gradient, rel=1e-6)
+    assert measured > 100 * scenario.optimiser.gtol
+
+
+def test_default_optimiser_is_lbfgs_with_its_line_search(make_scenario):
+    options = make_scenario().optimiser
+    assert (options.method, options.line_search) == ("lbfgs", "strong-wolfe")
+    assert options.gtol > 0
+
+
+def test_gd_with_defaults_reaches_the_exact_optimum():
+    """The paper's method works out of the box: backtracking steps, no tuned learning rate."""
+    scenario = pipeline.load("circle-in-circle", overrides={"optimiser.method": "gd"})
+    solution = solve(Problem(scenario), progress=False)
+    assert solution.converged, solution.stop_reason
+    assert solution.costs["total"] == pytest.approx(_terminal_reference(scenario), rel=1e-6)
+    assert np.all(np.diff(solution.history["total"]) <= 0)  # backtracking never goes up
+
+
+def test_adam_with_defaults_gets_near_the_optimum_and_says_how_near():
+    scenario = pipeline.load("circle-in-circle", overrides={"optimiser.method": "adam"})
+    solution = solve(Problem(scenario), progress=False)
+    optimum = _terminal_reference(scenario)
+    assert optimum < solution.costs["total"] < 1.05 * optimum
+    measured = measured_relative_gradient(scenario, solution.controls)
+    assert measured == pytest.approx(solution.relative_gradient, rel=1e-6)
+    assert solution.converged == (measured <= scenario.optimiser.gtol)
+
+
+@pytest.mark.parametrize("overrides", [
+    {"optimiser.method": "adam", "optimiser.learning_rate": 100.0},
+    {"optimiser.method": "gd", "optimiser.line_search": "none",
+     "optimiser.learning_rate": 100.0},
+])
+def test_a_huge_step_is_flagged_diverged_and_returns_the_best_iterate(overrides):
+    scenario = pipeline.load("circle-in-circle", overrides=overrides)
+    solution = solve(Problem(scenario), progress=False)
+    history = solution.history["total"]
+    assert solution.stop_reason == "diverged" and solution.diverged
+    assert not solution.converged
+    assert max(history) > optimise.DIVERGENCE_FACTOR * history[0]
+    assert solution.costs["total"] == history[-1] == min(history)
+    positions, _ = Problem(scenario).rollout(torch.tensor(solution.controls))
+    np.testing.assert_allclose(solution.positions, positions.numpy(), rtol=0, atol=1e-12)
+
+
+def test_the_best_iterate_is_returned_not_the_last(make_scenario):
+    """Adam with a constant step oscillates about the optimum, so its last iterate is worse than
+    an earlier one; the solution is the earlier one."""
+    scenario = make_scenario({"optimiser": {"method": "adam", "learning_rate": 0.5,
+                                            "decay": 1.0, "iterations": 150}})
+    solution = solve(Problem(scenario), progress=False)
+    starts = solution.history["total"][:-1]
+    assert starts[-1] > starts.min()  # the run did end above its best
+    assert solution.costs["total"] <= starts.min()
+
+
+def test_time_budget_returns_the_best_iterate_so_far():
+    scenario = pipeline.load("pincer-congestion")
+    solution = solve(Problem(scenario), time_budget=1.0, progress=False)
+    assert solution.stop_reason == "time budget"
+    assert not solution.converged
+    history = solution.history["total"]
+    assert solution.costs["total"] == history[-1] == min(history) < history[0]
+    with pytest.raises(ValueError, match="time_budget"):
+        solve(Problem(scenario), time_budget=0.0, progress=False)
+
+
+def _interrupt_at(monkeypatch, evaluation: int) -> None:
+    """Send this process SIGINT (as Ctrl-C does) during the given objective evaluation."""
+    evaluate = Problem.evaluate
+    calls = {"count": 0}
+
+    def evaluate_then_interrupt(self, *args, **kwargs):
+        calls["count"] += 1
+        if calls["count"] == evaluation:
+            os.kill(os.getpid(), signal.SIGINT)
+        return evaluate(self, *args, **kwargs)
+    monkeypatch.setattr(Problem, "evaluate", evaluate_then_interrupt)
+
+
+def test_sigint_returns_the_best_iterate_marked_interrupted(monkeypatch):
+    scenario = pipeline.load("split")
+    _interrupt_at(monkeypatch, 12)
+    solution = solve(Problem(scenario), progress=False)
+    assert solution.stop_reason == "interrupted" and solution.interrupted
+    assert not solution.converged
+    history = solution.history["total"]
+    assert solution.costs["total"] == history[-1] == min(history) < history[0]
+
+
+def test_interrupted_optimise_writes_the_best_plan_then_stops(monkeypatch, tmp_path):
+    scenario = pipeline.load("split")
+    _interrupt_at(monkeypatch, 12)
+    with pytest.raises(KeyboardInterrupt):
+        pipeline.optimise(scenario, tmp_path, progress=False)
+    monkeypatch.undo()
+    report = pipeline.io.read_report(tmp_path)["plan"]
+    assert report["stop_reason"] == "interrupted" and report["interrupted"]
+    assert not report["converged"]
+    plan = np.load(tmp_path / "plan.npz")
+    assert plan["cost_history"][-1, 0] == pytest.approx(report["costs"]["total"], rel=1e-12)
+    assert plan["controls"].shape == (scenario.horizon.steps, scenario.agents.count, 2)
+
+
+def test_progress_lines_when_stderr_is_not_a_terminal(make_scenario, monkeypatch, capsys):
+    monkeypatch.setattr(optimise, "PROGRESS_INTERVAL", 0.0)
+    solution = solve(Problem(make_scenario()), progress=True, description="optimise test")
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == solution.iterations
+    assert lines[0].startswith("optimise test: iteration 1/600, J ")
+    assert lines[-1].endswith(" it/s")

@@ -103,6 +103,10 @@ BAD_INPUTS = {
     "missing shape": ({"terminal": {"shape": None}}, "terminal.shape"),
     "bad method": ({"optimiser": {"method": "newton"}}, "optimiser.method"),
     "bad device": ({"optimiser": {"device": "tpu:banana"}}, "optimiser.device"),
+    "line search of another method": ({"optimiser": {"method": "adam",
+                                                     "line_search": "armijo"}},
+                                      "optimiser.line_search"),
+    "non-positive gtol": ({"optimiser": {"gtol": 0.0}}, "optimiser.gtol"),
     "mean needs weight": ({"terminal": {"placement": "mean"}}, "costs.terminal_mean"),
 }
 

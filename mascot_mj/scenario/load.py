@@ -30,6 +30,7 @@ from mascot_mj.scenario import shapes
 from mascot_mj.scenario.geometry import surface_distances_np
 from mascot_mj.scenario.obstacles import Obstacle
 from mascot_mj.scenario.schema import (
+    LINE_SEARCHES,
     REQUIRED,
     SCHEMA,
     SHAPE_KINDS,
@@ -153,6 +154,8 @@ class OptimiserOptions:
     decay: float
     ftol: float
     xtol: float
+    gtol: float
+    line_search: str
     history_size: int
     device: str
     dtype: str
@@ -441,6 +444,7 @@ def resolve(raw: dict, *, name: str = "scenario") -> Scenario:
     costs = _resolve_fields(raw.get("costs", {}), SCHEMA["costs"], "costs", dim)
     optimiser = _resolve_fields(raw.get("optimiser", {}), SCHEMA["optimiser"], "optimiser", dim)
     _check_device(optimiser["device"])
+    _check_line_search(optimiser["method"], optimiser["line_search"])
 
     obstacle_tables = _resolve_list(raw, "obstacles", dim)
 
@@ -526,6 +530,12 @@ def _check_device(device: str) -> None:
     if parsed.type == "cuda" and not torch.cuda.is_available():
         raise ScenarioError("optimiser.device", f"{device!r} requested but this torch has no "
                                                 "usable CUDA device; use cpu")
+
+
+def _check_line_search(method: str, line_search: str) -> None:
+    if line_search not in LINE_SEARCHES[method]:
+        raise ScenarioError("optimiser.line_search", f"{line_search!r} does not apply to method "
+                            f"{method!r}; use one of {', '.join(LINE_SEARCHES[method])}")
 
 
 def apply_overrides(raw: dict, overrides: dict) -> dict:

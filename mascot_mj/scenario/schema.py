@@ -55,6 +55,15 @@ def _learning_rate(table: dict, _dim: int) -> float:
     return {"gd": 1.0, "adam": 0.05, "lbfgs": 1.0}[table["method"]]
 
 
+#: Step rules each optimiser method can use; the first is its default.
+LINE_SEARCHES = {"lbfgs": ("strong-wolfe", "none"), "gd": ("armijo", "none"), "adam": ("none",)}
+
+
+def _line_search(table: dict, _dim: int) -> str:
+    """lbfgs strong-wolfe, gd armijo, adam none"""
+    return LINE_SEARCHES[table["method"]][0]
+
+
 def _decay(table: dict, _dim: int) -> float:
     """adam 0.998, else 1.0"""
     return 0.998 if table["method"] == "adam" else 1.0
@@ -251,14 +260,22 @@ SCHEMA: dict[str, Any] = {
                                  "penalty grows quadratically", minimum=0, strict_minimum=True),
     },
     "optimiser": {
-        "method": Field("str", "adam", doc="gd (the paper's), adam (exponential decay), lbfgs "
-                        "(strong Wolfe)", choices=("gd", "adam", "lbfgs")),
+        "method": Field("str", "lbfgs", doc="lbfgs (strong-Wolfe line search), gd (the paper's "
+                        "gradient descent), adam (exponential decay)",
+                        choices=("lbfgs", "gd", "adam")),
         "iterations": Field("int", 600, doc="maximum iterations", minimum=1),
         "learning_rate": Field("float", _learning_rate, minimum=0, strict_minimum=True),
         "decay": Field("float", _decay, doc="learning rate factor per iteration", minimum=0,
                        strict_minimum=True, maximum=1),
         "ftol": Field("float", 1e-9, doc="converged when |dJ| <= ftol |J| ...", minimum=0),
         "xtol": Field("float", 1e-7, doc="... and |du| <= xtol |u|", minimum=0),
+        "gtol": Field("float", 1e-5, doc="converged only when max |dJ/dtheta| * max_accel <= "
+                      "gtol J at the returned controls (u = max_accel tanh(theta / max_accel))",
+                      minimum=0, strict_minimum=True),
+        "line_search": Field("str", _line_search, doc="step rule: lbfgs strong-wolfe (or "
+                             "none: fixed steps), gd armijo backtracking (or none: the fixed "
+                             "learning_rate of the paper), adam none",
+                             choices=("strong-wolfe", "armijo", "none")),
         "history_size": Field("int", 20, doc="L-BFGS memory", minimum=1),
         "device": Field("str", "cpu", doc="torch device (cpu, cuda, cuda:1, ...)"),
         "dtype": Field("str", "float64", doc="torch dtype", choices=("float64", "float32")),
