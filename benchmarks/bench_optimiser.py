@@ -6,27 +6,39 @@ congestion kernel per step (vectorised over agent pairs within the step). Both a
 same run on the full cost of ``flying-v-obstacle`` (N = 25, S = 100: terminal shape with mean
 placement, terminal mean, terminal velocity, effort, running shape, congestion, obstacle), after
 checking that they give the same J at the same controls. Then the time to a converged plan for
-every shipped scenario.
+every shipped scenario, L-BFGS with its line search against the search-free L-BFGS that torch's
+``max_eval`` default gave (same run), the three methods on the terminal-only scenarios, and the
+cold solve (``plan.wall_seconds`` of a fresh ``mascot-mj optimise`` process) with the whole
+process's wall time.
 
-    python benchmarks/bench_optimiser.py [--repeats 30]
+    python benchmarks/bench_optimiser.py [--repeats 30] [--skip-cold]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import ot
 import torch
 
 from mascot_mj import pipeline
+from mascot_mj.plan import optimise
 from mascot_mj.plan.costs import OBSTACLE_SHARPNESS, Problem
 from mascot_mj.plan.optimise import solve
 from mascot_mj.resources import shipped_scenarios
 
 SCENARIO = "flying-v-obstacle"
+PAPER_SCENARIOS = ("circle-in-circle", "split", "flying-v", "pincer", "pincer-congestion",
+                   "flying-v-obstacle")
+TERMINAL_ONLY = ("circle-in-circle", "split")
 
 
 def paper_style_cost(scenario, controls: torch.Tensor) -> torch.Tensor:
@@ -87,6 +99,8 @@ def time_iterations(step, repeats: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--skip-cold", action="store_true",
+                        help="skip the fresh-process solves")
     args = parser.parse_args()
 
     scenario = pipeline.load(SCENARIO)
@@ -120,15 +134,56 @@ def main() -> None:
           f"{baseline_seconds / ours_seconds:.1f}x (target >= 30x)")
 
     print("\ntime to a converged plan (shipped settings):")
-    print(f"{'scenario':24s} {'method':7s} {'iters':>6s} {'seconds':>8s} {'ms/iter':>8s} "
-          f"{'stop':12s} {'J':>12s}")
+    print(f"{'scenario':24s} {'method':7s} {'iters':>6s} {'evals':>6s} {'seconds':>8s} "
+          f"{'ms/iter':>8s} {'stop':12s} {'rel. grad':>9s} {'conv':5s} {'J':>12s}")
     for name in shipped_scenarios():
-        scenario = pipeline.load(name)
-        solution = solve(Problem(scenario), progress=False)
-        print(f"{name:24s} {solution.method:7s} {solution.iterations:6d} "
-              f"{solution.wall_seconds:8.2f} "
-              f"{solution.wall_seconds / solution.iterations * 1e3:8.2f} "
-              f"{solution.stop_reason:12s} {solution.costs['total']:12.6g}")
+        print_solve(name, solve(Problem(pipeline.load(name)), progress=False))
+
+    print(f"\nL-BFGS line search: {optimise.LINE_SEARCH_EVALUATIONS} evaluations per iteration "
+          "against 1 (torch's default max_eval for max_iter = 1: no trial step)")
+    searched = optimise.LINE_SEARCH_EVALUATIONS
+    for evaluations in (searched, 1):
+        optimise.LINE_SEARCH_EVALUATIONS = evaluations
+        for name in PAPER_SCENARIOS:
+            print_solve(f"{name} (max_eval {evaluations})",
+                        solve(Problem(pipeline.load(name)), progress=False))
+    optimise.LINE_SEARCH_EVALUATIONS = searched
+
+    print("\nmethods with their defaults on the terminal-only scenarios (J / L-BFGS's J - 1):")
+    for name in TERMINAL_ONLY:
+        best = None
+        for method in ("lbfgs", "gd", "adam"):
+            solution = solve(Problem(pipeline.load(name, overrides={
+                "optimiser.method": method})), progress=False)
+            best = best or solution.costs["total"]
+            print_solve(name, solution, f"  {solution.costs['total'] / best - 1:+.1e}")
+
+    if not args.skip_cold:
+        cold_solves()
+
+
+def print_solve(label: str, solution, suffix: str = "") -> None:
+    print(f"{label:24s} {solution.method:7s} {solution.iterations:6d} {solution.evaluations:6d} "
+          f"{solution.wall_seconds:8.2f} "
+          f"{solution.wall_seconds / max(solution.iterations, 1) * 1e3:8.2f} "
+          f"{solution.stop_reason:12s} {solution.relative_gradient:9.1e} "
+          f"{str(solution.converged):5s} {solution.costs['total']:12.6g}{suffix}")
+
+
+def cold_solves() -> None:
+    """``mascot-mj optimise NAME`` in fresh processes: the report's solve time and the whole
+    process's wall time (imports, scenario, solve, writing)."""
+    print("\ncold: mascot-mj optimise NAME --out DIR --quiet, each in a fresh process")
+    print(f"{'scenario':24s} {'plan.wall_seconds':>17s} {'process seconds':>16s} {'stop':12s}")
+    command = [sys.executable, "-m", "mascot_mj"]
+    for name in PAPER_SCENARIOS:
+        with tempfile.TemporaryDirectory() as out:
+            started = time.perf_counter()
+            subprocess.run([*command, "optimise", name, "--out", out, "--quiet"], check=True,
+                           stdout=subprocess.DEVNULL)
+            process = time.perf_counter() - started
+            plan = json.loads((Path(out) / "report.json").read_text())["plan"]
+        print(f"{name:24s} {plan['wall_seconds']:17.2f} {process:16.2f} {plan['stop_reason']:12s}")
 
 
 if __name__ == "__main__":

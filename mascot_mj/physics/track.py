@@ -155,6 +155,8 @@ def _resolve(scenario: Scenario, step: int, positions: np.ndarray, velocities: n
                       steps=scenario.horizon.steps - step)
     solution = solve(problem, initial_controls=warm_start,
                      iterations=scenario.tracking.iterations, progress=False)
+    if solution.interrupted:
+        raise KeyboardInterrupt  # solve keeps Ctrl-C's best iterate; the tracking run stops
     return Resolve(step=step, controls=solution.controls, positions=solution.positions,
                    velocities=solution.velocities, seconds=time.perf_counter() - started,
                    iterations=solution.iterations, converged=solution.converged)
