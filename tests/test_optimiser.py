@@ -358,10 +358,24 @@ def test_the_best_iterate_is_returned_not_the_last(make_scenario):
     assert solution.costs["total"] <= starts.min()
 
 
-def test_time_budget_returns_the_best_iterate_so_far():
+class _Clock:
+    """A stand-in for the time module whose clock advances one second per reading, so a time
+    budget ends a solve after a fixed number of evaluations however loaded the machine is."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def perf_counter(self) -> float:
+        self.now += 1.0
+        return self.now
+
+
+def test_time_budget_returns_the_best_iterate_so_far(monkeypatch):
     scenario = pipeline.load("pincer-congestion")
-    solution = solve(Problem(scenario), time_budget=1.0, progress=False)
+    monkeypatch.setattr(optimise, "time", _Clock())
+    solution = solve(Problem(scenario), time_budget=20.0, progress=False)
     assert solution.stop_reason == "time budget"
+    assert solution.evaluations == 21  # the start reads 1 s, evaluation k reads k + 1 s
     assert not solution.converged
     history = solution.history["total"]
     assert solution.costs["total"] == history[-1] == min(history) < history[0]
@@ -410,6 +424,6 @@ def test_progress_lines_when_stderr_is_not_a_terminal(make_scenario, monkeypatch
     monkeypatch.setattr(optimise, "PROGRESS_INTERVAL", 0.0)
     solution = solve(Problem(make_scenario()), progress=True, description="optimise test")
     lines = capsys.readouterr().err.splitlines()
-    assert len(lines) == solution.iterations
+    assert len(lines) == solution.evaluations
     assert lines[0].startswith("optimise test: iteration 1/600, J ")
     assert lines[-1].endswith(" it/s")

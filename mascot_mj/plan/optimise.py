@@ -185,7 +185,7 @@ class _Stop(Exception):
 
 class _ProgressLines:
     """One line on stderr about every :data:`PROGRESS_INTERVAL` seconds (logs, CI, batch
-    jobs), where tqdm draws nothing."""
+    jobs), where tqdm draws nothing: the iteration under way, the best J so far and the rate."""
 
     def __init__(self, description: str, cap: int):
         self.description, self.cap = description, cap
@@ -274,6 +274,8 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
         if cost < best["cost"]:
             best.update(cost=cost, parameters=parameters.detach().clone(),
                         gradient_norm=parameters.grad.abs().max().item() / scale)
+        if lines is not None:  # per evaluation: one L-BFGS iteration of a large problem is long
+            lines.update(iteration, best["cost"])
         if time_budget is not None and time.perf_counter() - start > time_budget:
             raise _Stop("time budget")
         return total * scale
@@ -301,8 +303,6 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
             bar.update()
             cost = history["total"][-1]
             bar.set_postfix(J=f"{cost:.6g}")
-            if lines is not None:
-                lines.update(iteration, cost)
             if not np.isfinite(cost):
                 stop_reason = "non-finite cost"
                 break
