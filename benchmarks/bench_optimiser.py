@@ -134,7 +134,7 @@ def main() -> None:
           f"{baseline_seconds / ours_seconds:.1f}x (target >= 30x)")
 
     print("\ntime to a converged plan (shipped settings):")
-    print(f"{'scenario':24s} {'method':7s} {'iters':>6s} {'evals':>6s} {'seconds':>8s} "
+    print(f"{'scenario':31s} {'method':6s} {'iters':>6s} {'evals':>6s} {'seconds':>8s} "
           f"{'ms/iter':>8s} {'stop':12s} {'rel. grad':>9s} {'conv':5s} {'J':>12s}")
     for name in shipped_scenarios():
         print_solve(name, solve(Problem(pipeline.load(name)), progress=False))
@@ -163,7 +163,7 @@ def main() -> None:
 
 
 def print_solve(label: str, solution, suffix: str = "") -> None:
-    print(f"{label:24s} {solution.method:7s} {solution.iterations:6d} {solution.evaluations:6d} "
+    print(f"{label:31s} {solution.method:6s} {solution.iterations:6d} {solution.evaluations:6d} "
           f"{solution.wall_seconds:8.2f} "
           f"{solution.wall_seconds / max(solution.iterations, 1) * 1e3:8.2f} "
           f"{solution.stop_reason:12s} {solution.relative_gradient:9.1e} "

@@ -264,11 +264,16 @@ SCHEMA: dict[str, Any] = {
                         "gradient descent), adam (exponential decay)",
                         choices=("lbfgs", "gd", "adam")),
         "iterations": Field("int", 600, doc="maximum iterations", minimum=1),
-        "learning_rate": Field("float", _learning_rate, minimum=0, strict_minimum=True),
+        "learning_rate": Field("float", _learning_rate, doc="lbfgs and gd: first trial step "
+                               "(gd with line_search none: every step) on the objective scaled "
+                               "so its initial gradient's largest entry is 1; adam: step size",
+                               minimum=0, strict_minimum=True),
         "decay": Field("float", _decay, doc="learning rate factor per iteration", minimum=0,
                        strict_minimum=True, maximum=1),
-        "ftol": Field("float", 1e-9, doc="converged when |dJ| <= ftol |J| ...", minimum=0),
-        "xtol": Field("float", 1e-7, doc="... and |du| <= xtol |u|", minimum=0),
+        "ftol": Field("float", 1e-9, doc="stop as stalled (tolerance) when |dJ| <= ftol |J| "
+                      "...", minimum=0),
+        "xtol": Field("float", 1e-7, doc="... and |du| <= xtol |u| in one iteration "
+                      "(converged or not is decided by gtol)", minimum=0),
         "gtol": Field("float", 1e-5, doc="converged only when max |dJ/dtheta| * max_accel <= "
                       "gtol J at the returned controls (u = max_accel tanh(theta / max_accel))",
                       minimum=0, strict_minimum=True),
