@@ -136,8 +136,11 @@ def main() -> None:
     print("\ntime to a converged plan (shipped settings):")
     print(f"{'scenario':31s} {'method':6s} {'iters':>6s} {'evals':>6s} {'seconds':>8s} "
           f"{'ms/iter':>8s} {'stop':12s} {'rel. grad':>9s} {'conv':5s} {'J':>12s}")
+    warm = {}
     for name in shipped_scenarios():
-        print_solve(name, solve(Problem(pipeline.load(name)), progress=False))
+        solution = solve(Problem(pipeline.load(name)), progress=False)
+        warm[name] = solution.wall_seconds
+        print_solve(name, solution)
 
     print(f"\nL-BFGS line search: {optimise.LINE_SEARCH_EVALUATIONS} evaluations per iteration "
           "against 1 (torch's default max_eval for max_iter = 1: no trial step)")
@@ -159,7 +162,7 @@ def main() -> None:
             print_solve(name, solution, f"  {solution.costs['total'] / best - 1:+.1e}")
 
     if not args.skip_cold:
-        cold_solves()
+        cold_solves(warm)
 
 
 def print_solve(label: str, solution, suffix: str = "") -> None:
@@ -170,11 +173,13 @@ def print_solve(label: str, solution, suffix: str = "") -> None:
           f"{str(solution.converged):5s} {solution.costs['total']:12.6g}{suffix}")
 
 
-def cold_solves() -> None:
-    """``mascot-mj optimise NAME`` in fresh processes: the report's solve time and the whole
+def cold_solves(warm: dict[str, float]) -> None:
+    """``mascot-mj optimise NAME`` in fresh processes: the report's solve time, the same solve
+    warm in this process (the difference is the one-off toll of a fresh process), and the whole
     process's wall time (imports, scenario, solve, writing)."""
     print("\ncold: mascot-mj optimise NAME --out DIR --quiet, each in a fresh process")
-    print(f"{'scenario':24s} {'plan.wall_seconds':>17s} {'process seconds':>16s} {'stop':12s}")
+    print(f"{'scenario':24s} {'plan.wall_seconds':>17s} {'warm here':>10s} "
+          f"{'process seconds':>16s} {'stop':12s}")
     command = [sys.executable, "-m", "mascot_mj"]
     for name in PAPER_SCENARIOS:
         with tempfile.TemporaryDirectory() as out:
@@ -183,7 +188,8 @@ def cold_solves() -> None:
                            stdout=subprocess.DEVNULL)
             process = time.perf_counter() - started
             plan = json.loads((Path(out) / "report.json").read_text())["plan"]
-        print(f"{name:24s} {plan['wall_seconds']:17.2f} {process:16.2f} {plan['stop_reason']:12s}")
+        print(f"{name:24s} {plan['wall_seconds']:17.2f} {warm[name]:10.2f} {process:16.2f} "
+              f"{plan['stop_reason']:12s}")
 
 
 if __name__ == "__main__":

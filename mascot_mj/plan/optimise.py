@@ -306,12 +306,12 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
             if not np.isfinite(cost):
                 stop_reason = "non-finite cost"
                 break
+            if best_passes_gtol():
+                stop_reason = "gradient"
+                break
             if not _monotone(options) and cost > DIVERGENCE_FACTOR * max(history["total"][0],
                                                                         best["cost"]):
                 stop_reason = "diverged"
-                break
-            if best_passes_gtol():
-                stop_reason = "gradient"
                 break
             if torch.equal(before, parameters.detach()):
                 # A failed strong-Wolfe line search (the EMD plan switched inside the bracket)

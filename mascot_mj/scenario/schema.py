@@ -274,7 +274,7 @@ SCHEMA: dict[str, Any] = {
                       "...", minimum=0),
         "xtol": Field("float", 1e-7, doc="... and |du| <= xtol |u| in one iteration "
                       "(converged or not is decided by gtol)", minimum=0),
-        "gtol": Field("float", 1e-5, doc="converged only when max |dJ/dtheta| * max_accel <= "
+        "gtol": Field("float", 1e-6, doc="converged only when max |dJ/dtheta| * max_accel <= "
                       "gtol J at the returned controls (u = max_accel tanh(theta / max_accel))",
                       minimum=0, strict_minimum=True),
         "line_search": Field("str", _line_search, doc="step rule: lbfgs strong-wolfe (or "
