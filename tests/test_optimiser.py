@@ -278,6 +278,9 @@ ON_TARGET = {
     "terminal": {"shape": {"kind": "points", "points": [[0.0, 0.0], [0.12, 0.0]]}},
     "costs": {"congestion": 1.0, "congestion_sigma": 0.15, "terminal_shape": 1000.0,
               "terminal_velocity": 1000.0},
+    # Stiff enough that progress per iteration falls below the default stall tolerances before
+    # the gradient test passes: only the gradient test ends these solves.
+    "optimiser": {"ftol": 0.0, "xtol": 0.0},
 }
 
 
