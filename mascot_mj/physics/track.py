@@ -286,6 +286,8 @@ def _resolve(scenario: Scenario, *, started: int, step: int, steps: int, positio
     solution = solve(problem, initial_controls=controls[step:end],
                      iterations=scenario.tracking.iterations, progress=False,
                      time_budget=scenario.tracking.solve_budget)
+    if solution.interrupted:
+        raise KeyboardInterrupt  # solve keeps Ctrl-C's best iterate; the tracking run stops
     return Resolve(step=step, controls=solution.controls, positions=solution.positions,
                    velocities=solution.velocities, seconds=time.perf_counter() - clock,
                    iterations=solution.iterations, converged=solution.converged,

@@ -31,6 +31,7 @@ from mascot_mj.scenario.geometry import surface_distances_np
 from mascot_mj.scenario.obstacles import Obstacle
 from mascot_mj.scenario.schema import (
     KEYFRAME_FIELDS,
+    LINE_SEARCHES,
     REQUIRED,
     SCHEMA,
     SHAPE_KINDS,
@@ -195,6 +196,8 @@ class OptimiserOptions:
     decay: float
     ftol: float
     xtol: float
+    gtol: float
+    line_search: str
     history_size: int
     device: str
     dtype: str
@@ -541,6 +544,7 @@ def resolve(raw: dict, *, name: str = "scenario", base_dir: str | Path | None = 
     costs = _resolve_fields(raw.get("costs", {}), SCHEMA["costs"], "costs", dim)
     optimiser = _resolve_fields(raw.get("optimiser", {}), SCHEMA["optimiser"], "optimiser", dim)
     _check_device(optimiser["device"])
+    _check_line_search(optimiser["method"], optimiser["line_search"])
 
     obstacle_tables = _resolve_list(raw, "obstacles", dim)
     _check_memory(agents, horizon, terminal, running, costs, optimiser, obstacle_tables, dim)
@@ -708,6 +712,12 @@ def _check_memory(agents: dict, horizon: dict, terminal: dict, running: dict, co
                                f"{optimiser['device']} has {memory.describe(limit)}; reduce "
                                "agents.count, the number of points, horizon.steps or "
                                "horizon.substeps")
+
+
+def _check_line_search(method: str, line_search: str) -> None:
+    if line_search not in LINE_SEARCHES[method]:
+        raise ScenarioError("optimiser.line_search", f"{line_search!r} does not apply to method "
+                            f"{method!r}; use one of {', '.join(LINE_SEARCHES[method])}")
 
 
 def apply_overrides(raw: dict, overrides: dict) -> dict:
