@@ -2,7 +2,8 @@
 
 Exit status: 0 on success, 2 for a user mistake (one line on stderr naming what to fix),
 3 when every output but the videos was written because no OpenGL context could be created,
-130 when interrupted.
+130 when interrupted. ``mascot-mj sweep`` exits 1 when a case failed with ``--strict``, or when
+every case it ran failed.
 """
 
 from __future__ import annotations
@@ -136,6 +137,45 @@ def _cmd_run(args) -> int:
     return status
 
 
+def _cmd_sweep(args) -> int:
+    from mascot_mj.sweep import executors, run, spec  # dask and the sweep machinery on demand
+
+    sweep, warnings = spec.load_sweep(args.sweep)
+    for warning in warnings:
+        print(f"mascot-mj: warning: {warning}", file=sys.stderr)
+    with executors.make_executor(args.executor, workers=args.workers, scheduler=args.scheduler,
+                                 timeout=args.scheduler_timeout) as executor:
+        print(f"{len(sweep.cases)} cases of {sweep.scenario} on {executor.description}",
+              file=sys.stderr)
+        outcome = run.run_sweep(sweep, args.out, executor=executor, force=args.force,
+                                progress=not args.quiet)
+    print(f"sweep: {len(outcome.ok)} computed, {len(outcome.skipped)} already complete, "
+          f"{len(outcome.failed)} failed; wrote {args.out}/{run.RESULTS_FILE} and "
+          f"{run.SUMMARY_FILE}")
+    for case_id in outcome.failed:
+        print(f"  failed: {case_id} (traceback in {args.out}/{run.ERRORS}/{case_id}.txt)")
+    return run.exit_status(outcome, strict=args.strict)
+
+
+def _add_sweep_parser(commands) -> None:
+    sweep = commands.add_parser("sweep", help="run a scenario over a grid of fields and seeds, "
+                                "locally or on a Dask cluster")
+    sweep.add_argument("sweep", type=Path, help="sweep file (.toml; see README, Sweeps)")
+    sweep.add_argument("--out", required=True, type=Path, help="sweep folder to write")
+    sweep.add_argument("--executor", choices=("local", "dask"), default="local",
+                       help="local worker processes (default) or a Dask LocalCluster")
+    sweep.add_argument("--workers", type=int, help="worker processes (default: number of cores)")
+    sweep.add_argument("--scheduler", help="address of a running Dask scheduler, "
+                       "tcp://HOST:PORT (implies the dask executor)")
+    sweep.add_argument("--scheduler-timeout", type=float, default=10.0,
+                       help="seconds to wait for --scheduler to answer (10)")
+    sweep.add_argument("--force", action="store_true", help="recompute complete cases too")
+    sweep.add_argument("--strict", action="store_true",
+                       help="exit 1 if any case failed (default: only if all did)")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar or lines")
+    sweep.set_defaults(run=_cmd_sweep)
+
+
 def _add_solve_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--iterations", type=int, help="override optimiser.iterations")
     parser.add_argument("--method", choices=("gd", "adam", "lbfgs"),
@@ -194,6 +234,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_solve_options(run)
     _add_video_options(run)
     run.set_defaults(run=_cmd_run)
+    _add_sweep_parser(commands)
     return parser
 
 

@@ -33,6 +33,11 @@ def shipped_scenarios() -> dict[str, Path]:
     return {p.stem: p for p in sorted(pipelines_dir().glob("*.toml"))}
 
 
+def shipped_sweeps() -> dict[str, Path]:
+    """Shipped sweep files (pipelines/sweeps/*.toml) by name, sorted by name."""
+    return {p.stem: p for p in sorted((pipelines_dir() / "sweeps").glob("*.toml"))}
+
+
 def scenario_path(source: str | Path) -> Path:
     """Resolve a shipped scenario name or a file path; raise a one-line error if neither."""
     path = Path(source)

@@ -1,0 +1,170 @@
+"""Where a sweep's cases run: local worker processes, or Dask distributed.
+
+Both executors take a function and items and yield ``(item, result)`` pairs as cases finish,
+in completion order; ``result`` is the exception instead when the executor itself lost the case
+(a worker process died, a Dask worker was killed). Errors raised by a case are caught inside the
+case (:func:`mascot_mj.sweep.case.run_case`), so they arrive as ordinary results.
+
+This module imports neither torch nor dask at import time: a worker process sets its thread
+variables before torch is first imported, and dask stays an optional extra.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import re
+import uuid
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any
+
+from mascot_mj.errors import MascotError
+
+#: Thread pools of the numeric libraries, one thread each per worker: two processes spinning
+#: two OpenMP threads each on two cores were measured 10x slower.
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+EXECUTORS = ("local", "dask")
+SCHEDULER_ADDRESS = re.compile(r"(tcp|tls|ws|wss|inproc|ucx)://[^\s/]+")
+DASK_MISSING = ("the dask executor needs dask distributed, an optional extra: "
+                "pip install 'mascot-mj[dask]'")
+
+
+def _init_worker() -> None:
+    for variable in THREAD_VARIABLES:
+        os.environ[variable] = "1"
+
+
+class LocalExecutor:
+    """Worker processes on this machine (``spawn`` start method: torch and fork do not mix).
+
+    At most ``workers`` cases are in flight, so a worker process that dies (a crash in native
+    code, the out-of-memory killer) loses only the cases running at that moment; a fresh pool
+    runs the rest.
+    """
+
+    def __init__(self, *, workers: int):
+        if not isinstance(workers, int) or workers < 1:
+            raise MascotError(f"--workers must be a positive integer, got {workers!r}")
+        self.workers = workers
+        self.description = f"{workers} local worker process{'es' if workers > 1 else ''}"
+
+    def __enter__(self) -> LocalExecutor:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        return None
+
+    def map_unordered(self, function: Callable[[Any], Any], items: Iterable[Any]
+                      ) -> Iterator[tuple[Any, Any]]:
+        queue = list(items)[::-1]
+        context = multiprocessing.get_context("spawn")
+        while queue:
+            pool = ProcessPoolExecutor(max_workers=min(self.workers, len(queue)),
+                                       mp_context=context, initializer=_init_worker)
+            finished = False
+            try:
+                running: dict = {}
+                broken = False
+                while queue or running:
+                    while queue and not broken and len(running) < self.workers:
+                        item = queue.pop()
+                        running[pool.submit(function, item)] = item
+                    if not running:
+                        break
+                    done, _ = wait(running, return_when=FIRST_COMPLETED)
+                    for future in done:
+                        item = running.pop(future)
+                        try:
+                            yield item, future.result()
+                        except BrokenProcessPool as error:
+                            broken = True
+                            yield item, RuntimeError(f"a worker process died while this case "
+                                                     f"ran ({error})")
+                finished = True
+            finally:
+                pool.shutdown(wait=finished, cancel_futures=True)
+
+
+class DaskExecutor:
+    """Dask distributed: a ``LocalCluster`` on loopback, or an existing scheduler's cluster.
+
+    The cluster's workers need mascot-mj installed (the same version); they share no files with
+    this machine: each case's files come back as the task's result.
+    """
+
+    def __init__(self, *, workers: int | None = None, scheduler: str | None = None,
+                 timeout: float = 10.0):
+        try:
+            import distributed
+        except ImportError:
+            raise MascotError(DASK_MISSING) from None
+        self._distributed = distributed
+        if scheduler is not None and not SCHEDULER_ADDRESS.fullmatch(scheduler):
+            raise MascotError(f"--scheduler {scheduler}: expected an address such as "
+                              "tcp://HOST:8786")
+        self.cluster = None
+        if scheduler is None:
+            self.cluster = distributed.LocalCluster(
+                n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                dashboard_address=None, silence_logs=logging.ERROR)
+            self.description = f"Dask LocalCluster, {len(self.cluster.workers)} workers"
+            self.client = distributed.Client(self.cluster)
+            return
+        try:
+            self.client = distributed.Client(scheduler, timeout=timeout)
+        except (OSError, TimeoutError) as error:
+            raise MascotError(f"--scheduler {scheduler}: unreachable within {timeout:g} s "
+                              f"({type(error).__name__}); start one with `dask scheduler` or "
+                              "check the address") from None
+        count = len(self.client.scheduler_info().get("workers", {}))
+        self.description = f"Dask scheduler {scheduler}, {count} workers now"
+
+    def __enter__(self) -> DaskExecutor:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+    def map_unordered(self, function: Callable[[Any], Any], items: Iterable[Any]
+                      ) -> Iterator[tuple[Any, Any]]:
+        token = uuid.uuid4().hex[:8]
+        futures = {}
+        for item in items:
+            key = f"mascot-case-{getattr(item, 'id', len(futures))}-{token}"
+            futures[self.client.submit(function, item, key=key, pure=False)] = item
+        try:
+            for future in self._distributed.as_completed(futures):
+                item = futures[future]
+                try:
+                    yield item, future.result()
+                except Exception as error:  # noqa: BLE001 - a lost task fails its case only
+                    yield item, error
+        finally:
+            self.client.cancel(list(futures))
+
+
+def make_executor(kind: str = "local", *, workers: int | None = None,
+                  scheduler: str | None = None, timeout: float = 10.0):
+    """The executor for the CLI's ``--executor``/``--workers``/``--scheduler`` options.
+
+    ``workers`` defaults to the number of cores; ``scheduler`` implies Dask. Connecting to a
+    scheduler happens here, so an unreachable one fails before anything is written.
+    """
+    if scheduler is not None:
+        if workers is not None:
+            raise MascotError("--workers does not apply with --scheduler: the cluster's own "
+                              "workers run the cases")
+        return DaskExecutor(scheduler=scheduler, timeout=timeout)
+    workers = workers if workers is not None else os.cpu_count() or 1
+    if kind == "local":
+        return LocalExecutor(workers=workers)
+    if kind == "dask":
+        if workers < 1:
+            raise MascotError(f"--workers must be a positive integer, got {workers}")
+        return DaskExecutor(workers=workers)
+    raise MascotError(f"--executor must be one of {', '.join(EXECUTORS)}, got {kind!r}")
