@@ -19,6 +19,7 @@ import uuid
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from multiprocessing import forkserver
 from typing import Any
 
 from mascot_mj.errors import MascotError
@@ -27,6 +28,7 @@ from mascot_mj.errors import MascotError
 #: two OpenMP threads each on two cores were measured 10x slower.
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 EXECUTORS = ("local", "dask")
+CASE_MODULE = "mascot_mj.sweep.case"
 SCHEDULER_ADDRESS = re.compile(r"(tcp|tls|ws|wss|inproc|ucx)://[^\s/]+")
 DASK_MISSING = ("the dask executor needs dask distributed, an optional extra: "
                 "pip install 'mascot-mj[dask]'")
@@ -37,8 +39,34 @@ def _init_worker() -> None:
         os.environ[variable] = "1"
 
 
+def _start_context() -> multiprocessing.context.BaseContext:
+    """``forkserver`` where the platform has it, else ``spawn``; never plain ``fork``.
+
+    Forking a process that has run torch can deadlock (its thread pools do not survive fork).
+    The fork server is a fresh interpreter that only imports the case runner, once, so each
+    worker starts in milliseconds instead of importing torch and MuJoCo again.
+    """
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload([CASE_MODULE])
+    # The server reads the thread variables when it imports numpy and torch; set them for it
+    # (and so for every worker it forks) without changing this process's own environment.
+    saved = {name: os.environ.get(name) for name in THREAD_VARIABLES}
+    try:
+        _init_worker()
+        forkserver.ensure_running()
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+    return context
+
+
 class LocalExecutor:
-    """Worker processes on this machine (``spawn`` start method: torch and fork do not mix).
+    """Worker processes on this machine, started from a fork server (see :func:`_start_context`).
 
     At most ``workers`` cases are in flight, so a worker process that dies (a crash in native
     code, the out-of-memory killer) loses only the cases running at that moment; a fresh pool
@@ -60,7 +88,7 @@ class LocalExecutor:
     def map_unordered(self, function: Callable[[Any], Any], items: Iterable[Any]
                       ) -> Iterator[tuple[Any, Any]]:
         queue = list(items)[::-1]
-        context = multiprocessing.get_context("spawn")
+        context = _start_context()
         while queue:
             pool = ProcessPoolExecutor(max_workers=min(self.workers, len(queue)),
                                        mp_context=context, initializer=_init_worker)

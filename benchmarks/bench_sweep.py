@@ -1,0 +1,68 @@
+"""Benchmark: a 24-case sweep on 1 and 2 local worker processes and on a Dask LocalCluster.
+
+The cases are ``pincer-congestion`` (25 agents) over 6 congestion weights x 4 kernel widths,
+each optimised for 60 L-BFGS iterations and replayed in MuJoCo. Each figure is the wall time of
+the whole ``run_sweep`` call, executor start-up included (what a user waits for). Targets:
+2 workers at least 1.7x faster than 1; Dask LocalCluster (2 workers) within 10 % of the local
+executor with 2 workers.
+
+    python benchmarks/bench_sweep.py [--iterations 60] [--skip-dask]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+from mascot_mj.sweep.executors import make_executor
+from mascot_mj.sweep.run import run_sweep
+from mascot_mj.sweep.spec import sweep_from_document
+
+
+def _sweep(iterations: int):
+    document = {
+        "scenario": "pincer-congestion",
+        "stages": ["optimise", "simulate"],
+        "metric": "simulation.agent_contacts",
+        "overrides": {"optimiser.iterations": iterations},
+        "grid": {"costs.congestion": [0.0, 0.5, 1.0, 2.0, 4.0, 8.0],
+                 "costs.congestion_sigma": [0.05, 0.1, 0.15, 0.3]},
+    }
+    sweep, _ = sweep_from_document(document, folder=Path.cwd())
+    return sweep
+
+
+def _timed(sweep, kind: str, workers: int, folder: Path) -> float:
+    started = time.perf_counter()
+    with make_executor(kind, workers=workers) as executor:
+        outcome = run_sweep(sweep, folder / f"{kind}-{workers}", executor=executor,
+                            progress=False)
+    seconds = time.perf_counter() - started
+    assert len(outcome.ok) == len(sweep.cases), outcome.failed
+    print(f"{kind:5s} {workers} worker{'s' if workers > 1 else ' '}: {seconds:6.1f} s "
+          f"({seconds / len(sweep.cases):.2f} s a case)", flush=True)
+    return seconds
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--iterations", type=int, default=60)
+    parser.add_argument("--skip-dask", action="store_true")
+    args = parser.parse_args()
+    sweep = _sweep(args.iterations)
+    print(f"{len(sweep.cases)} cases of pincer-congestion, {args.iterations} iterations each")
+    with tempfile.TemporaryDirectory() as temporary:
+        folder = Path(temporary)
+        one = _timed(sweep, "local", 1, folder)
+        two = _timed(sweep, "local", 2, folder)
+        print(f"speed-up of 2 workers over 1: {one / two:.2f}x (target >= 1.7x)")
+        if not args.skip_dask:
+            dask = _timed(sweep, "dask", 2, folder)
+            print(f"Dask LocalCluster / local, 2 workers each: {dask / two:.2f} "
+                  "(target <= 1.10)")
+
+
+if __name__ == "__main__":
+    main()
