@@ -176,6 +176,13 @@ class DaskExecutor:
             self.client.cancel(list(futures))
 
 
+def available_cores() -> int:
+    """Cores this process may run on (its affinity mask where the platform has one)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
 def make_executor(kind: str = "local", *, workers: int | None = None,
                   scheduler: str | None = None, timeout: float = 10.0):
     """The executor for the CLI's ``--executor``/``--workers``/``--scheduler`` options.
@@ -188,7 +195,7 @@ def make_executor(kind: str = "local", *, workers: int | None = None,
             raise MascotError("--workers does not apply with --scheduler: the cluster's own "
                               "workers run the cases")
         return DaskExecutor(scheduler=scheduler, timeout=timeout)
-    workers = workers if workers is not None else os.cpu_count() or 1
+    workers = workers if workers is not None else available_cores()
     if kind == "local":
         return LocalExecutor(workers=workers)
     if kind == "dask":

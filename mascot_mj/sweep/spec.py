@@ -31,7 +31,6 @@ import copy
 import hashlib
 import itertools
 import json
-import math
 import re
 import sys
 from dataclasses import dataclass
@@ -274,16 +273,6 @@ def _explicit(tables: Any) -> tuple[dict[str, Any], ...]:
     return result
 
 
-def _finite(value: Any) -> bool:
-    if isinstance(value, float):
-        return math.isfinite(value)
-    if isinstance(value, list):
-        return all(map(_finite, value))
-    if isinstance(value, dict):
-        return all(map(_finite, value.values()))
-    return True
-
-
 def _combinations(grid: dict[str, list], explicit: tuple[dict, ...],
                   seeds: tuple[int, ...] | None) -> list[tuple[str, dict[str, Any]]]:
     """(label, parameters) of every case: the grid's product, then ``cases``, each per seed."""
@@ -310,8 +299,6 @@ def _resolve_case(base: dict, overrides: dict, parameters: dict, label: str,
     for dotted, value in overrides.items():
         set_field(document, dotted, copy.deepcopy(value), where="overrides")
     for dotted, value in parameters.items():
-        if not _finite(value):
-            raise ScenarioError(dotted, f"must be finite, got {value!r}")
         set_field(document, dotted, copy.deepcopy(value), where=label)
     return resolve(document, name=name)
 

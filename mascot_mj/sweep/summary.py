@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib import patheffects
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -45,6 +46,8 @@ def _label(value: Any) -> str:
 def _title(sweep: Sweep, rows: list[dict], extra: str) -> str:
     left_out = sum(row["status"] != "ok" for row in rows)
     missing = f"; {left_out} of {len(rows)} cases failed or pending" if left_out else ""
+    if left_out < len(rows) and not any(sweep.metric in row for row in rows):
+        missing += "; no report.json has this figure: check metric"
     return f"{sweep.metric}{extra}{missing}"
 
 
@@ -54,7 +57,7 @@ def _figure() -> tuple[Figure, Any]:
     return figure, figure.add_subplot()
 
 
-def _line(axes, sweep: Sweep, rows: list[dict], factor: str, metric: np.ndarray) -> str:
+def _line(axes, sweep: Sweep, rows: list[dict], factor: str, metric: np.ndarray) -> None:
     keys = [row[factor] for row in rows]
     levels = _levels(keys)
     numeric = all(not math.isnan(_number(v)) for v in levels)
@@ -76,7 +79,6 @@ def _line(axes, sweep: Sweep, rows: list[dict], factor: str, metric: np.ndarray)
         axes.set_xticks(positions, [_label(v) for v in levels])
     axes.grid(alpha=0.3)
     axes.legend(loc="best")
-    return ""
 
 
 def _heatmap(figure, axes, rows: list[dict], factors: list[str], metric: np.ndarray,
@@ -95,8 +97,8 @@ def _heatmap(figure, axes, rows: list[dict], factors: list[str], metric: np.ndar
             text = f"{finite.mean():.3g}"
             if finite.min() != finite.max():
                 text += f"\n{finite.min():.3g}-{finite.max():.3g}"
-            axes.text(i, j, text, ha="center", va="center", fontsize=7, color="white",
-                      path_effects=_outline())
+            axes.text(i, j, text, ha="center", va="center", fontsize=8, color="white",
+                      path_effects=[patheffects.withStroke(linewidth=2, foreground="0.15")])
     cmap = figure.colorbar(axes.imshow(np.ma.masked_invalid(means), origin="lower",
                                        aspect="auto", cmap="viridis"), ax=axes)
     cmap.set_label(label)
@@ -109,12 +111,6 @@ def _heatmap(figure, axes, rows: list[dict], factors: list[str], metric: np.ndar
     return f" (mean over {', '.join(others)} and seeds)" if others else " (mean over seeds)"
 
 
-def _outline():
-    from matplotlib import patheffects
-
-    return [patheffects.withStroke(linewidth=1.5, foreground="black")]
-
-
 def summary_figure(sweep: Sweep, rows: list[dict]) -> Figure:
     """The summary figure of a sweep's result rows (see :mod:`mascot_mj.sweep.summary`)."""
     figure, axes = _figure()
@@ -123,12 +119,11 @@ def summary_figure(sweep: Sweep, rows: list[dict]) -> Figure:
     factors = [name for name in sweep.swept if name != SPREAD_FIELD]
     if len(factors) >= 2:
         extra = _heatmap(figure, axes, rows, factors, metric, sweep.metric)
-    elif factors:
-        extra = _line(axes, sweep, rows, factors[0], metric)
-        extra = " (mean over seeds)" if SPREAD_FIELD in sweep.swept else extra
     else:
-        extra = _line(axes, sweep, rows, SPREAD_FIELD if SPREAD_FIELD in sweep.swept else "case",
-                      metric)
+        spread = SPREAD_FIELD in sweep.swept
+        _line(axes, sweep, rows, factors[0] if factors else SPREAD_FIELD if spread else "case",
+              metric)
+        extra = " (mean over seeds)" if factors and spread else ""
     axes.set_title(_title(sweep, rows, extra), fontsize=9)
     return figure
 
