@@ -19,7 +19,7 @@ from mascot_mj.resources import shipped_scenarios, shipped_sweeps
 from mascot_mj.scenario import resolve
 from mascot_mj.sweep import run as sweep_run
 from mascot_mj.sweep.executors import LocalExecutor, make_executor
-from mascot_mj.sweep.spec import case_id, load_sweep, set_field
+from mascot_mj.sweep.spec import case_id, get_field, load_sweep, set_field
 
 try:
     import distributed  # noqa: F401
@@ -88,6 +88,8 @@ def test_set_field_reaches_into_lists_of_tables():
                         "costs": {"congestion": 2.0}}
     with pytest.raises(ScenarioError, match=r"disturbances\[1\].force: index 1 out of range"):
         set_field(document, "disturbances[1].force", [0.0, 0.0])
+    assert get_field(document, "disturbances[0].force") == [3.0, 0.0]
+    assert get_field(document, "disturbances[2].force") is None
 
 
 def test_seeds_that_change_nothing_are_flagged(tmp_path):

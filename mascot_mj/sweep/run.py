@@ -32,7 +32,7 @@ from tqdm.auto import tqdm
 
 from mascot_mj import io
 from mascot_mj.sweep.case import CaseResult, one_line, run_case
-from mascot_mj.sweep.spec import Case, Sweep
+from mascot_mj.sweep.spec import Case, Sweep, get_field
 
 CASES = "cases"
 ERRORS = "errors"
@@ -119,17 +119,6 @@ def _commit_case(cases: Path, case: Case, result: CaseResult, digest: str) -> No
             shutil.rmtree(temporary, ignore_errors=True)
 
 
-def field_value(config: dict, dotted: str) -> Any:
-    """The value of a dotted field (``disturbances[0].force``) in a resolved scenario."""
-    node: Any = config
-    for part in dotted.split("."):
-        name, *indices = part.replace("]", "").split("[")
-        node = node.get(name) if isinstance(node, dict) else None
-        for index in indices:
-            node = node[int(index)] if isinstance(node, list) and int(index) < len(node) else None
-    return node
-
-
 def _flat(section: dict, prefix: str) -> dict[str, Any]:
     flat: dict[str, Any] = {}
     for key, value in section.items():
@@ -152,7 +141,7 @@ def case_rows(sweep: Sweep, out: Path, failures: dict[str, CaseResult]) -> list[
     rows = []
     for case in sweep.cases:
         row: dict[str, Any] = {"case": case.id, "index": case.index}
-        row.update({name: _cell(field_value(case.config, name)) for name in sweep.swept})
+        row.update({name: _cell(get_field(case.config, name)) for name in sweep.swept})
         directory = out / CASES / case.id
         failure = failures.get(case.id)
         if failure is not None:

@@ -168,6 +168,17 @@ def set_field(document: dict, dotted: str, value: Any, *, where: str = "") -> No
             node = node[key]
 
 
+def get_field(document: dict, dotted: str) -> Any:
+    """The value of a dotted field in a (resolved) scenario, or None where it has none."""
+    node: Any = document
+    for key in _path_of(dotted, ""):
+        if isinstance(key, int):
+            node = node[key] if isinstance(node, list) and key < len(node) else None
+        else:
+            node = node.get(key) if isinstance(node, dict) else None
+    return node
+
+
 def _value_text(value: Any) -> str:
     return json.dumps(value, sort_keys=True, separators=(",", ":"))
 
