@@ -6,12 +6,17 @@ the whole ``run_sweep`` call, executor start-up included (what a user waits for)
 2 workers at least 1.7x faster than 1; Dask LocalCluster (2 workers) within 10 % of the local
 executor with 2 workers.
 
+A control runs first: the same CPU-bound pure-Python loop in 1 process, then in 2 at once. Its
+speed-up is what the machine allows at that moment (2.0 on two idle cores; less when other jobs
+hold the cores), the ceiling against which the sweep's speed-up is to be read.
+
     python benchmarks/bench_sweep.py [--iterations 60] [--skip-dask]
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import tempfile
 import time
 from pathlib import Path
@@ -34,6 +39,25 @@ def _sweep(iterations: int):
     return sweep
 
 
+def _spin(count: int) -> float:
+    started = time.perf_counter()
+    total = 0
+    for i in range(count):
+        total += i
+    return time.perf_counter() - started
+
+
+def _control(count: int = 20_000_000) -> float:
+    """Speed-up of 2 busy-loop processes over 1: the parallelism the machine offers now."""
+    one = _spin(count)
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        pool.map(_spin, [count // 1000] * 2)  # start-up, not timed
+        started = time.perf_counter()
+        pool.map(_spin, [count, count])
+        two = time.perf_counter() - started
+    return 2 * one / two
+
+
 def _timed(sweep, kind: str, workers: int, folder: Path) -> float:
     started = time.perf_counter()
     with make_executor(kind, workers=workers) as executor:
@@ -52,6 +76,8 @@ def main() -> None:
     parser.add_argument("--skip-dask", action="store_true")
     args = parser.parse_args()
     sweep = _sweep(args.iterations)
+    print(f"control: 2 busy-loop processes run {_control():.2f}x the work of 1 in the same "
+          "time (2.00 on two free cores)")
     print(f"{len(sweep.cases)} cases of pincer-congestion, {args.iterations} iterations each")
     with tempfile.TemporaryDirectory() as temporary:
         folder = Path(temporary)

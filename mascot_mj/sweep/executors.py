@@ -135,9 +135,15 @@ class DaskExecutor:
                               "tcp://HOST:8786")
         self.cluster = None
         if scheduler is None:
-            self.cluster = distributed.LocalCluster(
-                n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                dashboard_address=None, silence_logs=logging.ERROR)
+            import dask
+
+            # Worker processes forked from the local executor's fork server start with torch
+            # and the case runner already imported, as the local executor's do.
+            method = _start_context().get_start_method()
+            with dask.config.set({"distributed.worker.multiprocessing-method": method}):
+                self.cluster = distributed.LocalCluster(
+                    n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                    dashboard_address=None, silence_logs=logging.ERROR)
             self.description = f"Dask LocalCluster, {len(self.cluster.workers)} workers"
             self.client = distributed.Client(self.cluster)
             return
