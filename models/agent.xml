@@ -24,8 +24,9 @@ exactly, as the optimiser's dynamics assume.
            solref is MuJoCo's default, written out because obstacles copy it: a critically
            damped soft contact of time constant 0.02 s, so an impact at speed v overlaps by up
            to about v * 0.02 s / e before the agents separate or come to rest. -->
+      <!-- group 1: agents; obstacles are group 0, the group obstacle-sensing rays see. -->
       <geom name="sphere" type="sphere" size="0.05" contype="1" conaffinity="1" condim="1"
-            solref="0.02 1" rgba="0.15 0.4 0.85 1"/>
+            solref="0.02 1" rgba="0.15 0.4 0.85 1" group="1"/>
     </body>
   </worldbody>
 

@@ -45,10 +45,10 @@ PILLAR_HEIGHT_RADII = 4.0
 
 #: Geom group of the reference markers, so a viewer can toggle them.
 MARKER_GROUP = 2
-#: Geom groups of obstacles (and the floor) and of agents: ray casts that sense obstacles
-#: (:mod:`mascot_mj.physics.sensing`) select the obstacle group only. Both are drawn by default.
+#: Geom group of obstacles (and the floor): ray casts that sense obstacles
+#: (:mod:`mascot_mj.physics.sensing`) select it only; agents are group 1 (models/agent.xml).
+#: Both are drawn by default.
 OBSTACLE_GROUP = 0
-AGENT_GROUP = 1
 
 OBSTACLE_RGBA = (0.45, 0.45, 0.5, 1.0)
 HIDDEN_RGBA = (0.9, 0.15, 0.1, 0.45)
@@ -194,9 +194,7 @@ def _add_agents(spec: mujoco.MjSpec, scenario: Scenario, scales: np.ndarray) -> 
         for (name, attributes), coordinate in zip(template.joints, start, strict=True):
             _new(body.add_joint, prefix + name, attributes).ref = coordinate
         name, attributes = template.geom
-        geom = _new(body.add_geom, prefix + name, attributes)
-        geom.size[0] = agents.radius
-        geom.group = AGENT_GROUP
+        _new(body.add_geom, prefix + name, attributes).size[0] = agents.radius
         for name, attributes, joint in template.motors:
             motor = _new(spec.add_actuator, prefix + name, attributes)
             motor.target = prefix + joint
