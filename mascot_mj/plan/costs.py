@@ -1,8 +1,9 @@
 """The MASCOT objective: every cost term of the paper, batched over time steps.
 
-Shape terms use exact EMD plans computed on detached cost matrices; by the envelope theorem
-the gradient of ``min_pi <pi, C(x)>`` is ``<pi*, dC/dx>``, so autograd through ``C`` with the plan
-held fixed is the exact gradient wherever the optimal plan is unique.
+Shape terms use plans computed on detached positions by a transport solver
+(:mod:`mascot_mj.plan.transport`: exact by default, reusing the previous evaluation's plans); by
+the envelope theorem the gradient of ``min_pi <pi, C(x)>`` is ``<pi*, dC/dx>``, so autograd
+through ``C`` with the plan held fixed is the exact gradient wherever the optimal plan is unique.
 
 State-dependent running terms are summed over the states x_1 .. x_S (x_0 is fixed and only adds a
 constant) and multiplied by the control step dt, a rectangle rule for the paper's integrals.
@@ -16,7 +17,14 @@ import numpy as np
 import torch
 
 from mascot_mj.plan.dynamics import rollout
-from mascot_mj.plan.transport import exact_plans
+from mascot_mj.plan.transport import (
+    ExactTransport,
+    References,
+    TransportPlan,
+    chunks,
+    make_transport,
+    squared_distances,
+)
 from mascot_mj.scenario import Scenario, Shape
 from mascot_mj.scenario.geometry import surface_distances
 
@@ -25,6 +33,8 @@ TERMS = ("terminal_shape", "terminal_velocity", "terminal_mean", "effort", "runn
 
 #: Sharpness of the obstacle penalty, in units of 1 / obstacle_margin.
 OBSTACLE_SHARPNESS = 8.0
+#: Largest block of congestion kernels built at once (bytes); below it the kernel is dense.
+CONGESTION_CHUNK_BYTES = 64 * 2 ** 20
 
 
 def centred(points: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
@@ -40,57 +50,45 @@ def box_normalised(points: torch.Tensor) -> torch.Tensor:
     return points / extent.clamp(min=torch.finfo(points.dtype).eps)[..., None, None]
 
 
-def squared_distances(points: torch.Tensor, references: torch.Tensor) -> torch.Tensor:
-    """Squared Euclidean cost matrices: (..., N, d), (..., M, d) -> (..., N, M).
-
-    Expanded as |p|^2 + |r|^2 - 2 p.r so that no (..., N, M, d) temporary is built; clamped at
-    zero against the expansion's rounding.
-    """
-    cross = points @ references.transpose(-1, -2)
-    norms = (points ** 2).sum(dim=-1).unsqueeze(-1) + (references ** 2).sum(dim=-1).unsqueeze(-2)
-    return (norms - 2 * cross).clamp(min=0)
-
-
 class GaussianCongestion(torch.autograd.Function):
-    """Pairwise Gaussian kernel sum with its gradient in closed form.
+    """Pairwise Gaussian kernel sum with its gradient in closed form, in chunks of steps.
 
     For K_ij = exp(-|x_i - x_j|^2 / (2 sigma^2)), d/dx_i sum_{k != l} K_kl
     = -(2 / sigma^2) (x_i sum_j K_ij - sum_j K_ij x_j): two (N, N) products instead of autograd
-    through every elementwise step of the (..., N, N) kernel.
+    through every elementwise step of the (..., N, N) kernel. The gradient is formed in the
+    forward pass chunk by chunk, so only one chunk of kernels (at most ``budget`` bytes) ever
+    exists: memory O(S N d + budget) instead of O(S N^2). A batch that fits the budget is one
+    chunk (the dense form).
     """
 
     @staticmethod
-    def forward(ctx, positions: torch.Tensor, sigma: float) -> torch.Tensor:
-        kernel = torch.exp(squared_distances(positions, positions) * (-0.5 / sigma ** 2))
-        ctx.save_for_backward(positions, kernel)
-        ctx.sigma = sigma
-        return kernel.sum(dim=(-2, -1)) - positions.shape[-2]
+    def forward(ctx, positions: torch.Tensor, sigma: float, budget: int) -> torch.Tensor:
+        flat = positions.reshape(-1, *positions.shape[-2:])
+        count = flat.shape[-2]
+        values = flat.new_empty(len(flat))
+        gradient = torch.empty_like(flat) if ctx.needs_input_grad[0] else None
+        for part in chunks(len(flat), count, count, budget=budget):
+            points = flat[part]
+            kernel = torch.exp(squared_distances(points, points) * (-0.5 / sigma ** 2))
+            values[part] = kernel.sum(dim=(-2, -1)) - count
+            if gradient is not None:
+                gradient[part] = (points * kernel.sum(dim=-1, keepdim=True) - kernel @ points
+                                  ) * (-2.0 / sigma ** 2)
+        if gradient is not None:
+            ctx.save_for_backward(gradient.reshape(positions.shape))
+        return values.reshape(positions.shape[:-2])
 
     @staticmethod
     def backward(ctx, grad_output: torch.Tensor):
-        positions, kernel = ctx.saved_tensors
-        gradient = (positions * kernel.sum(dim=-1, keepdim=True) - kernel @ positions) * (
-            -2.0 / ctx.sigma ** 2)
-        return grad_output[..., None, None] * gradient, None
-
-
-@dataclass(frozen=True)
-class References:
-    """A shape as the matching sees it: ``points`` (M, d) tensor, possibly centred and
-    normalised; ``weights`` (M,); ``spread`` = sum_j b_j |z_j|^2."""
-
-    points: torch.Tensor
-    weights: np.ndarray
-    centre: bool
-    normalise: bool
-    spread: float
+        (gradient,) = ctx.saved_tensors
+        return grad_output[..., None, None] * gradient, None, None
 
 
 @dataclass(frozen=True)
 class ShapeMatch:
-    """Exact plans (..., N, M) and the differentiable transport cost (...)."""
+    """The plans (statistics of shape (...)) and the differentiable transport cost (...)."""
 
-    plans: np.ndarray
+    plans: TransportPlan
     cost: torch.Tensor
 
 
@@ -107,6 +105,14 @@ class Problem:
         Control steps to plan over (the remaining horizon when re-solving); default S.
     device, dtype : optional
         Torch placement; default the scenario's optimiser options.
+
+    Attributes
+    ----------
+    terminal_transport, running_transport
+        The transport solvers (an exact :class:`~mascot_mj.plan.transport.ExactTransport`
+        for the terminal shape, the scenario's ``transport.solver`` for the running shape);
+        they carry plans between evaluations, so replace them (not mutate the scenario) to
+        compare solvers.
     """
 
     def __init__(self, scenario: Scenario, *, positions: np.ndarray | None = None,
@@ -131,6 +137,9 @@ class Problem:
                                           centre=scenario.terminal.placement == "mean")
         self._running = self._references(scenario.running.shape, centre=True,
                                          normalise=scenario.running.normalise == "box")
+        self.terminal_transport = ExactTransport()
+        self.running_transport = make_transport(scenario.transport)
+        self.congestion_budget = CONGESTION_CHUNK_BYTES
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -156,33 +165,42 @@ class Problem:
         return rollout(self.x0, self.v0, controls, dt=self.dt, substeps=self.substeps,
                        integrator=self.integrator)
 
-    def _match(self, positions: torch.Tensor, references: References,
-               plans: np.ndarray | None) -> ShapeMatch:
+    def match(self, positions: torch.Tensor, references: References, *, key: str,
+              transport=None, plans: TransportPlan | None = None) -> ShapeMatch:
+        """Transport cost of positions (..., N, d) to ``references``, per their placement.
+
+        Parameters
+        ----------
+        key : str
+            Cache entry of the solver's carried plans (one per matched sequence: ``terminal``,
+            ``running``, a keyframe); the batch shape under one key must stay the same.
+        transport : optional
+            Solver; default the exact terminal engine.
+        plans : TransportPlan, optional
+            Plans to hold fixed (as for finite differences) instead of solving.
+        """
         if references.centre:
             positions = centred(positions)
         if references.normalise:
             positions = box_normalised(positions)
         if plans is None:
             with torch.no_grad():
-                costs = squared_distances(positions, references.points)
-            plans = exact_plans(costs.cpu().numpy(), self.agent_weights, references.weights)
-        # <pi, C> expanded with the plan's marginals (rows sum to a, columns to b):
-        # sum_i a_i |x_i|^2 + sum_j b_j |z_j|^2 - 2 sum_i x_i . (pi z)_i. Equal to the matrix
-        # form, but autograd only sees (..., N, d) tensors instead of (..., N, M) ones.
-        targets = self.tensor(plans) @ references.points
-        cost = ((positions ** 2).sum(dim=(-2, -1)) / positions.shape[-2] + references.spread
-                - 2 * (positions * targets).sum(dim=(-2, -1)))
-        return ShapeMatch(plans, cost)
+                plans = (transport or self.terminal_transport).plan(positions, references,
+                                                                     key=key)
+        return ShapeMatch(plans, plans.cost(positions))
 
-    def terminal_match(self, positions: torch.Tensor, plans: np.ndarray | None = None
+    def terminal_match(self, positions: torch.Tensor, plans: TransportPlan | None = None
                        ) -> ShapeMatch:
-        """EMD of positions (..., N, d) to the terminal shape, per the placement."""
-        return self._match(positions, self._terminal, plans)
+        """Exact EMD of positions (..., N, d) to the terminal shape, per the placement."""
+        return self.match(positions, self._terminal, key="terminal",
+                          transport=self.terminal_transport, plans=plans)
 
-    def running_match(self, positions: torch.Tensor, plans: np.ndarray | None = None
+    def running_match(self, positions: torch.Tensor, plans: TransportPlan | None = None
                       ) -> ShapeMatch:
-        """EMD of mean-centred (optionally box-normalised) positions to the running shape."""
-        return self._match(positions, self._running, plans)
+        """Transport cost of mean-centred (optionally box-normalised) positions (..., N, d) to
+        the running shape, by ``running_transport``."""
+        return self.match(positions, self._running, key="running",
+                          transport=self.running_transport, plans=plans)
 
     def assignment(self, positions: torch.Tensor) -> np.ndarray:
         """Reference point each agent is matched to, (T, N, d) -> (T, N) integer indices.
@@ -190,13 +208,18 @@ class Problem:
         Matched against the running shape when it is costed (the paper's roles along the path),
         else against the terminal shape.
         """
-        match = self.running_match if self.costs.running_shape > 0 else self.terminal_match
+        running = self.costs.running_shape > 0
+        references, transport = ((self._running, self.running_transport) if running
+                                 else (self._terminal, self.terminal_transport))
         with torch.no_grad():
-            return match(positions).plans.argmax(axis=-1)
+            # Its own cache key: the whole path is another batch than the optimiser's.
+            return self.match(positions, references, key="assignment",
+                              transport=transport).plans.assigned
 
     def congestion(self, positions: torch.Tensor) -> torch.Tensor:
         """sum_{i != j} exp(-|x_i - x_j|^2 / (2 sigma^2)) for positions (..., N, d) -> (...)."""
-        return GaussianCongestion.apply(positions, self.costs.congestion_sigma)
+        return GaussianCongestion.apply(positions, self.costs.congestion_sigma,
+                                        self.congestion_budget)
 
     def obstacle_penalty(self, positions: torch.Tensor) -> torch.Tensor:
         """Smooth penalty on surface distances below the margin, positions (..., N, d) -> (...).
@@ -218,14 +241,14 @@ class Problem:
         controls : torch.Tensor
             Accelerations (S, N, d).
         plans : dict, optional
-            ``{"terminal": (N, M), "running": (S, N, M)}`` to hold plans fixed (as for finite
-            differences); default: fresh exact plans.
+            ``{"terminal": TransportPlan, "running": TransportPlan}`` (as returned) to hold
+            plans fixed, as for finite differences; default: the solvers' plans.
         """
         plans = plans or {}
         positions, velocities = self.rollout(controls)
         costs, dt = self.costs, self.dt
         terms: dict[str, torch.Tensor] = {}
-        used: dict[str, np.ndarray] = {}
+        used: dict[str, TransportPlan] = {}
         zero = controls.new_zeros(())
         if costs.terminal_shape > 0:
             match = self.terminal_match(positions[-1], plans.get("terminal"))

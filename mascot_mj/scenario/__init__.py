@@ -16,6 +16,7 @@ from mascot_mj.scenario.load import (
     Shape,
     Terminal,
     TrackingOptions,
+    TransportOptions,
     apply_overrides,
     load_scenario,
     resolve,
@@ -23,5 +24,5 @@ from mascot_mj.scenario.load import (
 from mascot_mj.scenario.obstacles import Obstacle
 
 __all__ = ["Agents", "Costs", "Disturbance", "Horizon", "Obstacle", "OptimiserOptions", "Running",
-           "Scenario", "Shape", "Terminal", "TrackingOptions", "apply_overrides", "load_scenario",
-           "resolve"]
+           "Scenario", "Shape", "Terminal", "TrackingOptions", "TransportOptions",
+           "apply_overrides", "load_scenario", "resolve"]

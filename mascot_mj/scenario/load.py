@@ -159,6 +159,15 @@ class OptimiserOptions:
 
 
 @dataclass(frozen=True)
+class TransportOptions:
+    """Solver of the running shape plans (:mod:`mascot_mj.plan.transport`); blur in m."""
+
+    solver: str = "exact"
+    blur: float = 0.01
+    scaling: float = 0.8
+
+
+@dataclass(frozen=True)
 class TrackingOptions:
     """The closed loop of :mod:`mascot_mj.physics.track`; gains in 1/s^2 and 1/s, threshold in m."""
 
@@ -190,6 +199,7 @@ class Scenario:
     tracking: TrackingOptions
     disturbances: tuple[Disturbance, ...]
     config: dict
+    transport: TransportOptions = TransportOptions()
 
     @property
     def modelled_obstacles(self) -> tuple[Obstacle, ...]:
@@ -442,6 +452,7 @@ def resolve(raw: dict, *, name: str = "scenario") -> Scenario:
     optimiser = _resolve_fields(raw.get("optimiser", {}), SCHEMA["optimiser"], "optimiser", dim)
     _check_device(optimiser["device"])
 
+    transport = _resolve_transport(raw.get("transport", {}), dim)
     obstacle_tables = _resolve_list(raw, "obstacles", dim)
 
     obstacles = tuple(_build_obstacle(o, f"obstacles[{i}]") for i, o in
@@ -469,7 +480,7 @@ def resolve(raw: dict, *, name: str = "scenario") -> Scenario:
                          for i, table in enumerate(disturbance_tables))
 
     config.update(agents=agents, horizon=horizon, terminal=terminal, running=running,
-                  costs=costs, optimiser=optimiser, tracking=tracking)
+                  costs=costs, optimiser=optimiser, tracking=tracking, transport=transport)
     if obstacle_tables:
         config["obstacles"] = obstacle_tables
     if disturbance_tables:
@@ -488,7 +499,23 @@ def resolve(raw: dict, *, name: str = "scenario") -> Scenario:
         tracking=TrackingOptions(**tracking),
         disturbances=disturbances,
         config=config,
+        transport=TransportOptions(**transport),
     )
+
+
+def _resolve_transport(raw: Any, dim: int) -> dict:
+    """The ``[transport]`` table; Sinkhorn options are refused on the exact solver."""
+    transport = _resolve_fields(raw, SCHEMA["transport"], "transport", dim)
+    if transport["solver"] == "exact":
+        for key in ("blur", "scaling"):
+            if key in raw:
+                raise ScenarioError(f"transport.{key}", 'only applies with solver = '
+                                    '"sinkhorn"; remove it or set transport.solver = "sinkhorn"')
+        # The resolved config is written next to every run and must load again.
+        return {"solver": "exact"}
+    if transport["scaling"] >= 1:
+        raise ScenarioError("transport.scaling", f"must be < 1, got {transport['scaling']:g}")
+    return transport
 
 
 def _build_disturbance(table: dict, path: str, count: int, duration: float) -> Disturbance:

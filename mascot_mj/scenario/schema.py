@@ -263,6 +263,20 @@ SCHEMA: dict[str, Any] = {
         "device": Field("str", "cpu", doc="torch device (cpu, cuda, cuda:1, ...)"),
         "dtype": Field("str", "float64", doc="torch dtype", choices=("float64", "float32")),
     },
+    "transport": {
+        "solver": Field("str", "exact", doc="plans of the running shape terms: exact (EMD, "
+                        "plans carried between evaluations and certified by their duals) or "
+                        "sinkhorn (entropic, for thousands of agents; the term becomes "
+                        "<pi, C> + reg KL(pi / a b^T), reg = 2 blur^2, and report.json gives its "
+                        "gap to the EMD). The terminal shape is always exact",
+                        choices=("exact", "sinkhorn")),
+        "blur": Field("float", 0.01, "m", "sinkhorn: entropic length scale (GeomLoss blur) in "
+                      "the running match's units (box-normalised units with running.normalise "
+                      "= box); the bias grows like blur^2", minimum=0, strict_minimum=True),
+        "scaling": Field("float", 0.8, doc="sinkhorn: epsilon-scaling ratio, in (0, 1); closer "
+                         "to 1 is more accurate and slower", minimum=0, strict_minimum=True,
+                         maximum=1),
+    },
     "tracking": {
         "mode": Field("str", "divergence", doc="divergence: re-solve when the simulation "
                       "drifts from the plan; receding: re-solve every `every` steps; "

@@ -1,4 +1,4 @@
-"""Exact optimal-transport plans for batches of cost matrices.
+"""Exact optimal-transport plans solved from scratch, and the closed form for two references.
 
 Equal sizes with uniform weights are assignment problems (``linear_sum_assignment``); every
 other case goes to POT's network simplex (``ot.emd``). Never POT's batched proximal solver: in
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 import ot
+import torch
 from scipy.optimize import linear_sum_assignment
 
 EMD_MAX_ITERATIONS = 1_000_000
@@ -24,11 +25,11 @@ EMD_MAX_ITERATIONS = 1_000_000
 
 def is_assignment(a: np.ndarray, b: np.ndarray) -> bool:
     """Whether weights ``a`` (N,) and ``b`` (M,) make OT an assignment problem."""
-    return len(a) == len(b) and np.all(a == a[0]) and np.all(b == b[0])
+    return len(a) == len(b) and bool(np.all(a == a[0])) and bool(np.all(b == b[0]))
 
 
 def exact_plans(costs: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Exact EMD plans for every cost matrix in the batch.
+    """Exact EMD plans for every cost matrix in the batch, each solved from scratch.
 
     Parameters
     ----------
@@ -52,3 +53,20 @@ def exact_plans(costs: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         for index, cost in enumerate(flat):
             plans[index] = ot.emd(a, b, cost, numItermax=EMD_MAX_ITERATIONS)
     return plans.reshape(costs.shape)
+
+
+def two_point_plans(costs: torch.Tensor, a: torch.Tensor, b: np.ndarray) -> torch.Tensor:
+    """Exact plans to two references by sorting, batched: (B, N, 2) costs -> (B, N, 2) plans.
+
+    With M = 2 the plan is fixed by the mass m_i <= a_i each agent sends to reference 0, and
+    <pi, C> = sum_i m_i (C_i0 - C_i1) + const under sum_i m_i = b_0: a fractional knapsack, whose
+    optimum fills reference 0 with the agents of smallest cost difference first. O(N log N) per
+    step instead of a network simplex; ties leave the cost unchanged.
+    """
+    difference = costs[..., 0] - costs[..., 1]
+    order = torch.argsort(difference, dim=-1, stable=True)
+    mass = a.expand_as(difference).gather(-1, order)
+    before = torch.cumsum(mass, dim=-1) - mass
+    first_sorted = torch.minimum((float(b[0]) - before).clamp(min=0), mass)
+    first = torch.empty_like(first_sorted).scatter_(-1, order, first_sorted)
+    return torch.stack([first, a - first], dim=-1)

@@ -1,0 +1,118 @@
+"""What the cost needs from a batch of transport plans, and the cost matrices they are solved on.
+
+A plan pi (N, M) enters the transport cost only through its row masses r = pi 1, the row targets
+t = pi z and the constant sum_j (pi^T 1)_j |z_j|^2:
+
+    <pi, C> = sum_i r_i |x_i|^2 + sum_j c_j |z_j|^2 - 2 sum_i x_i . t_i,   C_ij = |x_i - z_j|^2,
+
+so a :class:`TransportPlan` stores those (..., N) and (..., N, d) arrays, never the (..., N, M)
+plan, and autograd sees only (..., N, d) tensors (the envelope gradient with the plan held fixed).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+#: Largest cost-matrix chunk a solver builds at once (bytes); batches are split over steps.
+CHUNK_BYTES = 32 * 2 ** 20
+
+
+@dataclass(frozen=True)
+class References:
+    """A shape as the matching sees it: ``points`` (M, d) tensor, possibly centred and
+    normalised; ``weights`` (M,); ``spread`` = sum_j b_j |z_j|^2."""
+
+    points: torch.Tensor
+    weights: np.ndarray
+    centre: bool
+    normalise: bool
+    spread: float
+
+
+@dataclass(frozen=True)
+class TransportPlan:
+    """Sufficient statistics of a batch of plans (leading shape ``...``).
+
+    ``targets`` (..., N, d) = pi z; ``row_mass`` (..., N) = pi 1; ``spread`` (...) =
+    sum_j (pi^T 1)_j |z_j|^2; ``offset`` (...) is added to the cost (the entropy part of an
+    entropic value, zero for exact plans); ``assigned`` (..., N) is the reference carrying the
+    largest share of each agent; ``value`` (...) the solver's transport value at the positions it
+    was solved for; ``bound`` (...) an upper bound on ``|value - EMD|`` (zero for exact plans).
+    """
+
+    targets: torch.Tensor
+    row_mass: torch.Tensor
+    spread: torch.Tensor
+    offset: torch.Tensor
+    assigned: np.ndarray
+    value: np.ndarray
+    bound: np.ndarray
+
+    def cost(self, positions: torch.Tensor) -> torch.Tensor:
+        """Differentiable transport cost of positions (..., N, d) under the fixed plans: (...)."""
+        return ((self.row_mass * (positions ** 2).sum(dim=-1)).sum(dim=-1) + self.spread
+                - 2 * (positions * self.targets).sum(dim=(-2, -1)) + self.offset)
+
+    @staticmethod
+    def concatenate(parts: list[TransportPlan], batch: tuple[int, ...]) -> TransportPlan:
+        """Join plans solved on consecutive chunks of a flattened batch; reshape to ``batch``."""
+        def join(name):
+            values = [getattr(part, name) for part in parts]
+            joined = (torch.cat(values) if isinstance(values[0], torch.Tensor)
+                      else np.concatenate(values))
+            return joined.reshape((*batch, *joined.shape[1:]))
+        return TransportPlan(**{name: join(name) for name in (
+            "targets", "row_mass", "spread", "offset", "assigned", "value", "bound")})
+
+
+def squared_distances(points: torch.Tensor, references: torch.Tensor) -> torch.Tensor:
+    """Squared Euclidean cost matrices: (..., N, d), (..., M, d) -> (..., N, M).
+
+    Expanded as |p|^2 + |r|^2 - 2 p.r so that no (..., N, M, d) temporary is built; clamped at
+    zero against the expansion's rounding.
+    """
+    cross = points @ references.transpose(-1, -2)
+    norms = (points ** 2).sum(dim=-1).unsqueeze(-1) + (references ** 2).sum(dim=-1).unsqueeze(-2)
+    return (norms - 2 * cross).clamp(min=0)
+
+
+def chunks(batch: int, rows: int, columns: int, *, budget: int = CHUNK_BYTES
+           ) -> Iterator[slice]:
+    """Slices of a batch of ``batch`` (rows, columns) float64 matrices, each within ``budget``."""
+    step = max(1, budget // (8 * rows * columns))
+    for start in range(0, batch, step):
+        yield slice(start, min(start + step, batch))
+
+
+def dense_plan(plans: np.ndarray | torch.Tensor, references: References, *,
+               value: np.ndarray, bound: np.ndarray | None = None,
+               offset: torch.Tensor | None = None) -> TransportPlan:
+    """Statistics of dense plans (B, N, M) (numpy or torch) against ``references``."""
+    points = references.points
+    plans = torch.as_tensor(plans, dtype=points.dtype, device=points.device)
+    columns = plans.sum(dim=-2)
+    spread = columns @ (points ** 2).sum(dim=-1)
+    return TransportPlan(
+        targets=plans @ points, row_mass=plans.sum(dim=-1), spread=spread,
+        offset=torch.zeros_like(spread) if offset is None else offset,
+        assigned=plans.argmax(dim=-1).cpu().numpy(), value=np.asarray(value, dtype=float),
+        bound=np.zeros(len(plans)) if bound is None else np.asarray(bound, dtype=float))
+
+
+def assignment_plan(columns: torch.Tensor, references: References, *, value: np.ndarray
+                    ) -> TransportPlan:
+    """Statistics of assignments: agent i -> reference ``columns[b, i]``, mass 1/N each."""
+    points = references.points
+    count = columns.shape[-1]
+    row_mass = torch.full(columns.shape, 1.0 / count, dtype=points.dtype, device=points.device)
+    return TransportPlan(
+        targets=points[columns] / count, row_mass=row_mass,
+        spread=torch.full(columns.shape[:-1], references.spread, dtype=points.dtype,
+                          device=points.device),
+        offset=torch.zeros(columns.shape[:-1], dtype=points.dtype, device=points.device),
+        assigned=columns.cpu().numpy(), value=np.asarray(value, dtype=float),
+        bound=np.zeros(len(columns)))

@@ -1,0 +1,195 @@
+"""Transport engine: reused plans equal fresh exact solves, Sinkhorn bounds, chunked congestion."""
+
+from __future__ import annotations
+
+import numpy as np
+import ot
+import pytest
+import tomli_w
+import torch
+from conftest import BASE, merged
+
+from mascot_mj.cli import main
+from mascot_mj.plan import Problem, solve
+from mascot_mj.plan.transport import (
+    ExactTransport,
+    References,
+    SinkhornTransport,
+    two_point_plans,
+)
+from mascot_mj.scenario import resolve
+
+
+def _references(points: np.ndarray, weights: np.ndarray) -> References:
+    tensor = torch.tensor(points)
+    return References(tensor, weights, centre=False, normalise=False,
+                      spread=float(weights @ (points ** 2).sum(axis=1)))
+
+
+def _emd(positions: np.ndarray, points: np.ndarray, weights: np.ndarray) -> float:
+    """Exact EMD by POT's network simplex, from scratch."""
+    a = np.full(len(positions), 1.0 / len(positions))
+    return ot.emd2(a, weights, ot.dist(positions, points), numItermax=10 ** 7)
+
+
+def test_two_point_closed_form_equals_network_simplex():
+    rng = np.random.default_rng(3)
+    positions = rng.normal(size=(20, 17, 2))
+    points = rng.normal(size=(2, 2))
+    weights = np.array([0.37, 0.63])
+    costs = torch.tensor(ot.dist(positions.reshape(-1, 2), points).reshape(20, 17, 2))
+    plans = two_point_plans(costs, torch.full((17,), 1 / 17, dtype=torch.float64), weights)
+    assert torch.allclose(plans.sum(dim=-1), torch.tensor(1 / 17, dtype=torch.float64))
+    assert torch.allclose(plans.sum(dim=-2), torch.tensor(weights))
+    ours = (plans * costs).sum(dim=(-2, -1)).numpy()
+    reference = [_emd(x, points, weights) for x in positions]
+    np.testing.assert_allclose(ours, reference, rtol=0, atol=1e-13)
+
+
+def test_a_carried_assignment_that_stopped_being_optimal_is_resolved():
+    rng = np.random.default_rng(1)
+    points = rng.normal(size=(30, 2))
+    weights = np.full(30, 1 / 30)
+    references = _references(points, weights)
+    engine = ExactTransport()
+    positions = points[rng.permutation(30)] + 0.01 * rng.normal(size=(30, 2))
+    engine.plan(torch.tensor(positions[None]), references, key="k")
+    moved = positions.copy()
+    moved[[0, 1]] = moved[[1, 0]]  # two agents trade places: the old plan is now far off
+    plan = engine.plan(torch.tensor(moved[None]), references, key="k")
+    assert engine.statistics.resolved == 2
+    assert plan.value[0] == pytest.approx(_emd(moved, points, weights), abs=1e-13)
+
+
+class _Checked:
+    """A transport engine that checks every plan against a fresh exact solve."""
+
+    def __init__(self, engine, fresh):
+        self.engine, self.fresh = engine, fresh
+        self.worst, self.calls, self.changes, self.previous = 0.0, 0, 0, None
+
+    def plan(self, positions, references, *, key):
+        plan = self.engine.plan(positions, references, key=key)
+        reference = self.fresh.plan(positions, references, key=key)
+        self.worst = max(self.worst, float(np.abs(plan.value - reference.value).max()))
+        if self.previous is not None and self.previous.shape == plan.assigned.shape:
+            self.changes += int((self.previous != plan.assigned).any(axis=-1).sum())
+        self.previous, self.calls = plan.assigned, self.calls + 1
+        return plan
+
+
+RANDOM_SHAPES = {
+    "assignment": {"kind": "points", "points": np.random.default_rng(5).uniform(
+        -1, 1, size=(12, 2)).tolist()},
+    "weighted": {"kind": "points", "points": np.random.default_rng(6).uniform(
+        -1, 1, size=(5, 2)).tolist(), "weights": [0.1, 0.3, 0.2, 0.25, 0.15]},
+    "two points": {"kind": "points", "points": [[0.0, 0.6], [0.0, -0.6]],
+                   "weights": [0.4, 0.6]},
+}
+
+
+@pytest.mark.parametrize("kind", sorted(RANDOM_SHAPES))
+def test_reused_plans_equal_fresh_solves_along_an_optimisation(kind):
+    scenario = resolve(merged(BASE, {
+        "seed": 4,
+        "agents": {"count": 12, "radius": 0.02, "start": {
+            "layout": "random", "low": [-1.0, -1.0], "high": [1.0, 1.0]}},
+        "horizon": {"duration": 1.0, "steps": 30, "substeps": 1},
+        "terminal": {"shape": {"kind": "points", "points": np.random.default_rng(7).uniform(
+            1, 3, size=(12, 2)).tolist()}},
+        "running": {"shape": RANDOM_SHAPES[kind]},
+        "costs": {"terminal_shape": 100.0, "terminal_velocity": 10.0, "running_shape": 20.0,
+                  "congestion": 0.5, "congestion_sigma": 0.2},
+        "optimiser": {"method": "lbfgs", "iterations": 120},
+    }))
+    checked = Problem(scenario)
+    checked.terminal_transport = _Checked(ExactTransport(), ExactTransport(reuse=False))
+    checked.running_transport = _Checked(ExactTransport(), ExactTransport(reuse=False))
+    reused = solve(checked, progress=False)
+    fresh_problem = Problem(scenario)
+    fresh_problem.terminal_transport = ExactTransport(reuse=False)
+    fresh_problem.running_transport = ExactTransport(reuse=False)
+    fresh = solve(fresh_problem, progress=False)
+
+    running = checked.running_transport
+    assert running.calls >= 40
+    assert running.changes >= 20, running.changes
+    assert running.worst <= 1e-12
+    assert checked.terminal_transport.worst <= 1e-12
+    if kind == "assignment":
+        statistics = running.engine.statistics
+        assert statistics.certified > statistics.resolved  # the reuse is real
+    assert reused.costs["total"] == pytest.approx(fresh.costs["total"], rel=1e-8)
+
+
+def test_sinkhorn_emd_is_within_its_bound_of_the_exact_emd():
+    rng = np.random.default_rng(2)
+    positions = rng.normal(size=(3, 200, 2))
+    points = rng.uniform(-1, 1, size=(200, 2))
+    weights = rng.uniform(0.5, 1.5, size=200)
+    weights /= weights.sum()
+    solver = SinkhornTransport(blur=0.05, scaling=0.9)
+    upper, lower = solver.bounds(torch.tensor(positions), _references(points, weights))
+    exact = np.array([_emd(x, points, weights) for x in positions])
+    assert np.all(lower <= exact + 1e-12) and np.all(exact <= upper + 1e-12)
+    assert np.all(upper - lower <= 0.05 * exact)  # a useful bound, not a vacuous one
+    plan = solver.plan(torch.tensor(positions), _references(points, weights), key="k")
+    assert plan.row_mass.sum(dim=-1).numpy() == pytest.approx(1.0, abs=1e-6)
+
+
+def test_sinkhorn_cost_gradient_is_the_envelope_gradient():
+    """Value and gradient agree (the line search sees one function): central differences
+    of the entropic value, re-solved at each point, match the envelope gradient."""
+    rng = np.random.default_rng(8)
+    positions = torch.tensor(rng.normal(size=(40, 2)), requires_grad=True)
+    references = _references(rng.normal(size=(30, 2)), np.full(30, 1 / 30))
+    solver = SinkhornTransport(blur=0.3, scaling=0.9)
+    cost = solver.plan(positions, references, key="k").cost(positions)
+    (gradient,) = torch.autograd.grad(cost, positions)
+    direction = torch.tensor(rng.normal(size=(40, 2)))
+    step = 1e-5
+
+    def value(x):
+        return solver.plan(x, references, key="k").cost(x).item()
+    numeric = (value(positions + step * direction) - value(positions - step * direction)) / (
+        2 * step)
+    assert (gradient * direction).sum().item() == pytest.approx(numeric, rel=1e-5)
+
+
+def _dense_congestion(positions: torch.Tensor, sigma: float) -> torch.Tensor:
+    """The kernel sum written out with broadcasting, differentiated by autograd."""
+    gaps = ((positions[..., :, None, :] - positions[..., None, :, :]) ** 2).sum(dim=-1)
+    return torch.exp(-gaps / (2 * sigma ** 2)).sum(dim=(-2, -1)) - positions.shape[-2]
+
+
+def test_chunked_congestion_equals_the_dense_form(make_scenario):
+    problem = Problem(make_scenario({"costs": {"congestion": 1.0, "congestion_sigma": 0.3}}))
+    rng = np.random.default_rng(0)
+    positions = torch.tensor(rng.normal(size=(9, 40, 2)), requires_grad=True)
+    weights = torch.tensor(rng.uniform(size=9))
+    reference = (weights * _dense_congestion(positions, 0.3)).sum()
+    (expected,) = torch.autograd.grad(reference, positions)
+    problem.congestion_budget = 2 * 8 * 40 * 40  # two steps a chunk: five chunks
+    value = (weights * problem.congestion(positions)).sum()
+    (gradient,) = torch.autograd.grad(value, positions)
+    assert value.item() == pytest.approx(reference.item(), rel=1e-10)
+    assert torch.allclose(gradient, expected, rtol=1e-10, atol=1e-12 * expected.abs().max())
+
+
+@pytest.mark.parametrize("table, field", [
+    ({"solver": "hungarian"}, "transport.solver"),
+    ({"solver": "sinkhorn", "blur": 0.0}, "transport.blur"),
+    ({"solver": "sinkhorn", "blur": -0.1}, "transport.blur"),
+    ({"solver": "sinkhorn", "scaling": 1.0}, "transport.scaling"),
+    ({"blur": 0.05}, "transport.blur"),
+    ({"solver": "exact", "scaling": 0.5}, "transport.scaling"),
+])
+def test_bad_transport_options_give_one_line_naming_the_field(table, field, tmp_path, capsys):
+    path = tmp_path / "bad.toml"
+    path.write_text(tomli_w.dumps(merged(BASE, {"transport": table})))
+    out = tmp_path / "out"
+    assert main(["optimise", str(path), "--out", str(out), "--quiet"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1
+    assert error.startswith(f"mascot-mj: error: {field}:"), error
+    assert not out.exists()
