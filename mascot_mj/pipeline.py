@@ -76,7 +76,9 @@ def optimise(scenario: Scenario, out: str | Path, *, progress: bool = True) -> S
         cost_terms=np.array(("total", *TERMS)),
     )
     io.write_toml(out / io.SCENARIO_FILE, scenario.config)
-    io.update_report(out, "plan", plan_report(scenario, solution, assignment))
+    report = plan_report(scenario, solution, assignment)
+    report["transport"] = problem.transport_report(problem.tensor(solution.positions))
+    io.update_report(out, "plan", report)
     return solution
 
 

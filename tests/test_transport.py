@@ -51,7 +51,7 @@ def test_a_carried_assignment_that_stopped_being_optimal_is_resolved():
     points = rng.normal(size=(30, 2))
     weights = np.full(30, 1 / 30)
     references = _references(points, weights)
-    engine = ExactTransport()
+    engine = ExactTransport(reuse_from=0)
     positions = points[rng.permutation(30)] + 0.01 * rng.normal(size=(30, 2))
     engine.plan(torch.tensor(positions[None]), references, key="k")
     moved = positions.copy()
@@ -103,8 +103,11 @@ def test_reused_plans_equal_fresh_solves_along_an_optimisation(kind):
         "optimiser": {"method": "lbfgs", "iterations": 120},
     }))
     checked = Problem(scenario)
-    checked.terminal_transport = _Checked(ExactTransport(), ExactTransport(reuse=False))
-    checked.running_transport = _Checked(ExactTransport(), ExactTransport(reuse=False))
+    # reuse_from=0: certify even these small assignments (the default solves them afresh).
+    checked.terminal_transport = _Checked(ExactTransport(reuse_from=0),
+                                          ExactTransport(reuse=False))
+    checked.running_transport = _Checked(ExactTransport(reuse_from=0),
+                                         ExactTransport(reuse=False))
     reused = solve(checked, progress=False)
     fresh_problem = Problem(scenario)
     fresh_problem.terminal_transport = ExactTransport(reuse=False)
@@ -193,3 +196,20 @@ def test_bad_transport_options_give_one_line_naming_the_field(table, field, tmp_
     assert len(error.splitlines()) == 1
     assert error.startswith(f"mascot-mj: error: {field}:"), error
     assert not out.exists()
+
+
+def test_sinkhorn_run_reports_its_gap_to_the_exact_emd(make_scenario, tmp_path):
+    from mascot_mj import io, pipeline
+    scenario = make_scenario({
+        "agents": {"count": 9, "start": {"layout": "grid", "rows": 3, "cols": 3,
+                                         "spacing": 0.3}},
+        "terminal": {"shape": {"kind": "ring", "centre": [1.0, 0.0], "radius": 0.4,
+                               "count": 9}},
+        "costs": {"running_shape": 5.0},
+        "transport": {"solver": "sinkhorn", "blur": 0.05},
+        "optimiser": {"method": "lbfgs", "iterations": 5}})
+    pipeline.optimise(scenario, tmp_path, progress=False)
+    transport = io.read_report(tmp_path)["plan"]["transport"]
+    assert transport["solver"] == "sinkhorn" and transport["reg"] == pytest.approx(0.005)
+    for part in ("terminal", "running"):
+        assert 0 <= transport[part]["error"] <= transport[part]["bound"]

@@ -33,6 +33,8 @@ TERMS = ("terminal_shape", "terminal_velocity", "terminal_mean", "effort", "runn
 
 #: Sharpness of the obstacle penalty, in units of 1 / obstacle_margin.
 OBSTACLE_SHARPNESS = 8.0
+#: Largest N x M for which a Sinkhorn run's report re-solves every running plan exactly.
+EXACT_REPORT_PAIRS = 1000 * 1000
 #: Largest block of congestion kernels built at once (bytes); below it the kernel is dense.
 CONGESTION_CHUNK_BYTES = 64 * 2 ** 20
 
@@ -165,6 +167,15 @@ class Problem:
         return rollout(self.x0, self.v0, controls, dt=self.dt, substeps=self.substeps,
                        integrator=self.integrator)
 
+    @staticmethod
+    def placed(positions: torch.Tensor, references: References) -> torch.Tensor:
+        """Positions (..., N, d) as ``references`` are matched: centred, normalised or as is."""
+        if references.centre:
+            positions = centred(positions)
+        if references.normalise:
+            positions = box_normalised(positions)
+        return positions
+
     def match(self, positions: torch.Tensor, references: References, *, key: str,
               transport=None, plans: TransportPlan | None = None) -> ShapeMatch:
         """Transport cost of positions (..., N, d) to ``references``, per their placement.
@@ -179,10 +190,7 @@ class Problem:
         plans : TransportPlan, optional
             Plans to hold fixed (as for finite differences) instead of solving.
         """
-        if references.centre:
-            positions = centred(positions)
-        if references.normalise:
-            positions = box_normalised(positions)
+        positions = self.placed(positions, references)
         if plans is None:
             with torch.no_grad():
                 plans = (transport or self.terminal_transport).plan(positions, references,
@@ -215,6 +223,37 @@ class Problem:
             # Its own cache key: the whole path is another batch than the optimiser's.
             return self.match(positions, references, key="assignment",
                               transport=transport).plans.assigned
+
+    def transport_report(self, positions: torch.Tensor) -> dict:
+        """The ``transport`` part of the plan report for a path (S + 1, N, d).
+
+        The solver's name; for the exact solver, how the engine obtained its plans; for Sinkhorn,
+        ``reg``, ``blur`` and, for the terminal positions and the running path, the approximate
+        EMD (the cost of the entropic plan rounded onto the marginals), a bound on its error
+        (that upper bound minus a dual lower bound), and the exact EMD where affordable (every
+        terminal one; the running ones up to :data:`EXACT_REPORT_PAIRS` agent-reference pairs).
+        """
+        solver = self.running_transport
+        report: dict = {"solver": solver.name}
+        if isinstance(solver, ExactTransport):
+            statistics = solver.statistics
+            report.update(certified=statistics.certified, resolved=statistics.resolved,
+                          closed_form=statistics.closed_form)
+            return report
+        report.update(reg=solver.reg, blur=solver.blur, scaling=solver.scaling)
+        with torch.no_grad():
+            final = self.placed(positions[-1], self._terminal)
+            upper, lower = solver.bounds(final[None], self._terminal)
+            exact = ExactTransport(reuse=False).plan(final[None], self._terminal, key="report")
+            report["terminal"] = _gap(upper, lower, exact.value)
+            if self.costs.running_shape > 0:
+                path = self.placed(positions[1:], self._running)
+                upper, lower = solver.bounds(path, self._running)
+                affordable = path.shape[-2] * len(self._running.weights) <= EXACT_REPORT_PAIRS
+                exact = (ExactTransport(reuse=False).plan(path, self._running, key="report").value
+                         if affordable else None)
+                report["running"] = _gap(upper, lower, exact)
+        return report
 
     def congestion(self, positions: torch.Tensor) -> torch.Tensor:
         """sum_{i != j} exp(-|x_i - x_j|^2 / (2 sigma^2)) for positions (..., N, d) -> (...)."""
@@ -271,3 +310,11 @@ class Problem:
             terms["obstacle"] = costs.obstacle * dt * self.obstacle_penalty(path).sum()
         terms = {name: terms.get(name, zero) for name in TERMS}
         return sum(terms.values()), terms, used
+
+
+def _gap(upper: np.ndarray, lower: np.ndarray, exact: np.ndarray | None) -> dict:
+    """Approximate EMDs (upper bounds), their error bounds and, where given, the exact EMDs."""
+    gap = {"approximate": float(upper.mean()), "bound": float((upper - lower).max())}
+    if exact is not None:
+        gap.update(exact=float(exact.mean()), error=float(np.abs(upper - exact).max()))
+    return gap

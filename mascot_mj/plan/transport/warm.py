@@ -43,6 +43,10 @@ from mascot_mj.plan.transport.plans import (
     squared_distances,
 )
 
+#: Below this many agents an assignment is solved from scratch by ``linear_sum_assignment``:
+#: measured faster than both the certificate (its passes are torch calls of fixed overhead) and
+#: the warm-started network simplex (0.02 ms against 1.4 ms at N = 25, 7.8 against 8.3 at 200).
+REUSE_MIN_AGENTS = 200
 #: Certificate tolerance relative to the largest cost of a problem: the certified plan's cost is
 #: within this of the optimum (far below the 1e-12 the solvers themselves agree to).
 RELATIVE_TOLERANCE = 1e-13
@@ -75,16 +79,21 @@ class ExactTransport:
     reuse : bool
         False solves every problem from scratch on every call (``linear_sum_assignment`` or
         ``ot.emd``), the reference the engine is tested against.
+    reuse_from : int
+        Assignments of fewer agents are solved from scratch (default
+        :data:`REUSE_MIN_AGENTS`, where that was measured faster).
     repair_passes : int
         Bellman-Ford passes tried before an assignment is re-solved.
     """
 
     name = "exact"
 
-    def __init__(self, *, reuse: bool = True, repair_passes: int = 6):
+    def __init__(self, *, reuse: bool = True, repair_passes: int = 8,
+                 reuse_from: int = REUSE_MIN_AGENTS):
         if repair_passes < 1:
             raise ValueError(f"repair_passes must be >= 1, got {repair_passes}")
         self.reuse = reuse
+        self.reuse_from = reuse_from
         self.repair_passes = repair_passes
         self.statistics = EngineStatistics()
         self._cache: dict[str, _Duals] = {}
@@ -109,7 +118,7 @@ class ExactTransport:
             self.statistics.closed_form += len(flat)
             parts = [self._two_point(flat[part], references, a) for part in
                      chunks(len(flat), count, 2)]
-        elif not self.reuse:
+        elif not self.reuse or (is_assignment(a, b) and count < self.reuse_from):
             parts = [self._fresh(flat[part], references, a) for part in
                      chunks(len(flat), count, len(b))]
         else:
