@@ -51,7 +51,7 @@ def test_a_carried_assignment_that_stopped_being_optimal_is_resolved():
     points = rng.normal(size=(30, 2))
     weights = np.full(30, 1 / 30)
     references = _references(points, weights)
-    engine = ExactTransport(reuse_from=0)
+    engine = ExactTransport(certify_assignments=True)
     positions = points[rng.permutation(30)] + 0.01 * rng.normal(size=(30, 2))
     engine.plan(torch.tensor(positions[None]), references, key="k")
     moved = positions.copy()
@@ -103,10 +103,10 @@ def test_reused_plans_equal_fresh_solves_along_an_optimisation(kind):
         "optimiser": {"method": "lbfgs", "iterations": 120},
     }))
     checked = Problem(scenario)
-    # reuse_from=0: certify even these small assignments (the default solves them afresh).
-    checked.terminal_transport = _Checked(ExactTransport(reuse_from=0),
+    # Assignments certified rather than solved afresh (the default), to test the certificate.
+    checked.terminal_transport = _Checked(ExactTransport(certify_assignments=True),
                                           ExactTransport(reuse=False))
-    checked.running_transport = _Checked(ExactTransport(reuse_from=0),
+    checked.running_transport = _Checked(ExactTransport(certify_assignments=True),
                                          ExactTransport(reuse=False))
     reused = solve(checked, progress=False)
     fresh_problem = Problem(scenario)
@@ -115,10 +115,10 @@ def test_reused_plans_equal_fresh_solves_along_an_optimisation(kind):
     fresh = solve(fresh_problem, progress=False)
 
     running = checked.running_transport
-    assert running.calls >= 40
-    assert running.changes >= 20, running.changes
     assert running.worst <= 1e-12
     assert checked.terminal_transport.worst <= 1e-12
+    assert running.calls >= 40
+    assert running.changes >= 20, running.changes
     if kind == "assignment":
         statistics = running.engine.statistics
         assert statistics.certified > statistics.resolved  # the reuse is real

@@ -4,15 +4,17 @@ Between two evaluations of an optimiser only a few of the S + 1 plans change, so
 keeps, per cache key (``"terminal"``, ``"running"``, a keyframe ...), the previous plans and
 their LP duals, and per problem in the batch:
 
-- **Assignments** (N = M, uniform weights): the previous permutation sigma is *certified*
-  optimal for the new costs by duals. With u_i = C_i,sigma(i) - v_sigma(i) (tight on the plan)
-  the column duals are repaired by Bellman-Ford passes v_j <- min_i (C_ij - u_i) on the residual
-  graph, warm-started from the previous duals; when a pass moves no v_j by more than the
+- **Assignments** (N = M, uniform weights), with ``certify_assignments`` (measured slower
+  than solving afresh on the CPUs here, so not the default): the previous permutation sigma is
+  *certified* optimal for the new costs by duals. With u_i = C_i,sigma(i) - v_sigma(i) (tight on
+  the plan) the column duals are repaired by Bellman-Ford passes v_j <- min_i (C_ij - u_i) on the
+  residual graph, warm-started from the previous duals; when a pass moves no v_j by more than the
   tolerance tol, every reduced cost C_ij - u_i - v_j is >= -tol and the plan is optimal to within
   tol (for any plan pi', <pi', C> >= sum_i a_i u_i + sum_j b_j v_j - tol = <pi, C> - tol).
   Problems not certified within ``repair_passes`` (a plan that really changed, a negative cycle)
   are re-solved by the network simplex warm-started from the repaired duals
-  (``ot.emd(..., potentials_init=...)``, POT PR #793), which returns fresh duals.
+  (``ot.emd(..., potentials_init=...)``, POT PR #793), which returns fresh duals. Without it,
+  every assignment is solved afresh by ``linear_sum_assignment``.
 - **Two references** (M = 2): the closed form by sorting (:func:`two_point_plans`).
 - **Any other weights**: the network simplex, warm-started from the previous duals.
 
@@ -43,10 +45,6 @@ from mascot_mj.plan.transport.plans import (
     squared_distances,
 )
 
-#: Below this many agents an assignment is solved from scratch by ``linear_sum_assignment``:
-#: measured faster than both the certificate (its passes are torch calls of fixed overhead) and
-#: the warm-started network simplex (0.02 ms against 1.4 ms at N = 25, 7.8 against 8.3 at 200).
-REUSE_MIN_AGENTS = 200
 #: Certificate tolerance relative to the largest cost of a problem: the certified plan's cost is
 #: within this of the optimum (far below the 1e-12 the solvers themselves agree to).
 RELATIVE_TOLERANCE = 1e-13
@@ -79,21 +77,26 @@ class ExactTransport:
     reuse : bool
         False solves every problem from scratch on every call (``linear_sum_assignment`` or
         ``ot.emd``), the reference the engine is tested against.
-    reuse_from : int
-        Assignments of fewer agents are solved from scratch (default
-        :data:`REUSE_MIN_AGENTS`, where that was measured faster).
+    certify_assignments : bool
+        Carry assignments (N = M, uniform weights) and certify them instead of solving each
+        afresh by ``linear_sum_assignment``. Off by default: assignment duals are degenerate
+        (a tight spanning tree), so the repair needs about as many passes as the tree is deep;
+        measured here it certified 96 % of the plans at N = 25 but was slower than 101
+        assignments, needed up to 66 passes at N = 400, and certified none of the perturbed plans
+        at N = 1000 within 40 passes. The warm-started network simplex was no faster than
+        ``linear_sum_assignment`` either (35.6 against 31.6 ms at N = 400).
     repair_passes : int
         Bellman-Ford passes tried before an assignment is re-solved.
     """
 
     name = "exact"
 
-    def __init__(self, *, reuse: bool = True, repair_passes: int = 8,
-                 reuse_from: int = REUSE_MIN_AGENTS):
+    def __init__(self, *, reuse: bool = True, certify_assignments: bool = False,
+                 repair_passes: int = 8):
         if repair_passes < 1:
             raise ValueError(f"repair_passes must be >= 1, got {repair_passes}")
         self.reuse = reuse
-        self.reuse_from = reuse_from
+        self.certify_assignments = certify_assignments
         self.repair_passes = repair_passes
         self.statistics = EngineStatistics()
         self._cache: dict[str, _Duals] = {}
@@ -118,7 +121,7 @@ class ExactTransport:
             self.statistics.closed_form += len(flat)
             parts = [self._two_point(flat[part], references, a) for part in
                      chunks(len(flat), count, 2)]
-        elif not self.reuse or (is_assignment(a, b) and count < self.reuse_from):
+        elif not self.reuse or (is_assignment(a, b) and not self.certify_assignments):
             parts = [self._fresh(flat[part], references, a) for part in
                      chunks(len(flat), count, len(b))]
         else:
