@@ -163,7 +163,7 @@ class TransportOptions:
     """Solver of the running shape plans (:mod:`mascot_mj.plan.transport`); blur in m."""
 
     solver: str = "exact"
-    blur: float = 0.01
+    blur: float = 0.05
     scaling: float = 0.8
 
 

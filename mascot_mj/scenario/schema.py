@@ -270,7 +270,7 @@ SCHEMA: dict[str, Any] = {
                         "<pi, C> + reg KL(pi / a b^T), reg = 2 blur^2, and report.json gives its "
                         "gap to the EMD). The terminal shape is always exact",
                         choices=("exact", "sinkhorn")),
-        "blur": Field("float", 0.01, "m", "sinkhorn: entropic length scale (GeomLoss blur) in "
+        "blur": Field("float", 0.05, "m", "sinkhorn: entropic length scale (GeomLoss blur) in "
                       "the running match's units (box-normalised units with running.normalise "
                       "= box); the bias grows like blur^2", minimum=0, strict_minimum=True),
         "scaling": Field("float", 0.8, doc="sinkhorn: epsilon-scaling ratio, in (0, 1); closer "
