@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import ot
 import torch
+from scipy.optimize import linear_sum_assignment
 
 from mascot_mj.plan.transport.exact import (
     EMD_MAX_ITERATIONS,
@@ -144,8 +145,15 @@ class ExactTransport:
         return dense_plan(plans, references, value=value), None
 
     def _fresh(self, positions, references, a):
-        costs = squared_distances(positions, references.points).cpu().numpy()
+        costs = squared_distances(positions, references.points)
         self.statistics.resolved += len(costs)
+        if is_assignment(a, references.weights):
+            # Kept as column indices: a gather instead of (B, N, M) plan products.
+            columns = torch.as_tensor(np.array([linear_sum_assignment(cost)[1] for cost in
+                                                costs.cpu().numpy()]), device=costs.device)
+            value = costs.gather(-1, columns[..., None]).squeeze(-1).mean(dim=-1)
+            return assignment_plan(columns, references, value=value.cpu().numpy()), None
+        costs = costs.cpu().numpy()
         plans = exact_plans(costs, a, references.weights)
         return dense_plan(plans, references, value=(plans * costs).sum(axis=(-2, -1))), None
 
