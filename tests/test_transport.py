@@ -165,14 +165,17 @@ def _dense_congestion(positions: torch.Tensor, sigma: float) -> torch.Tensor:
     return torch.exp(-gaps / (2 * sigma ** 2)).sum(dim=(-2, -1)) - positions.shape[-2]
 
 
-def test_chunked_congestion_equals_the_dense_form(make_scenario):
+@pytest.mark.parametrize("neighbours", [False, True], ids=["chunked", "neighbours"])
+def test_bounded_memory_congestion_equals_the_dense_form(make_scenario, neighbours):
     problem = Problem(make_scenario({"costs": {"congestion": 1.0, "congestion_sigma": 0.3}}))
     rng = np.random.default_rng(0)
-    positions = torch.tensor(rng.normal(size=(9, 40, 2)), requires_grad=True)
+    # Spread wide enough that the neighbour cut-off (8.6 sigma) drops most pairs.
+    positions = torch.tensor(rng.uniform(-8, 8, size=(9, 60, 2)), requires_grad=True)
     weights = torch.tensor(rng.uniform(size=9))
     reference = (weights * _dense_congestion(positions, 0.3)).sum()
     (expected,) = torch.autograd.grad(reference, positions)
-    problem.congestion_budget = 2 * 8 * 40 * 40  # two steps a chunk: five chunks
+    problem.congestion_budget = 2 * 8 * 60 * 60  # two steps a chunk: five chunks
+    problem.congestion_neighbours = neighbours
     value = (weights * problem.congestion(positions)).sum()
     (gradient,) = torch.autograd.grad(value, positions)
     assert value.item() == pytest.approx(reference.item(), rel=1e-10)

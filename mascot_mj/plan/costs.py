@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from mascot_mj.plan.dynamics import rollout
 from mascot_mj.plan.transport import (
@@ -37,6 +38,10 @@ OBSTACLE_SHARPNESS = 8.0
 EXACT_REPORT_PAIRS = 1000 * 1000
 #: Largest block of congestion kernels built at once (bytes); below it the kernel is dense.
 CONGESTION_CHUNK_BYTES = 64 * 2 ** 20
+#: From this many agents congestion sums over KD-tree neighbours instead of all pairs.
+CONGESTION_NEIGHBOUR_AGENTS = 500
+#: Neighbour cut-off in units of sigma: exp(-8.6^2 / 2) = 8.6e-17.
+CONGESTION_CUTOFF = 8.6
 
 
 def centred(points: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
@@ -53,29 +58,27 @@ def box_normalised(points: torch.Tensor) -> torch.Tensor:
 
 
 class GaussianCongestion(torch.autograd.Function):
-    """Pairwise Gaussian kernel sum with its gradient in closed form, in chunks of steps.
+    """Pairwise Gaussian kernel sum with its gradient in closed form, in bounded memory.
 
     For K_ij = exp(-|x_i - x_j|^2 / (2 sigma^2)), d/dx_i sum_{k != l} K_kl
-    = -(2 / sigma^2) (x_i sum_j K_ij - sum_j K_ij x_j): two (N, N) products instead of autograd
-    through every elementwise step of the (..., N, N) kernel. The gradient is formed in the
-    forward pass chunk by chunk, so only one chunk of kernels (at most ``budget`` bytes) ever
-    exists: memory O(S N d + budget) instead of O(S N^2). A batch that fits the budget is one
-    chunk (the dense form).
+    = -(2 / sigma^2) sum_j K_ij (x_i - x_j), formed in the forward pass (the backward pass only
+    scales it), so no (..., N, N) kernel outlives its chunk: memory O(S N d) plus one chunk.
+    Dense: the kernels of a chunk of steps of at most ``budget`` bytes (a batch that fits is one
+    chunk, the plain dense form). Neighbours: per step, the pairs closer than
+    :data:`CONGESTION_CUTOFF` sigma from a KD-tree (``scipy.spatial.cKDTree``); every dropped
+    term is below exp(-CUTOFF^2 / 2) < 1e-16.
     """
 
     @staticmethod
-    def forward(ctx, positions: torch.Tensor, sigma: float, budget: int) -> torch.Tensor:
+    def forward(ctx, positions: torch.Tensor, sigma: float, budget: int, neighbours: bool
+                ) -> torch.Tensor:
         flat = positions.reshape(-1, *positions.shape[-2:])
-        count = flat.shape[-2]
         values = flat.new_empty(len(flat))
         gradient = torch.empty_like(flat) if ctx.needs_input_grad[0] else None
-        for part in chunks(len(flat), count, count, budget=budget):
-            points = flat[part]
-            kernel = torch.exp(squared_distances(points, points) * (-0.5 / sigma ** 2))
-            values[part] = kernel.sum(dim=(-2, -1)) - count
-            if gradient is not None:
-                gradient[part] = (points * kernel.sum(dim=-1, keepdim=True) - kernel @ points
-                                  ) * (-2.0 / sigma ** 2)
+        if neighbours:
+            _neighbour_kernel(flat, sigma, values, gradient)
+        else:
+            _dense_kernel(flat, sigma, budget, values, gradient)
         if gradient is not None:
             ctx.save_for_backward(gradient.reshape(positions.shape))
         return values.reshape(positions.shape[:-2])
@@ -83,7 +86,32 @@ class GaussianCongestion(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_output: torch.Tensor):
         (gradient,) = ctx.saved_tensors
-        return grad_output[..., None, None] * gradient, None, None
+        return grad_output[..., None, None] * gradient, None, None, None
+
+
+def _dense_kernel(flat, sigma, budget, values, gradient) -> None:
+    count = flat.shape[-2]
+    for part in chunks(len(flat), count, count, budget=budget):
+        points = flat[part]
+        kernel = torch.exp(squared_distances(points, points) * (-0.5 / sigma ** 2))
+        values[part] = kernel.sum(dim=(-2, -1)) - count
+        if gradient is not None:
+            gradient[part] = (points * kernel.sum(dim=-1, keepdim=True) - kernel @ points
+                              ) * (-2.0 / sigma ** 2)
+
+
+def _neighbour_kernel(flat, sigma, values, gradient) -> None:
+    host = flat.detach().cpu().numpy()
+    for step, points in enumerate(flat):
+        pairs = cKDTree(host[step]).query_pairs(CONGESTION_CUTOFF * sigma, output_type="ndarray")
+        first, second = torch.as_tensor(pairs.T, device=flat.device)
+        difference = points[first] - points[second]
+        kernel = torch.exp((difference ** 2).sum(dim=-1) * (-0.5 / sigma ** 2))
+        values[step] = 2 * kernel.sum()
+        if gradient is not None:
+            pull = difference * (kernel * (-2.0 / sigma ** 2))[:, None]
+            gradient[step] = torch.zeros_like(points).index_add_(0, first, pull).index_add_(
+                0, second, -pull)
 
 
 @dataclass(frozen=True)
@@ -142,6 +170,7 @@ class Problem:
         self.terminal_transport = ExactTransport()
         self.running_transport = make_transport(scenario.transport)
         self.congestion_budget = CONGESTION_CHUNK_BYTES
+        self.congestion_neighbours = scenario.agents.count >= CONGESTION_NEIGHBOUR_AGENTS
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -258,7 +287,7 @@ class Problem:
     def congestion(self, positions: torch.Tensor) -> torch.Tensor:
         """sum_{i != j} exp(-|x_i - x_j|^2 / (2 sigma^2)) for positions (..., N, d) -> (...)."""
         return GaussianCongestion.apply(positions, self.costs.congestion_sigma,
-                                        self.congestion_budget)
+                                        self.congestion_budget, self.congestion_neighbours)
 
     def obstacle_penalty(self, positions: torch.Tensor) -> torch.Tensor:
         """Smooth penalty on surface distances below the margin, positions (..., N, d) -> (...).
