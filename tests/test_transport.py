@@ -216,3 +216,17 @@ def test_sinkhorn_run_reports_its_gap_to_the_exact_emd(make_scenario, tmp_path):
     assert transport["solver"] == "sinkhorn" and transport["reg"] == pytest.approx(0.005)
     for part in ("terminal", "running"):
         assert 0 <= transport[part]["error"] <= transport[part]["bound"]
+
+
+def test_large_assignments_by_the_warm_simplex_equal_fresh_assignments():
+    rng = np.random.default_rng(9)
+    points = rng.normal(size=(200, 2))
+    references = _references(points, np.full(200, 1 / 200))
+    engine, fresh = ExactTransport(), ExactTransport(reuse=False)
+    positions = torch.tensor(rng.normal(size=(2, 200, 2)))
+    for _ in range(3):  # cold, then warm-started from the previous duals
+        positions = positions + 0.05 * torch.randn(positions.shape, dtype=torch.float64)
+        plan = engine.plan(positions, references, key="k")
+        np.testing.assert_allclose(plan.value, fresh.plan(positions, references, key="k").value,
+                                   rtol=0, atol=1e-12)
+        assert np.array_equal(np.sort(plan.assigned, axis=-1), np.tile(np.arange(200), (2, 1)))

@@ -14,9 +14,11 @@ their LP duals, and per problem in the batch:
   Problems not certified within ``repair_passes`` (a plan that really changed, a negative cycle)
   are re-solved by the network simplex warm-started from the repaired duals
   (``ot.emd(..., potentials_init=...)``, POT PR #793), which returns fresh duals. Without it,
-  every assignment is solved afresh by ``linear_sum_assignment``.
+  assignments below :data:`WARM_ASSIGNMENT_AGENTS` agents are solved afresh by
+  ``linear_sum_assignment`` and larger ones as the other weights are.
 - **Two references** (M = 2): the closed form by sorting (:func:`two_point_plans`).
-- **Any other weights**: the network simplex, warm-started from the previous duals.
+- **Any other weights** (and large assignments): the network simplex, warm-started from the
+  previous duals.
 
 Costs are built and certified on the positions' device, in chunks of steps of bounded memory;
 only the problems being re-solved go to the CPU.
@@ -46,6 +48,11 @@ from mascot_mj.plan.transport.plans import (
     squared_distances,
 )
 
+#: From this many agents an assignment is re-solved by the network simplex warm-started from the
+#: previous evaluation's duals instead of ``linear_sum_assignment`` from scratch: on the
+#: grid-to-rings problem of ``bench_scale.py`` at N = 1000 the warm simplex took 0.33-0.65 s a
+#: plan against 2.9 s (both on a loaded machine); at N = 25 the assignment is 70x faster.
+WARM_ASSIGNMENT_AGENTS = 200
 #: Certificate tolerance relative to the largest cost of a problem: the certified plan's cost is
 #: within this of the optimum (far below the 1e-12 the solvers themselves agree to).
 RELATIVE_TOLERANCE = 1e-13
@@ -122,15 +129,17 @@ class ExactTransport:
             self.statistics.closed_form += len(flat)
             parts = [self._two_point(flat[part], references, a) for part in
                      chunks(len(flat), count, 2)]
-        elif not self.reuse or (is_assignment(a, b) and not self.certify_assignments):
+        elif not self.reuse or (is_assignment(a, b) and not self.certify_assignments
+                                and count < WARM_ASSIGNMENT_AGENTS):
             parts = [self._fresh(flat[part], references, a) for part in
                      chunks(len(flat), count, len(b))]
         else:
+            certify = is_assignment(a, b) and self.certify_assignments
             state = self._cache.setdefault(key, _Duals())
-            previous = state.columns if is_assignment(a, b) else state.row_duals
+            previous = state.columns if certify else state.row_duals
             if previous is not None and len(previous) != len(flat):
                 state = self._cache[key] = _Duals()
-            solve = self._assignment if is_assignment(a, b) else self._network_simplex
+            solve = self._assignment if certify else self._network_simplex
             parts = [solve(flat[part], references, a, state, part) for part in
                      chunks(len(flat), count, len(b))]
             self._store(state, parts)
