@@ -137,7 +137,7 @@ def test_sinkhorn_emd_is_within_its_bound_of_the_exact_emd():
     assert np.all(lower <= exact + 1e-12) and np.all(exact <= upper + 1e-12)
     assert np.all(upper - lower <= 0.05 * exact)  # a useful bound, not a vacuous one
     plan = solver.plan(torch.tensor(positions), _references(points, weights), key="k")
-    assert plan.row_mass.sum(dim=-1).numpy() == pytest.approx(1.0, abs=1e-5)
+    assert plan.row_mass.sum(dim=-1).numpy() == pytest.approx(1.0, abs=1e-6)
 
 
 def test_sinkhorn_cost_gradient_is_the_envelope_gradient():

@@ -34,8 +34,8 @@ from mascot_mj.plan.transport.plans import (
 )
 
 #: Largest L1 error of a plan's row marginals (masses sum to one) after the polish.
-MARGINAL_TOLERANCE = 1e-5
-POLISH_ITERATIONS = 200
+MARGINAL_TOLERANCE = 1e-6
+POLISH_ITERATIONS = 500
 #: GeomLoss and the polish hold several (B, N, M) temporaries: smaller chunks than the exact solver.
 SINKHORN_CHUNK_BYTES = CHUNK_BYTES // 4
 
