@@ -36,3 +36,12 @@ def make_scenario():
     def build(changes: dict | None = None, name: str = "test"):
         return resolve(merged(BASE, changes or {}), name=name)
     return build
+
+
+def small_shipped_scenarios(most_agents: int = 100) -> list[str]:
+    """Shipped scenarios of at most ``most_agents`` agents (the 1000-agent ones are timed by
+    ``benchmarks/bench_scale.py``, not solved in tests)."""
+    from mascot_mj.resources import shipped_scenarios
+    from mascot_mj.scenario import load_scenario
+    return sorted(name for name, path in shipped_scenarios().items()
+                  if load_scenario(path).agents.count <= most_agents)

@@ -7,13 +7,13 @@ import numpy as np
 import ot
 import pytest
 import torch
+from conftest import small_shipped_scenarios
 from reference import semi_implicit_loop, terminal_only_optimum
 
 from mascot_mj import pipeline
 from mascot_mj.plan.costs import TERMS, Problem
 from mascot_mj.plan.dynamics import rollout
 from mascot_mj.plan.optimise import solve
-from mascot_mj.resources import shipped_scenarios
 
 
 @pytest.mark.parametrize("substeps", [1, 3])
@@ -172,7 +172,7 @@ def test_split_sends_exactly_ten_up_and_fifteen_down(tmp_path):
     assert report["split_fractions"] == [0.4, 0.6]
 
 
-@pytest.mark.parametrize("name", sorted(shipped_scenarios()))
+@pytest.mark.parametrize("name", small_shipped_scenarios())
 def test_shipped_scenario_converges(name, tmp_path):
     scenario = pipeline.load(name)
     solution = pipeline.optimise(scenario, tmp_path, progress=False)

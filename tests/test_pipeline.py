@@ -13,11 +13,11 @@ from pathlib import Path
 import numpy as np
 import ot
 import pytest
+from conftest import small_shipped_scenarios
 from scipy.spatial.distance import pdist
 
 from mascot_mj import pipeline
 from mascot_mj.cli import main
-from mascot_mj.resources import shipped_scenarios
 
 SMALL_VIDEO = ["--fps", "10", "--width", "160", "--height", "120"]
 RUN_FILES = {"scenario.toml", "plan.npz", "sim.npz", "track.npz", "report.json", "video.mp4",
@@ -107,7 +107,7 @@ def test_interrupted_run_leaves_no_partial_file(tmp_path):
     assert (out / "plan.npz").exists()
 
 
-@pytest.mark.parametrize("name", sorted(shipped_scenarios()))
+@pytest.mark.parametrize("name", small_shipped_scenarios())
 def test_shipped_replay_report_matches_sim_npz(name, tmp_path):
     """Every shipped scenario replays, and its report is what sim.npz recomputes to."""
     scenario = pipeline.load(name, overrides={"optimiser.iterations": 20})

@@ -230,3 +230,17 @@ def test_large_assignments_by_the_warm_simplex_equal_fresh_assignments():
         np.testing.assert_allclose(plan.value, fresh.plan(positions, references, key="k").value,
                                    rtol=0, atol=1e-12)
         assert np.array_equal(np.sort(plan.assigned, axis=-1), np.tile(np.arange(200), (2, 1)))
+
+
+@pytest.mark.parametrize("name", ["pincer-1000", "circle-in-circle-1000"])
+def test_thousand_agent_scenarios_start_apart_with_feasible_targets(name):
+    from scipy.spatial import cKDTree
+
+    from mascot_mj import pipeline
+    scenario = pipeline.load(name)
+    assert scenario.agents.count == 1000
+    diameter = 2 * scenario.agents.radius
+    for points in (scenario.agents.start, scenario.terminal.shape.points):
+        nearest, _ = cKDTree(points).query(points, k=2)
+        assert nearest[:, 1].min() > diameter  # no overlap at the start or between targets
+    assert len(scenario.terminal.shape.points) == 1000
