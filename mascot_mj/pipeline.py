@@ -99,15 +99,17 @@ def optimise(scenario: Scenario, out: str | Path, *, progress: bool = True) -> S
         solution = solve(problem, initial_controls=initial, progress=progress,
                          description=f"optimise {scenario.name}")
         assignment = problem.assignment(problem.tensor(solution.positions))
+        report = plan_report(scenario, solution, assignment)
+        report["transport"] = problem.transport_report(problem.tensor(solution.positions))
         with signals.deferred():  # a plan is never left without its scenario, or beside an old one
-            _write_plan(scenario, solution, assignment, out)
+            _write_plan(scenario, solution, assignment, report, out)
     if getattr(solution, "interrupted", False):
         raise KeyboardInterrupt(f"wrote the best plan so far to {out / PLAN_FILE} "
                                 "(stop_reason interrupted, not converged)")
     return solution
 
 
-def _write_plan(scenario: Scenario, solution: Solution, assignment: np.ndarray,
+def _write_plan(scenario: Scenario, solution: Solution, assignment: np.ndarray, report: dict,
                 out: Path) -> None:
     rundir.clear_derived(out, "plan")
     (out / PLAN_FILE).unlink(missing_ok=True)
@@ -130,8 +132,7 @@ def _write_plan(scenario: Scenario, solution: Solution, assignment: np.ndarray,
         **{runcheck.SCENARIO_STAMP_KEY: rundir.file_sha256(out / io.SCENARIO_FILE)},
     )
     # Sections of the previous run carry its plan's stamp, so this drops them all.
-    rundir.write_section(out, "plan", plan_report(scenario, solution, assignment),
-                         stamp=rundir.plan_stamp(out))
+    rundir.write_section(out, "plan", report, stamp=rundir.plan_stamp(out))
 
 
 def load_run(directory: str | Path) -> tuple[Scenario, dict[str, np.ndarray]]:

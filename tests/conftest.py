@@ -8,16 +8,9 @@ import pytest
 
 from mascot_mj.scenario import resolve
 
-#: Largest agents x control steps a unit test plans; larger shipped scenarios (show-500) are
-#: planned by benchmarks/bench_show.py.
-UNIT_TEST_SIZE = 100_000
-
-
-def skip_if_too_large(scenario) -> None:
-    """Skip a test over shipped scenarios for one too large to plan in a unit test."""
-    size = scenario.agents.count * scenario.horizon.steps
-    if size > UNIT_TEST_SIZE:
-        pytest.skip(f"{scenario.name}: {size} agent-steps, planned by benchmarks/bench_show.py")
+#: Agents of the paper-scale shipped scenarios, which unit tests solve to convergence; the
+#: larger ones (100-agent shows and gusts, 1000-agent scale tests) are planned by benchmarks.
+PAPER_SCALE = 50
 
 
 BASE = {
@@ -48,3 +41,12 @@ def make_scenario():
     def build(changes: dict | None = None, name: str = "test"):
         return resolve(merged(BASE, changes or {}), name=name)
     return build
+
+
+def small_shipped_scenarios(most_agents: int = 100) -> list[str]:
+    """Shipped scenarios of at most ``most_agents`` agents (the 1000-agent ones are timed by
+    ``benchmarks/bench_scale.py``, not solved in tests)."""
+    from mascot_mj.resources import shipped_scenarios
+    from mascot_mj.scenario import load_scenario
+    return sorted(name for name, path in shipped_scenarios().items()
+                  if load_scenario(path).agents.count <= most_agents)

@@ -10,7 +10,7 @@ import numpy as np
 import ot
 import pytest
 import torch
-from conftest import skip_if_too_large
+from conftest import PAPER_SCALE, small_shipped_scenarios
 from reference import semi_implicit_loop, terminal_only_optimum
 from scipy.optimize import minimize
 
@@ -19,7 +19,6 @@ from mascot_mj.plan import optimise
 from mascot_mj.plan.costs import TERMS, Problem
 from mascot_mj.plan.dynamics import rollout
 from mascot_mj.plan.optimise import solve
-from mascot_mj.resources import shipped_scenarios
 
 
 @pytest.mark.parametrize("substeps", [1, 3])
@@ -177,10 +176,9 @@ def test_split_sends_exactly_ten_up_and_fifteen_down(tmp_path):
     assert report["split_fractions"] == [0.4, 0.6]
 
 
-@pytest.mark.parametrize("name", sorted(shipped_scenarios()))
+@pytest.mark.parametrize("name", small_shipped_scenarios(most_agents=PAPER_SCALE))
 def test_shipped_scenario_converges(name, tmp_path):
     scenario = pipeline.load(name)
-    skip_if_too_large(scenario)
     solution = pipeline.optimise(scenario, tmp_path, progress=False)
     assert solution.converged, solution.stop_reason
     measured = measured_relative_gradient(scenario, solution.controls)

@@ -1,8 +1,9 @@
 """The MASCOT objective: every cost term of the paper, batched over time steps.
 
-Shape terms use exact EMD plans computed on detached cost matrices; by the envelope theorem
-the gradient of ``min_pi <pi, C(x)>`` is ``<pi*, dC/dx>``, so autograd through ``C`` with the plan
-held fixed is the exact gradient wherever the optimal plan is unique.
+Shape terms use plans computed on detached positions by a transport solver
+(:mod:`mascot_mj.plan.transport`: exact by default, reusing the previous evaluation's plans); by
+the envelope theorem the gradient of ``min_pi <pi, C(x)>`` is ``<pi*, dC/dx>``, so autograd
+through ``C`` with the plan held fixed is the exact gradient wherever the optimal plan is unique.
 
 State-dependent running terms are summed over the states x_1 .. x_S (x_0 is fixed and only adds a
 constant) and multiplied by the control step dt, a rectangle rule for the paper's integrals.
@@ -14,10 +15,18 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from mascot_mj.plan import limits
 from mascot_mj.plan.dynamics import rollout
-from mascot_mj.plan.transport import exact_plans
+from mascot_mj.plan.transport import (
+    ExactTransport,
+    References,
+    TransportPlan,
+    chunks,
+    make_transport,
+    squared_distances,
+)
 from mascot_mj.scenario import Keyframe, Scenario, Shape
 from mascot_mj.scenario.geometry import surface_distances
 
@@ -27,6 +36,14 @@ TERMS = ("terminal_shape", "terminal_velocity", "terminal_mean", "effort", "runn
 
 #: Sharpness of the obstacle penalty, in units of 1 / obstacle_margin.
 OBSTACLE_SHARPNESS = 8.0
+#: Largest N x M for which a Sinkhorn run's report re-solves every running plan exactly.
+EXACT_REPORT_PAIRS = 1000 * 1000
+#: Largest block of congestion kernels built at once (bytes); below it the kernel is dense.
+CONGESTION_CHUNK_BYTES = 64 * 2 ** 20
+#: From this many agents congestion sums over KD-tree neighbours instead of all pairs.
+CONGESTION_NEIGHBOUR_AGENTS = 500
+#: Neighbour cut-off in units of sigma: exp(-8.6^2 / 2) = 8.6e-17.
+CONGESTION_CUTOFF = 8.6
 
 
 def centred(points: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
@@ -42,50 +59,61 @@ def box_normalised(points: torch.Tensor) -> torch.Tensor:
     return points / extent.clamp(min=torch.finfo(points.dtype).eps)[..., None, None]
 
 
-def squared_distances(points: torch.Tensor, references: torch.Tensor) -> torch.Tensor:
-    """Squared Euclidean cost matrices: (..., N, d), (..., M, d) -> (..., N, M).
-
-    Expanded as |p|^2 + |r|^2 - 2 p.r so that no (..., N, M, d) temporary is built; clamped at
-    zero against the expansion's rounding.
-    """
-    cross = points @ references.transpose(-1, -2)
-    norms = (points ** 2).sum(dim=-1).unsqueeze(-1) + (references ** 2).sum(dim=-1).unsqueeze(-2)
-    return (norms - 2 * cross).clamp(min=0)
-
-
 class GaussianCongestion(torch.autograd.Function):
-    """Pairwise Gaussian kernel sum with its gradient in closed form.
+    """Pairwise Gaussian kernel sum with its gradient in closed form, in bounded memory.
 
     For K_ij = exp(-|x_i - x_j|^2 / (2 sigma^2)), d/dx_i sum_{k != l} K_kl
-    = -(2 / sigma^2) (x_i sum_j K_ij - sum_j K_ij x_j): two (N, N) products instead of autograd
-    through every elementwise step of the (..., N, N) kernel.
+    = -(2 / sigma^2) sum_j K_ij (x_i - x_j), formed in the forward pass (the backward pass only
+    scales it), so no (..., N, N) kernel outlives its chunk: memory O(S N d) plus one chunk.
+    Dense: the kernels of a chunk of steps of at most ``budget`` bytes (a batch that fits is one
+    chunk, the plain dense form). Neighbours: per step, the pairs closer than
+    :data:`CONGESTION_CUTOFF` sigma from a KD-tree (``scipy.spatial.cKDTree``); every dropped
+    term is below exp(-CUTOFF^2 / 2) < 1e-16.
     """
 
     @staticmethod
-    def forward(ctx, positions: torch.Tensor, sigma: float) -> torch.Tensor:
-        kernel = torch.exp(squared_distances(positions, positions) * (-0.5 / sigma ** 2))
-        ctx.save_for_backward(positions, kernel)
-        ctx.sigma = sigma
-        return kernel.sum(dim=(-2, -1)) - positions.shape[-2]
+    def forward(ctx, positions: torch.Tensor, sigma: float, budget: int, neighbours: bool
+                ) -> torch.Tensor:
+        flat = positions.reshape(-1, *positions.shape[-2:])
+        values = flat.new_empty(len(flat))
+        gradient = torch.empty_like(flat) if ctx.needs_input_grad[0] else None
+        if neighbours:
+            _neighbour_kernel(flat, sigma, values, gradient)
+        else:
+            _dense_kernel(flat, sigma, budget, values, gradient)
+        if gradient is not None:
+            ctx.save_for_backward(gradient.reshape(positions.shape))
+        return values.reshape(positions.shape[:-2])
 
     @staticmethod
     def backward(ctx, grad_output: torch.Tensor):
-        positions, kernel = ctx.saved_tensors
-        gradient = (positions * kernel.sum(dim=-1, keepdim=True) - kernel @ positions) * (
-            -2.0 / ctx.sigma ** 2)
-        return grad_output[..., None, None] * gradient, None
+        (gradient,) = ctx.saved_tensors
+        return grad_output[..., None, None] * gradient, None, None, None
 
 
-@dataclass(frozen=True)
-class References:
-    """A shape as the matching sees it: ``points`` (M, d) tensor, possibly centred and
-    normalised; ``weights`` (M,); ``spread`` = sum_j b_j |z_j|^2."""
+def _dense_kernel(flat, sigma, budget, values, gradient) -> None:
+    count = flat.shape[-2]
+    for part in chunks(len(flat), count, count, budget=budget):
+        points = flat[part]
+        kernel = torch.exp(squared_distances(points, points) * (-0.5 / sigma ** 2))
+        values[part] = kernel.sum(dim=(-2, -1)) - count
+        if gradient is not None:
+            gradient[part] = (points * kernel.sum(dim=-1, keepdim=True) - kernel @ points
+                              ) * (-2.0 / sigma ** 2)
 
-    points: torch.Tensor
-    weights: np.ndarray
-    centre: bool
-    normalise: bool
-    spread: float
+
+def _neighbour_kernel(flat, sigma, values, gradient) -> None:
+    host = flat.detach().cpu().numpy()
+    for step, points in enumerate(flat):
+        pairs = cKDTree(host[step]).query_pairs(CONGESTION_CUTOFF * sigma, output_type="ndarray")
+        first, second = torch.as_tensor(pairs.T, device=flat.device)
+        difference = points[first] - points[second]
+        kernel = torch.exp((difference ** 2).sum(dim=-1) * (-0.5 / sigma ** 2))
+        values[step] = 2 * kernel.sum()
+        if gradient is not None:
+            pull = difference * (kernel * (-2.0 / sigma ** 2))[:, None]
+            gradient[step] = torch.zeros_like(points).index_add_(0, first, pull).index_add_(
+                0, second, -pull)
 
 
 @dataclass(frozen=True)
@@ -105,9 +133,9 @@ class KeyframeTerm:
 
 @dataclass(frozen=True)
 class ShapeMatch:
-    """Exact plans (..., N, M) and the differentiable transport cost (...)."""
+    """The plans (statistics of shape (...)) and the differentiable transport cost (...)."""
 
-    plans: np.ndarray
+    plans: TransportPlan
     cost: torch.Tensor
 
 
@@ -124,6 +152,14 @@ class Problem:
         Control steps to plan over (the remaining horizon when re-solving); default S.
     device, dtype : optional
         Torch placement; default the scenario's optimiser options.
+
+    Attributes
+    ----------
+    terminal_transport, running_transport
+        The transport solvers (an exact :class:`~mascot_mj.plan.transport.ExactTransport`
+        for the terminal shape, the scenario's ``transport.solver`` for the running shape);
+        they carry plans between evaluations, so replace them (not mutate the scenario) to
+        compare solvers.
     """
 
     def __init__(self, scenario: Scenario, *, positions: np.ndarray | None = None,
@@ -148,6 +184,10 @@ class Problem:
                                           centre=scenario.terminal.placement == "mean")
         self._running = self._references(scenario.running.shape, centre=True,
                                          normalise=scenario.running.normalise == "box")
+        self.terminal_transport = ExactTransport()
+        self.running_transport = make_transport(scenario.transport)
+        self.congestion_budget = CONGESTION_CHUNK_BYTES
+        self.congestion_neighbours = scenario.agents.count >= CONGESTION_NEIGHBOUR_AGENTS
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -191,33 +231,48 @@ class Problem:
         return rollout(self.x0, self.v0, controls, dt=self.dt, substeps=self.substeps,
                        integrator=self.integrator)
 
-    def _match(self, positions: torch.Tensor, references: References,
-               plans: np.ndarray | None) -> ShapeMatch:
+    @staticmethod
+    def placed(positions: torch.Tensor, references: References) -> torch.Tensor:
+        """Positions (..., N, d) as ``references`` are matched: centred, normalised or as is."""
         if references.centre:
             positions = centred(positions)
         if references.normalise:
             positions = box_normalised(positions)
+        return positions
+
+    def match(self, positions: torch.Tensor, references: References, *, key: str,
+              transport=None, plans: TransportPlan | None = None) -> ShapeMatch:
+        """Transport cost of positions (..., N, d) to ``references``, per their placement.
+
+        Parameters
+        ----------
+        key : str
+            Cache entry of the solver's carried plans (one per matched sequence: ``terminal``,
+            ``running``, a keyframe); the batch shape under one key must stay the same.
+        transport : optional
+            Solver; default the exact terminal engine.
+        plans : TransportPlan, optional
+            Plans to hold fixed (as for finite differences) instead of solving.
+        """
+        positions = self.placed(positions, references)
         if plans is None:
             with torch.no_grad():
-                costs = squared_distances(positions, references.points)
-            plans = exact_plans(costs.cpu().numpy(), self.agent_weights, references.weights)
-        # <pi, C> expanded with the plan's marginals (rows sum to a, columns to b):
-        # sum_i a_i |x_i|^2 + sum_j b_j |z_j|^2 - 2 sum_i x_i . (pi z)_i. Equal to the matrix
-        # form, but autograd only sees (..., N, d) tensors instead of (..., N, M) ones.
-        targets = self.tensor(plans) @ references.points
-        cost = ((positions ** 2).sum(dim=(-2, -1)) / positions.shape[-2] + references.spread
-                - 2 * (positions * targets).sum(dim=(-2, -1)))
-        return ShapeMatch(plans, cost)
+                plans = (transport or self.terminal_transport).plan(positions, references,
+                                                                     key=key)
+        return ShapeMatch(plans, plans.cost(positions))
 
-    def terminal_match(self, positions: torch.Tensor, plans: np.ndarray | None = None
+    def terminal_match(self, positions: torch.Tensor, plans: TransportPlan | None = None
                        ) -> ShapeMatch:
-        """EMD of positions (..., N, d) to the terminal shape, per the placement."""
-        return self._match(positions, self._terminal, plans)
+        """Exact EMD of positions (..., N, d) to the terminal shape, per the placement."""
+        return self.match(positions, self._terminal, key="terminal",
+                          transport=self.terminal_transport, plans=plans)
 
-    def running_match(self, positions: torch.Tensor, plans: np.ndarray | None = None
+    def running_match(self, positions: torch.Tensor, plans: TransportPlan | None = None
                       ) -> ShapeMatch:
-        """EMD of mean-centred (optionally box-normalised) positions to the running shape."""
-        return self._match(positions, self._running, plans)
+        """Transport cost of mean-centred (optionally box-normalised) positions (..., N, d) to
+        the running shape, by ``running_transport``."""
+        return self.match(positions, self._running, key="running",
+                          transport=self.running_transport, plans=plans)
 
     def assignment(self, positions: torch.Tensor) -> np.ndarray:
         """Reference point each agent is matched to, (T, N, d) -> (T, N) integer indices.
@@ -225,13 +280,49 @@ class Problem:
         Matched against the running shape when it is costed (the paper's roles along the path),
         else against the terminal shape.
         """
-        match = self.running_match if self.costs.running_shape > 0 else self.terminal_match
+        running = self.costs.running_shape > 0
+        references, transport = ((self._running, self.running_transport) if running
+                                 else (self._terminal, self.terminal_transport))
         with torch.no_grad():
-            return match(positions).plans.argmax(axis=-1)
+            # Its own cache key: the whole path is another batch than the optimiser's.
+            return self.match(positions, references, key="assignment",
+                              transport=transport).plans.assigned
+
+    def transport_report(self, positions: torch.Tensor) -> dict:
+        """The ``transport`` part of the plan report for a path (S + 1, N, d).
+
+        The solver's name; for the exact solver, how the engine obtained its plans; for Sinkhorn,
+        ``reg``, ``blur`` and, for the terminal positions and the running path, the approximate
+        EMD (the cost of the entropic plan rounded onto the marginals), a bound on its error
+        (that upper bound minus a dual lower bound), and the exact EMD where affordable (every
+        terminal one; the running ones up to :data:`EXACT_REPORT_PAIRS` agent-reference pairs).
+        """
+        solver = self.running_transport
+        report: dict = {"solver": solver.name}
+        if isinstance(solver, ExactTransport):
+            statistics = solver.statistics
+            report.update(certified=statistics.certified, resolved=statistics.resolved,
+                          closed_form=statistics.closed_form)
+            return report
+        report.update(reg=solver.reg, blur=solver.blur, scaling=solver.scaling)
+        with torch.no_grad():
+            final = self.placed(positions[-1], self._terminal)
+            upper, lower = solver.bounds(final[None], self._terminal)
+            exact = ExactTransport(reuse=False).plan(final[None], self._terminal, key="report")
+            report["terminal"] = _gap(upper, lower, exact.value)
+            if self.costs.running_shape > 0:
+                path = self.placed(positions[1:], self._running)
+                upper, lower = solver.bounds(path, self._running)
+                affordable = path.shape[-2] * len(self._running.weights) <= EXACT_REPORT_PAIRS
+                exact = (ExactTransport(reuse=False).plan(path, self._running, key="report").value
+                         if affordable else None)
+                report["running"] = _gap(upper, lower, exact)
+        return report
 
     def congestion(self, positions: torch.Tensor) -> torch.Tensor:
         """sum_{i != j} exp(-|x_i - x_j|^2 / (2 sigma^2)) for positions (..., N, d) -> (...)."""
-        return GaussianCongestion.apply(positions, self.costs.congestion_sigma)
+        return GaussianCongestion.apply(positions, self.costs.congestion_sigma,
+                                        self.congestion_budget, self.congestion_neighbours)
 
     def obstacle_penalty(self, positions: torch.Tensor) -> torch.Tensor:
         """Smooth penalty on surface distances below the margin, positions (..., N, d) -> (...).
@@ -253,9 +344,9 @@ class Problem:
         controls : torch.Tensor
             Accelerations (S, N, d).
         plans : dict, optional
-            ``{"terminal": (N, M), "running": (S, N, M)}`` (and ``"keyframe<k>"``: (N, M) for
-            every keyframe before the last) to hold plans fixed (as for finite differences);
-            default: fresh exact plans.
+            ``{"terminal": TransportPlan, "running": TransportPlan}`` (as returned; and
+            ``"keyframe<k>"`` for every keyframe before the last) to hold plans fixed, as for
+            finite differences; default: the solvers' plans.
 
         Notes
         -----
@@ -266,12 +357,14 @@ class Problem:
         positions, velocities = self.rollout(controls)
         costs, dt = self.costs, self.dt
         terms: dict[str, torch.Tensor] = {}
-        used: dict[str, np.ndarray] = {}
+        used: dict[str, TransportPlan] = {}
         zero = controls.new_zeros(())
         for keyframe in self._keyframes:
             state = None if keyframe.index is None else positions[keyframe.index]
             if state is not None and costs.terminal_shape > 0:
-                match = self._match(state, keyframe.references, plans.get(keyframe.key))
+                match = self.match(state, keyframe.references, key=keyframe.key,
+                                   transport=self.terminal_transport,
+                                   plans=plans.get(keyframe.key))
                 terms["terminal_shape"] = terms.get("terminal_shape", zero) + (
                     costs.terminal_shape * match.cost)
                 used[keyframe.key] = match.plans
@@ -297,3 +390,11 @@ class Problem:
         terms.update(limits.limit_terms(self.scenario, path, velocities[1:], controls, dt=dt))
         terms = {name: terms.get(name, zero) for name in TERMS}
         return sum(terms.values()), terms, used
+
+
+def _gap(upper: np.ndarray, lower: np.ndarray, exact: np.ndarray | None) -> dict:
+    """Approximate EMDs (upper bounds), their error bounds and, where given, the exact EMDs."""
+    gap = {"approximate": float(upper.mean()), "bound": float((upper - lower).max())}
+    if exact is not None:
+        gap.update(exact=float(exact.mean()), error=float(np.abs(upper - exact).max()))
+    return gap

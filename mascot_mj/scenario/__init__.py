@@ -18,6 +18,7 @@ from mascot_mj.scenario.load import (
     Shape,
     Terminal,
     TrackingOptions,
+    TransportOptions,
     apply_overrides,
     load_scenario,
     resolve,
@@ -26,4 +27,5 @@ from mascot_mj.scenario.obstacles import Obstacle
 
 __all__ = ["Agents", "Costs", "Disturbance", "Horizon", "Keyframe", "Obstacle", "OptimiserOptions",
            "Running", "Safety", "Scenario", "Shape", "Terminal", "TrackingOptions",
+           "TransportOptions",
            "apply_overrides", "load_scenario", "resolve"]

@@ -205,6 +205,15 @@ class OptimiserOptions:
 
 
 @dataclass(frozen=True)
+class TransportOptions:
+    """Solver of the running shape plans (:mod:`mascot_mj.plan.transport`); blur in m."""
+
+    solver: str = "exact"
+    blur: float = 0.05
+    scaling: float = 0.8
+
+
+@dataclass(frozen=True)
 class TrackingOptions:
     """The closed loop of :mod:`mascot_mj.physics.track`; gains in 1/s^2 and 1/s, threshold in m."""
 
@@ -246,6 +255,7 @@ class Scenario:
     safety: Safety | None
     ground: bool
     config: dict
+    transport: TransportOptions = TransportOptions()
 
     @property
     def modelled_obstacles(self) -> tuple[Obstacle, ...]:
@@ -546,6 +556,7 @@ def resolve(raw: dict, *, name: str = "scenario", base_dir: str | Path | None = 
     _check_device(optimiser["device"])
     _check_line_search(optimiser["method"], optimiser["line_search"])
 
+    transport = _resolve_transport(raw.get("transport", {}), dim)
     obstacle_tables = _resolve_list(raw, "obstacles", dim)
     _check_memory(agents, horizon, terminal, running, costs, optimiser, obstacle_tables, dim)
     reach = agents["max_accel"] * horizon["duration"] ** 2 / 2
@@ -582,7 +593,7 @@ def resolve(raw: dict, *, name: str = "scenario", base_dir: str | Path | None = 
                          for i, table in enumerate(disturbance_tables))
 
     config.update(agents=agents, horizon=horizon, terminal=terminal, running=running,
-                  costs=costs, optimiser=optimiser, tracking=tracking)
+                  costs=costs, optimiser=optimiser, tracking=tracking, transport=transport)
     if obstacle_tables:
         config["obstacles"] = obstacle_tables
     if disturbance_tables:
@@ -612,9 +623,25 @@ def resolve(raw: dict, *, name: str = "scenario", base_dir: str | Path | None = 
         safety=safety,
         ground=ground,
         config=config,
+        transport=TransportOptions(**transport),
     )
     feasibility.formations(scenario)
     return scenario
+
+
+def _resolve_transport(raw: Any, dim: int) -> dict:
+    """The ``[transport]`` table; Sinkhorn options are refused on the exact solver."""
+    transport = _resolve_fields(raw, SCHEMA["transport"], "transport", dim)
+    if transport["solver"] == "exact":
+        for key in ("blur", "scaling"):
+            if key in raw:
+                raise ScenarioError(f"transport.{key}", 'only applies with solver = '
+                                    '"sinkhorn"; remove it or set transport.solver = "sinkhorn"')
+        # The resolved config is written next to every run and must load again.
+        return {"solver": "exact"}
+    if transport["scaling"] >= 1:
+        raise ScenarioError("transport.scaling", f"must be < 1, got {transport['scaling']:g}")
+    return transport
 
 
 def _build_disturbance(table: dict, path: str, count: int, duration: float) -> Disturbance:
