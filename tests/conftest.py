@@ -50,3 +50,15 @@ def small_shipped_scenarios(most_agents: int = 100) -> list[str]:
     from mascot_mj.scenario import load_scenario
     return sorted(name for name, path in shipped_scenarios().items()
                   if load_scenario(path).agents.count <= most_agents)
+
+
+def assert_refused(path, field: str, tmp_path, capsys) -> None:
+    """``mascot-mj optimise PATH`` exits 2 with one line naming ``field`` and writes nothing."""
+    from mascot_mj.cli import main
+
+    out = tmp_path / "out"
+    assert main(["optimise", str(path), "--out", str(out), "--quiet"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1
+    assert error.startswith(f"mascot-mj: error: {field}:"), error
+    assert not out.exists()

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import tomli_w
-from conftest import BASE, merged
+from conftest import BASE, assert_refused, merged
 
 from mascot_mj.cli import main
 from mascot_mj.resources import shipped_scenarios
@@ -122,12 +122,7 @@ def _document(changes: dict) -> dict:
 def test_bad_input_gives_one_line_naming_the_field(case, tmp_path, capsys):
     changes, field = BAD_INPUTS[case]
     path = _write(tmp_path, _document(changes))
-    out = tmp_path / "out"
-    assert main(["optimise", str(path), "--out", str(out), "--quiet"]) == 2
-    error = capsys.readouterr().err.strip()
-    assert len(error.splitlines()) == 1
-    assert error.startswith(f"mascot-mj: error: {field}:"), error
-    assert not out.exists()
+    assert_refused(path, field, tmp_path, capsys)
 
 
 @pytest.mark.parametrize("changes, field", [

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import tomli_w
 import torch
+from conftest import assert_refused
 from scipy.spatial.distance import pdist
 
 from mascot_mj import pipeline
@@ -272,12 +273,7 @@ def test_bad_show_input_gives_one_line_naming_the_field(case, tmp_path, capsys):
     change(document)
     path = tmp_path / "show.toml"
     path.write_text(tomli_w.dumps(document))
-    out = tmp_path / "out"
-    assert main(["optimise", str(path), "--out", str(out), "--quiet"]) == 2
-    error = capsys.readouterr().err.strip()
-    assert len(error.splitlines()) == 1
-    assert error.startswith(f"mascot-mj: error: {field}:"), error
-    assert not out.exists()
+    assert_refused(path, field, tmp_path, capsys)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -7,9 +7,8 @@ import ot
 import pytest
 import tomli_w
 import torch
-from conftest import BASE, merged
+from conftest import BASE, assert_refused, merged
 
-from mascot_mj.cli import main
 from mascot_mj.plan import Problem, solve
 from mascot_mj.plan.transport import (
     ExactTransport,
@@ -193,12 +192,7 @@ def test_bounded_memory_congestion_equals_the_dense_form(make_scenario, neighbou
 def test_bad_transport_options_give_one_line_naming_the_field(table, field, tmp_path, capsys):
     path = tmp_path / "bad.toml"
     path.write_text(tomli_w.dumps(merged(BASE, {"transport": table})))
-    out = tmp_path / "out"
-    assert main(["optimise", str(path), "--out", str(out), "--quiet"]) == 2
-    error = capsys.readouterr().err.strip()
-    assert len(error.splitlines()) == 1
-    assert error.startswith(f"mascot-mj: error: {field}:"), error
-    assert not out.exists()
+    assert_refused(path, field, tmp_path, capsys)
 
 
 def test_sinkhorn_run_reports_its_gap_to_the_exact_emd(make_scenario, tmp_path):
