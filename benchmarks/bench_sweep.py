@@ -1,7 +1,8 @@
 """Benchmark: a 24-case sweep on 1 and 2 local worker processes and on a Dask LocalCluster.
 
 The cases are ``pincer-congestion`` (25 agents) over 6 congestion weights x 4 kernel widths,
-each optimised for 60 L-BFGS iterations and replayed in MuJoCo. Each figure is the wall time of
+each optimised with the scenario's own cap (600 L-BFGS iterations, as a study's cases are) and
+replayed in MuJoCo. Each figure is the wall time of
 the whole ``run_sweep`` call, executor start-up included (what a user waits for). Targets:
 2 workers at least 1.7x faster than 1; Dask LocalCluster (2 workers) within 10 % of the local
 executor with 2 workers.
@@ -10,7 +11,7 @@ A control runs first: the same CPU-bound pure-Python loop in 1 process, then in 
 speed-up is what the machine allows at that moment (2.0 on two idle cores; less when other jobs
 hold the cores), the ceiling against which the sweep's speed-up is to be read.
 
-    python benchmarks/bench_sweep.py [--iterations 60] [--skip-dask]
+    python benchmarks/bench_sweep.py [--iterations 600] [--skip-dask]
 """
 
 from __future__ import annotations
@@ -72,7 +73,7 @@ def _timed(sweep, kind: str, workers: int, folder: Path) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--iterations", type=int, default=60)
+    parser.add_argument("--iterations", type=int, default=600)
     parser.add_argument("--skip-dask", action="store_true")
     args = parser.parse_args()
     sweep = _sweep(args.iterations)

@@ -166,18 +166,34 @@ class DaskExecutor:
 
     def map_unordered(self, function: Callable[[Any], Any], items: Iterable[Any]
                       ) -> Iterator[tuple[Any, Any]]:
+        """Results as cases finish. As many cases are in flight as the cluster has worker
+        threads, the next submitted when one finishes: the scheduler then never queues cases
+        behind a long one on a busy worker while another worker idles (measured: all 24 cases
+        submitted at once ran 1.3x slower than the local executor)."""
         token = uuid.uuid4().hex[:8]
-        futures = {}
-        for item in items:
-            key = f"mascot-case-{getattr(item, 'id', len(futures))}-{token}"
-            futures[self.client.submit(function, item, key=key, pure=False)] = item
+        pending = iter(items)
+        futures: dict = {}
+        finished = self._distributed.as_completed()
+
+        def submit_next() -> None:
+            item = next(pending, None)
+            if item is not None:
+                key = f"mascot-case-{getattr(item, 'id', len(futures))}-{token}"
+                future = self.client.submit(function, item, key=key, pure=False)
+                futures[future] = item
+                finished.add(future)
+
+        for _ in range(max(1, sum(self.client.nthreads().values()))):
+            submit_next()
         try:
-            for future in self._distributed.as_completed(futures):
-                item = futures[future]
+            for future in finished:
+                item = futures.pop(future)
                 try:
-                    yield item, future.result()
+                    result = future.result()
                 except Exception as error:  # noqa: BLE001 - a lost task fails its case only
-                    yield item, error
+                    result = error
+                submit_next()
+                yield item, result
         finally:
             self.client.cancel(list(futures))
 
