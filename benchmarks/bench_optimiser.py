@@ -39,6 +39,8 @@ SCENARIO = "flying-v-obstacle"
 PAPER_SCENARIOS = ("circle-in-circle", "split", "flying-v", "pincer", "pincer-congestion",
                    "flying-v-obstacle")
 TERMINAL_ONLY = ("circle-in-circle", "split")
+#: Shipped scenarios up to this many agents are solved to convergence here.
+PAPER_SCALE_AGENTS = 50
 
 
 def paper_style_cost(scenario, controls: torch.Tensor) -> torch.Tensor:
@@ -138,7 +140,10 @@ def main() -> None:
           f"{'ms/iter':>8s} {'stop':12s} {'rel. grad':>9s} {'conv':5s} {'J':>12s}")
     warm = {}
     for name in shipped_scenarios():
-        solution = solve(Problem(pipeline.load(name)), progress=False)
+        scenario = pipeline.load(name)
+        if scenario.agents.count > PAPER_SCALE_AGENTS:
+            continue  # bench_scale.py, bench_show.py and bench_tracking.py time the large ones
+        solution = solve(Problem(scenario), progress=False)
         warm[name] = solution.wall_seconds
         print_solve(name, solution)
 
