@@ -98,6 +98,17 @@ def time_iterations(step, repeats: int) -> float:
     return statistics.median(times)
 
 
+def adam_iteration(controls: torch.Tensor, cost_function):
+    """One optimiser iteration to time: the cost, its gradient and an Adam step on ``controls``."""
+    optimiser = torch.optim.Adam([controls], lr=1e-3)
+
+    def step():
+        optimiser.zero_grad()
+        cost_function().backward()
+        optimiser.step()
+    return step
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=30)
@@ -119,18 +130,11 @@ def main() -> None:
     if relative >= 1e-9:
         raise SystemExit("the two costs disagree; the timing comparison would be meaningless")
 
-    def iteration(cost_function):
-        optimiser = torch.optim.Adam([controls], lr=1e-3)
-
-        def step():
-            optimiser.zero_grad()
-            cost_function().backward()
-            optimiser.step()
-        return step
-
-    ours_seconds = time_iterations(iteration(lambda: problem.evaluate(controls)[0]), args.repeats)
-    baseline_seconds = time_iterations(iteration(lambda: paper_style_cost(scenario, controls)),
-                                       max(3, args.repeats // 10))
+    ours_seconds = time_iterations(
+        adam_iteration(controls, lambda: problem.evaluate(controls)[0]), args.repeats)
+    baseline_seconds = time_iterations(
+        adam_iteration(controls, lambda: paper_style_cost(scenario, controls)),
+        max(3, args.repeats // 10))
     print(f"one iteration (cost + gradient + Adam step), median: ours {ours_seconds * 1e3:.2f} "
           f"ms, paper-style {baseline_seconds * 1e3:.1f} ms, ratio "
           f"{baseline_seconds / ours_seconds:.1f}x (target >= 30x)")

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
-from bench_optimiser import paper_style_cost, time_iterations  # noqa: E402
+from bench_optimiser import adam_iteration, paper_style_cost, time_iterations  # noqa: E402
 
 from mascot_mj import pipeline  # noqa: E402
 from mascot_mj.plan import Problem, solve  # noqa: E402
@@ -124,17 +124,11 @@ def paper_ratio(repeats: int) -> None:
     controls = torch.tensor(np.random.default_rng(0).normal(scale=1.0, size=problem.shape),
                             requires_grad=True)
 
-    def iteration(cost_function):
-        optimiser = torch.optim.Adam([controls], lr=1e-3)
-
-        def step():
-            optimiser.zero_grad()
-            cost_function().backward()
-            optimiser.step()
-        return step
-    ours = time_iterations(iteration(lambda: problem.evaluate(controls)[0]), repeats)
-    baseline = time_iterations(iteration(lambda: paper_style_cost(scenario, controls)),
-                               max(3, repeats // 10))
+    ours = time_iterations(adam_iteration(controls, lambda: problem.evaluate(controls)[0]),
+                           repeats)
+    baseline = time_iterations(
+        adam_iteration(controls, lambda: paper_style_cost(scenario, controls)),
+        max(3, repeats // 10))
     print(f"N = 25 full-cost iteration (flying-v-obstacle): ours {ours * 1e3:.2f} ms, "
           f"paper-style {baseline * 1e3:.1f} ms, ratio {baseline / ours:.1f}x (target >= 50x)")
 

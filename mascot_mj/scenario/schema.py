@@ -350,8 +350,10 @@ SCHEMA: dict[str, Any] = {
                          choices=("zeros", "straight-lines")),
     },
     "transport": {
-        "solver": Field("str", "exact", doc="plans of the running shape terms: exact (EMD, "
-                        "plans carried between evaluations and certified by their duals) or "
+        "solver": Field("str", "exact", doc="plans of the running shape terms: exact (EMD: "
+                        "two reference points in closed form, assignments of fewer than 200 "
+                        "agents by linear_sum_assignment, the rest by the network simplex "
+                        "warm-started from the previous evaluation's duals) or "
                         "sinkhorn (entropic, for thousands of agents; the term becomes "
                         "<pi, C> + reg KL(pi / a b^T), reg = 2 blur^2, and report.json gives its "
                         "gap to the EMD). The terminal shape is always exact",
