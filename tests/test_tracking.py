@@ -565,9 +565,13 @@ def test_wall_latency_applies_late_resolves_with_their_start_adjusted(make_scena
                                           event.positions[skip])
 
 
+@pytest.mark.parametrize("placement", ["absolute", "mean"])
 def test_receding_horizon_charges_the_terminal_costs_at_the_end_state_it_leads_to(
-        make_scenario):
-    scenario = make_scenario()
+        make_scenario, placement):
+    changes = {} if placement == "absolute" else {
+        "terminal": {"placement": "mean", "mean_target": [1.2, 0.1]},
+        "costs": {"terminal_mean": 50.0}}
+    scenario = make_scenario(changes)
     rng = np.random.default_rng(2)
     x0, v0 = scenario.agents.start, rng.normal(size=(4, 2))
     controls = rng.normal(size=(10, 4, 2))
@@ -575,7 +579,7 @@ def test_receding_horizon_charges_the_terminal_costs_at_the_end_state_it_leads_t
     short = RecedingProblem(scenario, tail=controls[6:], positions=x0, velocities=v0, steps=6)
     _, full_terms, _ = full.evaluate(full.tensor(controls))
     _, short_terms, _ = short.evaluate(short.tensor(controls[:6]))
-    for name in ("terminal_shape", "terminal_velocity"):
+    for name in ("terminal_shape", "terminal_velocity", "terminal_mean"):
         assert short_terms[name].item() == pytest.approx(full_terms[name].item(), rel=1e-12)
     assert short_terms["effort"].item() < full_terms["effort"].item()
 

@@ -162,6 +162,10 @@ class Problem:
         compare solvers.
     """
 
+    #: Control steps after this problem's horizon, fixed and not optimised, before T (0: the
+    #: horizon reaches T; see :class:`~mascot_mj.plan.receding.RecedingProblem`).
+    tail_steps = 0
+
     def __init__(self, scenario: Scenario, *, positions: np.ndarray | None = None,
                  velocities: np.ndarray | None = None, steps: int | None = None,
                  device: str | torch.device | None = None, dtype: torch.dtype | None = None):
@@ -209,22 +213,34 @@ class Problem:
                           spread=float(shape.weights @ (points ** 2).sum(dim=-1).cpu().numpy()))
 
     def _keyframe_terms(self, keyframes: tuple[Keyframe, ...]) -> list[KeyframeTerm]:
-        """Keyframes on this problem's steps: a re-solve over the last ``steps`` control steps
-        drops the keyframes already passed (their state is fixed) and the passed part of holds."""
-        offset = self.scenario.horizon.steps - self.steps
+        """Keyframes on this problem's steps: a re-solve over the last ``steps`` (+
+        ``tail_steps``) control steps drops the keyframes already passed (their state is fixed)
+        and the passed part of holds. With a fixed tail, the last keyframe is costed at the
+        state it leads to at T (:meth:`final_state`); earlier keyframes and holds inside the
+        tail are left to the re-solve whose horizon reaches them."""
+        end_index = self.steps + self.tail_steps
+        offset = self.scenario.horizon.steps - end_index
         terms = []
         for k, keyframe in enumerate(keyframes):
+            last = k == len(keyframes) - 1
             index = keyframe.step - offset
             end = min(index + keyframe.hold_steps, self.steps)
-            if end < 1:
+            if end < 1 or (index > self.steps and not last):
                 continue
-            hold = slice(max(index, 1), end + 1) if keyframe.hold_steps else slice(0, 0)
+            hold = (slice(max(index, 1), end + 1) if keyframe.hold_steps and end >= index
+                    else slice(0, 0))
             terms.append(KeyframeTerm(
                 index=index if index >= 1 else None,
                 references=self._references(keyframe.shape, centre=keyframe.placement == "mean"),
                 mean_target=self.tensor(keyframe.mean_target), hold=hold,
-                key="terminal" if k == len(keyframes) - 1 else f"keyframe{k}"))
+                key="terminal" if last else f"keyframe{k}"))
         return terms
+
+    def final_state(self, positions: torch.Tensor, velocities: torch.Tensor
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """State at T (N, d) from the horizon's end state (N, d): the same state here; a
+        problem followed by fixed ``tail_steps`` (a receding re-solve) carries it along them."""
+        return positions, velocities
 
     def rollout(self, controls: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Positions and velocities (..., S + 1, N, d) under ``controls`` (..., S, N, d)."""
@@ -355,12 +371,14 @@ class Problem:
         """
         plans = plans or {}
         positions, velocities = self.rollout(controls)
+        final_positions, final_velocities = self.final_state(positions[-1], velocities[-1])
         costs, dt = self.costs, self.dt
         terms: dict[str, torch.Tensor] = {}
         used: dict[str, TransportPlan] = {}
         zero = controls.new_zeros(())
         for keyframe in self._keyframes:
-            state = None if keyframe.index is None else positions[keyframe.index]
+            state = (None if keyframe.index is None else final_positions
+                     if keyframe.index >= self.steps else positions[keyframe.index])
             if state is not None and costs.terminal_shape > 0:
                 match = self.match(state, keyframe.references, key=keyframe.key,
                                    transport=self.terminal_transport,
@@ -376,7 +394,7 @@ class Problem:
                     costs.keyframe_hold * 0.5 * (velocities[keyframe.hold] ** 2).sum(dim=-1)
                     .mean(dim=-1).sum())
         terms["terminal_velocity"] = costs.terminal_velocity * 0.5 * (
-            velocities[-1] ** 2).sum(dim=-1).mean()
+            final_velocities ** 2).sum(dim=-1).mean()
         terms["effort"] = costs.effort * dt * 0.5 * (controls ** 2).sum()
         path = positions[1:]
         if costs.running_shape > 0:

@@ -16,8 +16,6 @@ them the tail is what the next re-solve will revise. A horizon that reaches T is
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import torch
 
@@ -35,42 +33,23 @@ class RecedingProblem(Problem):
 
     def __init__(self, scenario: Scenario, *, tail: np.ndarray, positions: np.ndarray,
                  velocities: np.ndarray, steps: int, **placement):
+        tail = np.asarray(tail, dtype=float)
+        count_dims = np.shape(positions)
+        if tail.ndim != 3 or len(tail) < 1 or tail.shape[1:] != count_dims:
+            raise ValueError(f"tail must have shape (K >= 1, {', '.join(map(str, count_dims))})"
+                             f", got {tail.shape}")
+        # Read by Problem.__init__ to place the keyframes on the horizon and its tail.
+        self.tail_steps = len(tail)
         super().__init__(scenario, positions=positions, velocities=velocities, steps=steps,
                          **placement)
-        tail = self.tensor(tail)
-        if tail.dim() != 3 or len(tail) < 1 or tuple(tail.shape[1:]) != tuple(self.x0.shape):
-            raise ValueError(f"tail must have shape (K >= 1, {', '.join(map(str, self.x0.shape))})"
-                             f", got {tuple(tail.shape)}")
         rest = torch.zeros_like(self.x0)
-        displacement, velocity = rollout(rest, rest, tail, dt=self.dt, substeps=self.substeps,
-                                         integrator=self.integrator)
+        displacement, velocity = rollout(rest, rest, self.tensor(tail), dt=self.dt,
+                                         substeps=self.substeps, integrator=self.integrator)
         self.tail_seconds = len(tail) * self.dt
         self.tail_displacement, self.tail_velocity = displacement[-1], velocity[-1]
-        self.terminal_costs = scenario.costs
-        # The parent's terminal terms are switched off; evaluate() charges them at T.
-        self.costs = replace(scenario.costs, terminal_shape=0.0, terminal_velocity=0.0,
-                             terminal_mean=0.0)
 
     def final_state(self, positions: torch.Tensor, velocities: torch.Tensor
                     ) -> tuple[torch.Tensor, torch.Tensor]:
         """State at T (N, d) reached from the horizon's end state (N, d) along the tail."""
         return (positions + self.tail_seconds * velocities + self.tail_displacement,
                 velocities + self.tail_velocity)
-
-    def evaluate(self, controls: torch.Tensor, *, plans: dict | None = None
-                 ) -> tuple[torch.Tensor, dict[str, torch.Tensor], dict]:
-        """As :meth:`Problem.evaluate`, the terminal terms taken at the extrapolated state."""
-        plans = plans or {}
-        _, terms, used = super().evaluate(controls, plans=plans)
-        positions, velocities = self.rollout(controls)
-        x, v = self.final_state(positions[-1], velocities[-1])
-        costs = self.terminal_costs
-        if costs.terminal_shape > 0:
-            match = self.terminal_match(x, plans.get("terminal"))
-            terms["terminal_shape"] = costs.terminal_shape * match.cost
-            used["terminal"] = match.plans
-        terms["terminal_velocity"] = costs.terminal_velocity * 0.5 * (v ** 2).sum(dim=-1).mean()
-        if costs.terminal_mean > 0:
-            terms["terminal_mean"] = costs.terminal_mean * (
-                (x.mean(dim=0) - self.mean_target) ** 2).sum()
-        return sum(terms.values()), terms, used
