@@ -14,6 +14,7 @@ from unittest import mock
 
 import numpy as np
 import pytest
+import tomli_w
 
 from mascot_mj import pipeline
 from mascot_mj.cli import main
@@ -69,8 +70,14 @@ def test_interrupted_solve_writes_the_best_plan_and_exits_130(command, signum, o
         for name in ("sim.npz", "track.npz", "video.mp4", "trajectories_physics.png"):
             (out / name).write_bytes(b"old")
         (out / "report.json").write_text('{"simulation": {"terminal_shape_emd": 1.0}}')
-    process = _cli(command, "pincer-congestion", "--out", str(out), "--method", "adam",
-                   "--iterations", "1000000", "--quiet",
+    # A solve that never stops by itself (constant-step Adam, no tolerance can be met), so the
+    # signal always finds it iterating, however fast the machine.
+    endless = tmp_path / "endless.toml"
+    document = pipeline.load("pincer-congestion", overrides={
+        "optimiser": {"method": "adam", "iterations": 10 ** 9, "decay": 1.0, "ftol": 0.0,
+                      "xtol": 0.0, "gtol": 1e-300}}).config
+    endless.write_text(tomli_w.dumps(document))
+    process = _cli(command, str(endless), "--out", str(out), "--quiet",
                    *(["--no-video"] if command == "run" else []))
     try:
         # The directory is locked before the solve; a few CPU seconds later the solve is
