@@ -186,16 +186,19 @@ def test_resume_computes_exactly_the_missing_case(tmp_path, capsys):
     out = tmp_path / "out"
     arguments = ["sweep", str(path), "--out", str(out), "--workers", "2", "--quiet"]
     assert main(arguments) == 0
-    first = {p.name: p.stat().st_ino for p in (out / "cases").iterdir()}
+    first = sorted(p.name for p in (out / "cases").iterdir())
     assert len(first) == 4 and not [n for n in first if n.startswith(".")]
-    missing = sorted(first)[1]
+    # A marker in every case directory tells a kept directory from a recomputed one (inode
+    # numbers cannot: the file system may hand the deleted directory's number to its successor).
+    for name in first:
+        (out / "cases" / name / "kept.marker").touch()
+    missing = first[1]
     shutil.rmtree(out / "cases" / missing)
     capsys.readouterr()
     assert main(arguments) == 0
     assert "1 computed, 3 already complete, 0 failed" in capsys.readouterr().out
-    again = {p.name: p.stat().st_ino for p in (out / "cases").iterdir()}
-    assert set(again) == set(first)
-    assert [n for n in first if again[n] != first[n]] == [missing]
+    assert sorted(p.name for p in (out / "cases").iterdir()) == first
+    assert [n for n in first if not (out / "cases" / n / "kept.marker").exists()] == [missing]
     # --force recomputes every case; the resolved sweep was written beside them.
     assert main([*arguments, "--force"]) == 0
     assert "4 computed, 0 already complete" in capsys.readouterr().out
