@@ -305,12 +305,15 @@ def roll_out(positions: np.ndarray, velocities: np.ndarray, controls: np.ndarray
     return x.numpy(), v.numpy()
 
 
-def warm_up_optimiser() -> None:
+def warm_up_optimiser(method: str) -> None:
     """Pay the optimiser's one-off start-up before the clock runs, as a real-time planner is
-    initialised before it is started: torch imports ``torch._dynamo`` when the first optimiser
-    is built (several seconds on a loaded machine), which would otherwise land on the first
-    re-solve's latency."""
-    torch.optim.LBFGS([torch.zeros(1, requires_grad=True)])
+    initialised before it is started: a torch optimiser (``gd``, ``adam``) imports
+    ``torch._dynamo`` at its first step (several seconds on a loaded machine), which would
+    otherwise land on the first re-solve's latency. ``lbfgs`` (scipy's) has no such toll."""
+    if method != "lbfgs":
+        parameter = torch.zeros(1, requires_grad=True)
+        parameter.grad = torch.zeros(1)
+        torch.optim.SGD([parameter], lr=0.0).step()
 
 
 def _predicted_seconds(options: TrackingOptions, resolves: list[Resolve]) -> float:
@@ -376,7 +379,7 @@ def track(scenario: Scenario, plan_controls: np.ndarray, plan_positions: np.ndar
     sensor = (ObstacleSensor(scenario, simulator.model, simulator.index)
               if options.sense_obstacles and mode != "open-loop" else None)
     if mode != "open-loop" and options.max_resolves > 0:
-        warm_up_optimiser()
+        warm_up_optimiser(scenario.optimiser.method)
     positions, velocities = [simulator.positions.copy()], [simulator.velocities.copy()]
     commands = np.empty_like(controls)
     deviations = np.empty(steps + 1)

@@ -1,4 +1,8 @@
-"""Direct shooting: the controls of a :class:`~mascot_mj.plan.costs.Problem` by torch.optim.
+"""Direct shooting: the controls of a :class:`~mascot_mj.plan.costs.Problem` by L-BFGS (scipy's
+L-BFGS-B on torch gradients), backtracking gradient descent or Adam (torch.optim).
+
+L-BFGS is scipy's rather than torch's: every ``torch.optim`` step imports ``torch._dynamo``, a
+one-off 1.1-1.3 s here that was most of a paper-scale solve's time in a fresh process.
 
 Controls stay inside the actuator bound by a clamp-free parameterisation,
 ``u = a tanh(theta / a)`` with ``a = agents.max_accel``: ``u ~ theta`` well inside the bound (so
@@ -20,7 +24,9 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.optimize
 import torch
+from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from mascot_mj.plan.costs import TERMS, Problem
@@ -28,8 +34,8 @@ from mascot_mj.plan.costs import TERMS, Problem
 #: Largest |u| / max_accel a warm start is mapped to (artanh is infinite at 1).
 WARM_START_LIMIT = 1.0 - 1e-9
 
-#: Most objective evaluations of one L-BFGS iteration (the strong-Wolfe line search gets all but
-#: the first). torch's default for ``max_iter = 1`` is ``max_eval = 1``: no line search at all.
+#: Most objective evaluations of one L-BFGS line search (scipy's ``maxls``). A search that gets a
+#: single evaluation (torch's default for ``LBFGS(max_iter=1)``) cannot reject a first step.
 LINE_SEARCH_EVALUATIONS = 25
 
 #: Armijo backtracking of ``gd``: sufficient-decrease constant, step factor per rejection, step
@@ -139,14 +145,7 @@ def _to_controls(parameters: torch.Tensor, bound: float) -> torch.Tensor:
 
 
 def _make_optimiser(parameters: torch.Tensor, options):
-    if options.method == "lbfgs":
-        return torch.optim.LBFGS([parameters], lr=options.learning_rate, max_iter=1,
-                                 max_eval=LINE_SEARCH_EVALUATIONS,
-                                 history_size=options.history_size,
-                                 line_search_fn="strong_wolfe"
-                                 if options.line_search == "strong-wolfe" else None,
-                                 tolerance_grad=0.0,
-                                 tolerance_change=0.0), None
+    """The torch optimiser of ``gd`` or ``adam`` (L-BFGS is scipy's, see :func:`_lbfgs`)."""
     if options.method == "gd" and options.line_search == "armijo":
         return ArmijoDescent([parameters], lr=options.learning_rate), None
     if options.method == "adam":
@@ -159,20 +158,6 @@ def _make_optimiser(parameters: torch.Tensor, options):
 def _monotone(options) -> bool:
     """Whether the method never accepts a step that raises J (so it cannot diverge)."""
     return options.line_search != "none"
-
-
-def _objective_scale(problem: Problem, parameters: torch.Tensor, bound: float) -> float:
-    """Factor that makes the initial gradient's largest entry one.
-
-    torch's L-BFGS has absolute thresholds (it skips curvature pairs with y.s <= 1e-10 and ends
-    line searches on brackets below 1e-9), so it only behaves the same on every problem when the
-    objective it sees has a fixed gradient scale; the first Armijo trial step of ``gd`` is then
-    ``learning_rate`` in the units of the controls.
-    """
-    total, _, _ = problem.evaluate(_to_controls(parameters, bound))
-    (gradient,) = torch.autograd.grad(total, parameters)
-    largest = gradient.abs().max().item()
-    return 1.0 / largest if largest > 0 and np.isfinite(largest) else 1.0
 
 
 class _Stop(Exception):
@@ -191,14 +176,194 @@ class _ProgressLines:
         self.description, self.cap = description, cap
         self.started = self.last = time.perf_counter()
 
-    def update(self, iteration: int, cost: float) -> None:
+    def update(self, completed: int, cost: float) -> None:
+        """``completed`` iterations are done; the next is under way."""
         now = time.perf_counter()
         if now - self.last < PROGRESS_INTERVAL:
             return
         self.last = now
-        rate = iteration / (now - self.started)
-        print(f"{self.description}: iteration {iteration}/{self.cap}, J {cost:.6g}, "
+        rate = completed / (now - self.started)
+        print(f"{self.description}: iteration {completed + 1}/{self.cap}, J {cost:.6g}, "
               f"{rate:.2f} it/s", file=sys.stderr, flush=True)
+
+
+class _Objective:
+    """The objective a solve's optimiser sees, and what every evaluation leaves behind.
+
+    A call returns J and dJ/dtheta at ``theta``, both multiplied by ``scale``: fixed at the first
+    evaluation so that the initial gradient's largest entry is one (unless ``scaled`` is false).
+    The optimisers' absolute thresholds (curvature pairs, line-search brackets) then mean the same
+    on every problem, and the first trial step of ``gd`` is ``learning_rate`` in control units.
+    Every call counts an evaluation, keeps the lowest-J iterate (``best``), prints progress lines
+    and enforces the time budget.
+    """
+
+    def __init__(self, problem: Problem, initial: torch.Tensor, *, bound: float, scaled: bool,
+                 started: float, time_budget: float | None, lines: _ProgressLines | None):
+        self.problem, self.bound = problem, bound
+        self.scale = None if scaled else 1.0
+        self.started, self.time_budget, self.lines = started, time_budget, lines
+        self.history: dict[str, list[float]] = {name: [] for name in ("total", *TERMS)}
+        self.best = {"cost": math.inf, "parameters": initial.detach().clone(),
+                     "gradient_norm": math.nan}
+        self.evaluations = 0
+        self.iteration = 0  # completed iterations
+        self.floor = math.nan  # the relative gradient's J floor, set at the first evaluation
+        self.last: tuple[torch.Tensor, float, dict] | None = None
+
+    def __call__(self, theta: torch.Tensor) -> tuple[float, torch.Tensor]:
+        self.evaluations += 1
+        theta = theta.detach().requires_grad_(True)
+        total, terms, _ = self.problem.evaluate(_to_controls(theta, self.bound))
+        (gradient,) = torch.autograd.grad(total, theta)
+        cost = total.item()
+        largest = gradient.abs().max().item()
+        if self.evaluations == 1:
+            self.floor = max(abs(cost) * torch.finfo(self.problem.dtype).eps,
+                             sys.float_info.min)
+        if self.scale is None:
+            self.scale = 1.0 / largest if largest > 0 and np.isfinite(largest) else 1.0
+        self.last = (theta.detach(), cost, terms)
+        if cost < self.best["cost"]:
+            self.best.update(cost=cost, parameters=theta.detach().clone(),
+                             gradient_norm=largest)
+        if self.lines is not None:  # per evaluation: one iteration of a large problem is long
+            self.lines.update(self.iteration, self.best["cost"])
+        if self.time_budget is not None and time.perf_counter() - self.started > self.time_budget:
+            raise _Stop("time budget")
+        return cost * self.scale, gradient * self.scale
+
+    def record(self) -> float:
+        """Append the last evaluation to the history; returns its J."""
+        _, cost, terms = self.last
+        self.history["total"].append(cost)
+        for name in TERMS:
+            self.history[name].append(terms[name].item())
+        return cost
+
+    def best_passes(self, gtol: float) -> bool:
+        return relative_gradient(self.best["gradient_norm"], self.best["cost"], bound=self.bound,
+                                 floor=self.floor) <= gtol
+
+
+def _stalled(options, costs: list[float], controls: torch.Tensor,
+             previous: torch.Tensor | None) -> bool:
+    """Whether one iteration changed J by at most ``ftol`` and u by at most ``xtol``
+    (relatively): ``costs`` ends with the J before and after it, ``controls`` and ``previous``
+    the controls after and before it."""
+    if previous is None or len(costs) < 2:
+        return False
+    cost = costs[-1]
+    cost_change = abs(cost - costs[-2]) <= options.ftol * max(abs(cost), 1e-300)
+    step = torch.linalg.vector_norm(controls - previous).item()
+    return cost_change and step <= options.xtol * max(
+        torch.linalg.vector_norm(controls).item(), 1e-300)
+
+
+def _lbfgs(objective: _Objective, theta: torch.Tensor, *, options, cap: int, bar) -> str:
+    """L-BFGS by ``scipy.optimize.minimize(method="L-BFGS-B")`` (no bounds: the tanh map keeps
+    the controls bounded) with its Moré-Thuente line search (strong Wolfe conditions), up to
+    :data:`LINE_SEARCH_EVALUATIONS` evaluations a search. scipy's stopping tests are switched
+    off (``ftol = gtol = 0``): the solve's own tests end it from the callback. When a search
+    fails L-BFGS-B has already retried from steepest descent, so a failure is final."""
+    shape, device, dtype = theta.shape, theta.device, theta.dtype
+    stop = {"reason": None}
+    previous: list[torch.Tensor | None] = [None]
+
+    def value_and_gradient(x: np.ndarray) -> tuple[float, np.ndarray]:
+        cost, gradient = objective(torch.from_numpy(x).to(device=device, dtype=dtype)
+                                   .reshape(shape))
+        if not np.isfinite(cost):
+            raise _Stop("non-finite cost")
+        return cost, gradient.detach().to("cpu", torch.float64).numpy().ravel()
+
+    def callback(intermediate_result) -> None:
+        objective.iteration += 1
+        x = torch.from_numpy(intermediate_result.x).to(device=device, dtype=dtype).reshape(shape)
+        if not torch.equal(objective.last[0], x):
+            objective(x)  # L-BFGS-B ends a line search on its last trial; this is a safeguard
+        objective.record()
+        bar.update()
+        bar.set_postfix(J=f"{objective.history['total'][-1]:.6g}")
+        controls = _to_controls(x, objective.bound)
+        if objective.best_passes(options.gtol):
+            stop["reason"] = "gradient"
+        elif _stalled(options, objective.history["total"], controls, previous[0]):
+            stop["reason"] = "tolerance"
+        previous[0] = controls
+        if stop["reason"]:
+            raise StopIteration
+
+    initial = theta.detach().to("cpu", torch.float64).numpy().ravel()
+    first = True
+
+    def start_and_record(x):
+        nonlocal first
+        result = value_and_gradient(x)
+        if first:  # the initial guess is history entry 0
+            first = False
+            objective.record()
+            previous[0] = _to_controls(objective.last[0], objective.bound)
+        return result
+
+    # L-BFGS-B's vector operations go through scipy's OpenBLAS, whose idle threads spin between
+    # calls and take the cores from torch: 4.6 s against 0.75 s for 100 iterations of
+    # flying-v-obstacle on 2 cores. Its vectors are O(S N d): one thread is plenty.
+    with threadpool_limits(limits=1, user_api="blas"):
+        result = scipy.optimize.minimize(
+            start_and_record, initial, jac=True, method="L-BFGS-B", callback=callback,
+            options={"maxiter": cap, "maxfun": np.iinfo(np.int32).max,
+                     "maxcor": options.history_size, "maxls": LINE_SEARCH_EVALUATIONS,
+                     "ftol": 0.0, "gtol": 0.0})
+    if stop["reason"]:
+        return stop["reason"]
+    if result.status == 1:
+        return "iterations"
+    return "gradient" if objective.best_passes(options.gtol) else "no descent"
+
+
+def _torch_steps(objective: _Objective, theta: torch.Tensor, *, options, cap: int, bar) -> str:
+    """``gd`` or ``adam`` by a torch optimiser, one step per iteration."""
+    parameters = theta.detach().clone().requires_grad_(True)
+    optimiser, scheduler = _make_optimiser(parameters, options)
+    first_of_step = True
+
+    def closure():
+        # Every optimiser here evaluates the current point first in step(): that evaluation is
+        # the history entry of the controls the step starts from, so nothing is evaluated twice.
+        nonlocal first_of_step
+        cost, gradient = objective(parameters)
+        parameters.grad = gradient
+        if first_of_step:
+            first_of_step = False
+            objective.record()
+        return cost
+
+    previous_controls = None
+    while objective.iteration < cap:
+        first_of_step = True
+        controls = _to_controls(parameters, objective.bound).detach().clone()
+        before = parameters.detach().clone()
+        optimiser.step(closure)
+        objective.iteration += 1
+        if scheduler is not None:
+            scheduler.step()
+        bar.update()
+        history = objective.history["total"]
+        bar.set_postfix(J=f"{history[-1]:.6g}")
+        if not np.isfinite(history[-1]):
+            return "non-finite cost"
+        if objective.best_passes(options.gtol):
+            return "gradient"
+        if not _monotone(options) and history[-1] > DIVERGENCE_FACTOR * max(
+                history[0], objective.best["cost"]):
+            return "diverged"
+        if torch.equal(before, parameters.detach()):
+            return "no descent"  # a backtracking step found no decrease
+        if _stalled(options, history, controls, previous_controls):
+            return "tolerance"
+        previous_controls = controls
+    return "iterations"
 
 
 def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
@@ -227,12 +392,13 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
     Solution
         The best iterate evaluated. ``stop_reason`` is ``"gradient"`` when its relative gradient
         fell to ``gtol``, ``"tolerance"`` when the relative change of J (``ftol``) and of u
-        (``xtol``) both fell below their tolerances in one iteration, ``"no descent"`` when a
-        restarted L-BFGS line search (or a backtracking ``gd`` step) found no decrease,
-        ``"iterations"`` at the cap, ``"time budget"``, ``"interrupted"`` (KeyboardInterrupt,
-        also sets ``interrupted``), ``"diverged"`` (J above :data:`DIVERGENCE_FACTOR` times the
-        start and the best) or ``"non-finite cost"``. Whatever the reason, ``converged`` is true
-        only when the returned iterate's relative gradient is at most ``gtol``.
+        (``xtol``) both fell below their tolerances in one iteration, ``"no descent"`` when the
+        L-BFGS line search (also from steepest descent) or a backtracking ``gd`` step found no
+        decrease, ``"iterations"`` at the cap, ``"time budget"``, ``"interrupted"``
+        (KeyboardInterrupt, also sets ``interrupted``), ``"diverged"`` (J above
+        :data:`DIVERGENCE_FACTOR` times the start and the best) or ``"non-finite cost"``.
+        Whatever the reason, ``converged`` is true only when the returned iterate's relative
+        gradient is at most ``gtol``.
     """
     if time_budget is not None and not time_budget > 0:
         raise ValueError(f"time_budget must be positive seconds, got {time_budget}")
@@ -245,112 +411,33 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
     if tuple(controls0.shape) != problem.shape:
         raise ValueError(f"initial_controls must have shape {problem.shape}, "
                          f"got {tuple(controls0.shape)}")
-    parameters = _to_parameters(controls0, bound).requires_grad_(True)
-    optimiser, scheduler = _make_optimiser(parameters, options)
-    scale = _objective_scale(problem, parameters, bound) if options.method != "adam" else 1.0
-    history: dict[str, list[float]] = {name: [] for name in ("total", *TERMS)}
-    best = {"cost": math.inf, "parameters": parameters.detach().clone(),
-            "gradient_norm": math.nan}
-    evaluations = 0
-    first_of_step = True
-    floor: list[float] = []  # the relative gradient's J floor, set at the first evaluation
-
-    def closure():
-        # Every optimiser here evaluates the current point first in step(): that evaluation is
-        # the history entry of the controls the step starts from, so nothing is evaluated twice.
-        nonlocal evaluations, first_of_step
-        evaluations += 1
-        optimiser.zero_grad()
-        total, terms, _ = problem.evaluate(_to_controls(parameters, bound))
-        (total * scale).backward()
-        cost = total.item()
-        if not floor:
-            floor.append(max(abs(cost) * torch.finfo(problem.dtype).eps, sys.float_info.min))
-        if first_of_step:
-            first_of_step = False
-            history["total"].append(cost)
-            for name in TERMS:
-                history[name].append(terms[name].item())
-        if cost < best["cost"]:
-            best.update(cost=cost, parameters=parameters.detach().clone(),
-                        gradient_norm=parameters.grad.abs().max().item() / scale)
-        if lines is not None:  # per evaluation: one L-BFGS iteration of a large problem is long
-            lines.update(iteration, best["cost"])
-        if time_budget is not None and time.perf_counter() - start > time_budget:
-            raise _Stop("time budget")
-        return total * scale
-
-    def best_passes_gtol() -> bool:
-        return relative_gradient(best["gradient_norm"], best["cost"], bound=bound,
-                                 floor=floor[0]) <= options.gtol
-
-    stop_reason = "iterations"
-    iteration = 0
-    previous_controls = None
-    stalled = False
+    theta = _to_parameters(controls0, bound)
     # disable=None: tqdm draws only on a terminal, so logs and CI output stay readable.
     bar = tqdm(total=cap, desc=description, disable=None if progress else True, leave=False)
     lines = _ProgressLines(description, cap) if progress and bar.disable else None
+    objective = _Objective(problem, theta, bound=bound, scaled=options.method != "adam",
+                           started=start, time_budget=time_budget, lines=lines)
+    method = _lbfgs if options.method == "lbfgs" else _torch_steps
     try:
-        while iteration < cap:
-            iteration += 1
-            first_of_step = True
-            controls = _to_controls(parameters, bound).detach().clone()
-            before = parameters.detach().clone()
-            optimiser.step(closure)
-            if scheduler is not None:
-                scheduler.step()
-            bar.update()
-            cost = history["total"][-1]
-            bar.set_postfix(J=f"{cost:.6g}")
-            if not np.isfinite(cost):
-                stop_reason = "non-finite cost"
-                break
-            if best_passes_gtol():
-                stop_reason = "gradient"
-                break
-            if not _monotone(options) and cost > DIVERGENCE_FACTOR * max(history["total"][0],
-                                                                        best["cost"]):
-                stop_reason = "diverged"
-                break
-            if torch.equal(before, parameters.detach()):
-                # A failed strong-Wolfe line search (the EMD plan switched inside the bracket)
-                # leaves L-BFGS repeating the same direction forever: restart it from steepest
-                # descent, and stop only when even that finds no decrease.
-                if stalled or options.method != "lbfgs":
-                    stop_reason = "no descent"
-                    break
-                stalled = True
-                optimiser, scheduler = _make_optimiser(parameters, options)
-                continue
-            stalled = False
-            if previous_controls is not None:
-                previous_cost = history["total"][-2]
-                cost_change = abs(cost - previous_cost) <= options.ftol * max(abs(cost), 1e-300)
-                step = torch.linalg.vector_norm(controls - previous_controls).item()
-                control_change = step <= options.xtol * max(
-                    torch.linalg.vector_norm(controls).item(), 1e-300)
-                if cost_change and control_change:
-                    stop_reason = "tolerance"
-                    break
-            previous_controls = controls
+        stop_reason = method(objective, theta, options=options, cap=cap, bar=bar)
     except _Stop as stop:
         stop_reason = stop.reason
     except KeyboardInterrupt:
         stop_reason = "interrupted"
     finally:
         bar.close()
-    if not history["total"]:
+    if objective.last is None:
         raise KeyboardInterrupt  # interrupted before the first evaluation: nothing to return
-    return _solution(problem, best, history, options=options, bound=bound, floor=floor[0],
-                     iterations=iteration, stop_reason=stop_reason, started=start,
-                     evaluations=evaluations)
+    if not objective.history["total"]:
+        objective.record()  # stopped inside the first evaluation: it is the history's start
+    return _solution(problem, objective, options=options, iterations=objective.iteration,
+                     stop_reason=stop_reason, started=start)
 
 
-def _solution(problem: Problem, best: dict, history: dict[str, list[float]], *, options,
-              bound: float, floor: float, iterations: int, stop_reason: str, started: float,
-              evaluations: int) -> Solution:
+def _solution(problem: Problem, objective: _Objective, *, options, iterations: int,
+              stop_reason: str, started: float) -> Solution:
     """The Solution of the best iterate (its terms and rollout evaluated once more)."""
+    best, history, bound = objective.best, objective.history, objective.bound
     with torch.no_grad():
         controls = _to_controls(best["parameters"], bound)
         total, terms, _ = problem.evaluate(controls)
@@ -358,7 +445,8 @@ def _solution(problem: Problem, best: dict, history: dict[str, list[float]], *, 
     history["total"].append(total.item())
     for name in TERMS:
         history[name].append(terms[name].item())
-    gradient = relative_gradient(best["gradient_norm"], best["cost"], bound=bound, floor=floor)
+    gradient = relative_gradient(best["gradient_norm"], best["cost"], bound=bound,
+                                 floor=objective.floor)
     return Solution(
         controls=controls.cpu().numpy(), positions=positions.cpu().numpy(),
         velocities=velocities.cpu().numpy(),
@@ -366,6 +454,6 @@ def _solution(problem: Problem, best: dict, history: dict[str, list[float]], *, 
         costs={"total": total.item(), **{name: value.item() for name, value in terms.items()}},
         iterations=iterations, converged=bool(gradient <= options.gtol),
         stop_reason=stop_reason, wall_seconds=time.perf_counter() - started,
-        method=options.method, evaluations=evaluations,
+        method=options.method, evaluations=objective.evaluations,
         gradient_norm=best["gradient_norm"], relative_gradient=gradient, gtol=options.gtol,
         diverged=stop_reason == "diverged", interrupted=stop_reason == "interrupted")

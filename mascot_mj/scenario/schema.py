@@ -57,7 +57,7 @@ def _learning_rate(table: dict, _dim: int) -> float:
 
 
 #: Step rules each optimiser method can use; the first is its default.
-LINE_SEARCHES = {"lbfgs": ("strong-wolfe", "none"), "gd": ("armijo", "none"), "adam": ("none",)}
+LINE_SEARCHES = {"lbfgs": ("strong-wolfe",), "gd": ("armijo", "none"), "adam": ("none",)}
 
 
 def _line_search(table: dict, _dim: int) -> str:
@@ -325,9 +325,10 @@ SCHEMA: dict[str, Any] = {
                         "gradient descent), adam (exponential decay)",
                         choices=("lbfgs", "gd", "adam")),
         "iterations": Field("int", 600, doc="maximum iterations", minimum=1),
-        "learning_rate": Field("float", _learning_rate, doc="lbfgs and gd: first trial step "
-                               "(gd with line_search none: every step) on the objective scaled "
-                               "so its initial gradient's largest entry is 1; adam: step size",
+        "learning_rate": Field("float", _learning_rate, doc="gd: first trial step (with "
+                               "line_search none: every step) on the objective scaled so its "
+                               "initial gradient's largest entry is 1; adam: step size; lbfgs: "
+                               "unused (its line search picks the steps)",
                                minimum=0, strict_minimum=True),
         "decay": Field("float", _decay, doc="learning rate factor per iteration", minimum=0,
                        strict_minimum=True, maximum=1),
@@ -338,8 +339,8 @@ SCHEMA: dict[str, Any] = {
         "gtol": Field("float", 1e-6, doc="converged only when max |dJ/dtheta| * max_accel <= "
                       "gtol J at the returned controls (u = max_accel tanh(theta / max_accel))",
                       minimum=0, strict_minimum=True),
-        "line_search": Field("str", _line_search, doc="step rule: lbfgs strong-wolfe (or "
-                             "none: fixed steps), gd armijo backtracking (or none: the fixed "
+        "line_search": Field("str", _line_search, doc="step rule: lbfgs strong-wolfe "
+                             "(scipy's L-BFGS-B), gd armijo backtracking (or none: the fixed "
                              "learning_rate of the paper), adam none",
                              choices=("strong-wolfe", "armijo", "none")),
         "history_size": Field("int", 20, doc="L-BFGS memory", minimum=1),
