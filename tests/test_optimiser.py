@@ -437,3 +437,22 @@ def test_progress_lines_when_stderr_is_not_a_terminal(make_scenario, monkeypatch
     assert len(lines) == solution.evaluations
     assert lines[0].startswith("optimise test: iteration 1/600, J ")
     assert lines[-1].endswith(" it/s")
+
+
+@pytest.mark.parametrize("requested, agents, expected", [(0, 25, 1), (3, 25, 3), (0, 200, None)])
+def test_a_solve_sets_its_thread_count_and_restores_it(make_scenario, requested, agents,
+                                                       expected):
+    """Small problems run on one torch thread (``optimiser.threads = 0``), an explicit count is
+    obeyed, large ones keep torch's setting; the caller's setting is restored either way."""
+    scenario = make_scenario({"optimiser": {"threads": requested}})
+    problem = Problem(scenario)
+    problem.x0 = problem.x0.new_zeros((agents, 2))  # only the agent count matters here
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        with optimise.intra_op_threads(problem):
+            inside = torch.get_num_threads()
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    assert inside == (2 if expected is None else expected)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,6 +49,11 @@ ARMIJO_TRIALS = 40
 #: ``adam`` (or fixed-step ``gd``) has diverged when J exceeds this many times the larger of the
 #: initial J and the best J seen.
 DIVERGENCE_FACTOR = 10.0
+
+#: Below this many agents a solve runs torch on one thread when ``optimiser.threads`` is 0:
+#: flying-v (N = 25) took 4.6 ms an evaluation on one thread, 59-62 ms on two while another
+#: process kept one of the 2 cores busy.
+THREADED_AGENTS = 200
 
 #: Seconds between progress lines when stderr is not a terminal (no tqdm bar there).
 PROGRESS_INTERVAL = 10.0
@@ -366,6 +372,21 @@ def _torch_steps(objective: _Objective, theta: torch.Tensor, *, options, cap: in
     return "iterations"
 
 
+@contextmanager
+def intra_op_threads(problem: Problem):
+    """torch's intra-op thread count for solving ``problem`` (``optimiser.threads``; 0: one
+    thread below :data:`THREADED_AGENTS` agents, else unchanged), restored afterwards."""
+    requested = problem.scenario.optimiser.threads
+    if requested == 0:
+        requested = 1 if problem.shape[1] < THREADED_AGENTS else torch.get_num_threads()
+    previous = torch.get_num_threads()
+    torch.set_num_threads(requested)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
 def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
           iterations: int | None = None, progress: bool = True,
           description: str = "optimise", time_budget: float | None = None) -> Solution:
@@ -419,7 +440,8 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
                            started=start, time_budget=time_budget, lines=lines)
     method = _lbfgs if options.method == "lbfgs" else _torch_steps
     try:
-        stop_reason = method(objective, theta, options=options, cap=cap, bar=bar)
+        with intra_op_threads(problem):
+            stop_reason = method(objective, theta, options=options, cap=cap, bar=bar)
     except _Stop as stop:
         stop_reason = stop.reason
     except KeyboardInterrupt:

@@ -202,6 +202,7 @@ class OptimiserOptions:
     device: str
     dtype: str
     initial: str
+    threads: int
 
 
 @dataclass(frozen=True)

@@ -344,6 +344,10 @@ SCHEMA: dict[str, Any] = {
                              "learning_rate of the paper), adam none",
                              choices=("strong-wolfe", "armijo", "none")),
         "history_size": Field("int", 20, doc="L-BFGS memory", minimum=1),
+        "threads": Field("int", 0, doc="torch intra-op threads during a solve; 0: one thread "
+                         "below 200 agents (parallel regions on such small tensors save nothing "
+                         "and stall behind any other load on the cores), torch's setting above",
+                         minimum=0),
         "device": Field("str", "cpu", doc="torch device (cpu, cuda, cuda:1, ...)"),
         "dtype": Field("str", "float64", doc="torch dtype", choices=("float64", "float32")),
         "initial": Field("str", "zeros", doc="initial controls: zeros, or straight-lines (the "
