@@ -5,11 +5,11 @@ and substeps, ``ot.emd2`` on torch tensors once per step for the running shape, 
 congestion kernel per step (vectorised over agent pairs within the step). Both are timed in the
 same run on the full cost of ``flying-v-obstacle`` (N = 25, S = 100: terminal shape with mean
 placement, terminal mean, terminal velocity, effort, running shape, congestion, obstacle), after
-checking that they give the same J at the same controls. Then the time to a converged plan for
-every shipped scenario, L-BFGS with its line search against the search-free L-BFGS that torch's
-``max_eval`` default gave (same run), the three methods on the terminal-only scenarios, and the
-cold solve (``plan.wall_seconds`` of a fresh ``mascot-mj optimise`` process) with the whole
-process's wall time.
+checking that they give the same J at the same controls, both with the torch thread count a
+solve of this problem uses. Then the time to a converged plan for every shipped scenario up to
+50 agents, the three methods on the terminal-only scenarios, and the cold solve
+(``plan.wall_seconds`` of a fresh ``mascot-mj optimise`` process) with the whole process's wall
+time.
 
     python benchmarks/bench_optimiser.py [--repeats 30] [--skip-cold]
 """
@@ -130,14 +130,15 @@ def main() -> None:
     if relative >= 1e-9:
         raise SystemExit("the two costs disagree; the timing comparison would be meaningless")
 
-    ours_seconds = time_iterations(
-        adam_iteration(controls, lambda: problem.evaluate(controls)[0]), args.repeats)
-    baseline_seconds = time_iterations(
-        adam_iteration(controls, lambda: paper_style_cost(scenario, controls)),
-        max(3, args.repeats // 10))
+    with optimise.intra_op_threads(problem):
+        ours_seconds = time_iterations(
+            adam_iteration(controls, lambda: problem.evaluate(controls)[0]), args.repeats)
+        baseline_seconds = time_iterations(
+            adam_iteration(controls, lambda: paper_style_cost(scenario, controls)),
+            max(3, args.repeats // 10))
     print(f"one iteration (cost + gradient + Adam step), median: ours {ours_seconds * 1e3:.2f} "
           f"ms, paper-style {baseline_seconds * 1e3:.1f} ms, ratio "
-          f"{baseline_seconds / ours_seconds:.1f}x (target >= 30x)")
+          f"{baseline_seconds / ours_seconds:.1f}x (target >= 50x)")
 
     print("\ntime to a converged plan (shipped settings):")
     print(f"{'scenario':31s} {'method':6s} {'iters':>6s} {'evals':>6s} {'seconds':>8s} "
@@ -150,16 +151,6 @@ def main() -> None:
         solution = solve(Problem(scenario), progress=False)
         warm[name] = solution.wall_seconds
         print_solve(name, solution)
-
-    print(f"\nL-BFGS line search: {optimise.LINE_SEARCH_EVALUATIONS} evaluations per iteration "
-          "against 1 (torch's default max_eval for max_iter = 1: no trial step)")
-    searched = optimise.LINE_SEARCH_EVALUATIONS
-    for evaluations in (searched, 1):
-        optimise.LINE_SEARCH_EVALUATIONS = evaluations
-        for name in PAPER_SCENARIOS:
-            print_solve(f"{name} (max_eval {evaluations})",
-                        solve(Problem(pipeline.load(name)), progress=False))
-    optimise.LINE_SEARCH_EVALUATIONS = searched
 
     print("\nmethods with their defaults on the terminal-only scenarios (J / L-BFGS's J - 1):")
     for name in TERMINAL_ONLY:
