@@ -3,11 +3,16 @@
 1. One full-cost iteration at N = 25 (``flying-v-obstacle``, every term) against the paper-style
    loop of ``bench_optimiser.py``, in the same run (target: at least 50x).
 2. Per-evaluation time (cost + gradient) and peak memory at N = 25, 100, 400, 1000, 2000
-   (S = 100) for the fresh exact solver (every plan solved from scratch), the exact engine
-   (plans carried between evaluations, certified by duals) and the Sinkhorn mode, on a grid that
+   (S = 100) for the fresh exact solver (every plan solved from scratch, one problem at a time,
+   by scipy's ``linear_sum_assignment`` or ``ot.emd``), the exact engine (assignments in one
+   native batch by lapx, other weights by the warm-started network simplex) and the Sinkhorn
+   mode, on a grid that
    spreads into two rings with the running shape equal to the terminal shape (M = N, the heaviest
    transport load) and congestion. The controls move a little between evaluations, as along an
    optimisation. Each configuration runs in its own process, so its peak RSS is its own.
+   Then the seconds the exact engine spends in its plans per evaluation, assignments by lapx's
+   batch from scratch against the warm-started network simplex, interleaved along the same
+   controls (what sets ``WARM_ASSIGNMENT_AGENTS``).
 3. Time to a converged plan for ``pincer-1000``, ``circle-in-circle-1000`` and a 200-agent
    scale problem (targets: 5 minutes, 4 GB peak RSS; 10 s).
 
@@ -30,17 +35,29 @@ import time
 from pathlib import Path
 
 import numpy as np
+import ot
 import torch
+from scipy.optimize import linear_sum_assignment
 
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_optimiser import adam_iteration, paper_style_cost, time_iterations  # noqa: E402
 
 from mascot_mj import pipeline  # noqa: E402
 from mascot_mj.plan import Problem, solve  # noqa: E402
-from mascot_mj.plan.transport import ExactTransport, SinkhornTransport  # noqa: E402
+from mascot_mj.plan.transport import (  # noqa: E402
+    ExactTransport,
+    SinkhornTransport,
+    TransportPlan,
+    chunks,
+    is_assignment,
+    squared_distances,
+)
+from mascot_mj.plan.transport.exact import EMD_MAX_ITERATIONS  # noqa: E402
+from mascot_mj.plan.transport.plans import assignment_plan, dense_plan  # noqa: E402
 from mascot_mj.scenario import resolve  # noqa: E402
 
 SIZES = (25, 100, 400, 1000, 2000)
+ASSIGNMENT_SIZES = (200, 400, 550, 700, 1000)
 SOLVERS = ("fresh", "engine", "sinkhorn")
 #: Surface gap between ring neighbours of the scale problem (m), agent radius 0.015 m.
 RING_SPACING = 0.041
@@ -71,10 +88,35 @@ def scale_scenario(count: int, *, iterations: int = 600):
     }, name=f"scale-{count}")
 
 
+class ScratchTransport:
+    """The baseline: every plan solved from scratch, one problem at a time, by scipy's
+    ``linear_sum_assignment`` (assignments) or POT's ``ot.emd``, in chunks of bounded memory."""
+
+    name = "exact"
+
+    def plan(self, positions: torch.Tensor, references, *, key: str) -> TransportPlan:
+        flat = positions.detach().reshape(-1, *positions.shape[-2:])
+        parts = [self._solve(flat[part], references) for part in
+                 chunks(len(flat), flat.shape[-2], len(references.weights))]
+        return TransportPlan.concatenate(parts, positions.shape[:-2])
+
+    @staticmethod
+    def _solve(positions: torch.Tensor, references) -> TransportPlan:
+        costs = squared_distances(positions, references.points).cpu().numpy()
+        a = np.full(costs.shape[-2], 1.0 / costs.shape[-2])
+        if is_assignment(a, references.weights):
+            columns = np.array([linear_sum_assignment(cost)[1] for cost in costs])
+            value = np.take_along_axis(costs, columns[..., None], axis=-1)[..., 0].mean(axis=-1)
+            return assignment_plan(torch.as_tensor(columns), references, value=value)
+        plans = np.array([ot.emd(a, references.weights, cost, numItermax=EMD_MAX_ITERATIONS)
+                          for cost in costs])
+        return dense_plan(plans, references, value=(plans * costs).sum(axis=(-2, -1)))
+
+
 def _with_solver(problem: Problem, solver: str) -> Problem:
-    problem.terminal_transport = ExactTransport(reuse=solver != "fresh")
+    problem.terminal_transport = ScratchTransport() if solver == "fresh" else ExactTransport()
     problem.running_transport = {
-        "fresh": lambda: ExactTransport(reuse=False), "engine": ExactTransport,
+        "fresh": ScratchTransport, "engine": ExactTransport,
         "sinkhorn": lambda: SinkhornTransport(blur=SINKHORN_BLUR, scaling=0.8)}[solver]()
     return problem
 
@@ -83,15 +125,35 @@ def peak_rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
 
 
-def one_size(count: int, solver: str, evaluations: int) -> dict:
-    """Median seconds of an evaluation (cost + gradient) along slowly moving controls."""
-    problem = _with_solver(Problem(scale_scenario(count)), solver)
+def moving_controls(problem: Problem, evaluations: int):
+    """``evaluations`` + 1 controls drifting a little from one to the next, as along an
+    optimisation (so only a few plans change between evaluations)."""
     rng = np.random.default_rng(0)
     controls = torch.tensor(rng.normal(scale=1.0, size=problem.shape))
     drift = torch.tensor(rng.normal(scale=1e-3, size=problem.shape))
+    return [controls + index * drift for index in range(evaluations + 1)]
+
+
+class TimedTransport:
+    """A transport solver that adds up the seconds its ``plan`` calls take."""
+
+    def __init__(self, transport):
+        self.transport, self.name, self.seconds = transport, transport.name, 0.0
+
+    def plan(self, positions, references, *, key):
+        start = time.perf_counter()
+        try:
+            return self.transport.plan(positions, references, key=key)
+        finally:
+            self.seconds += time.perf_counter() - start
+
+
+def one_size(count: int, solver: str, evaluations: int) -> dict:
+    """Median seconds of an evaluation (cost + gradient) along slowly moving controls."""
+    problem = _with_solver(Problem(scale_scenario(count)), solver)
     times = []
-    for index in range(evaluations + 1):
-        parameters = (controls + index * drift).requires_grad_(True)
+    for controls in moving_controls(problem, evaluations):
+        parameters = controls.requires_grad_(True)
         start = time.perf_counter()
         total, _, _ = problem.evaluate(parameters)
         total.backward()
@@ -99,6 +161,26 @@ def one_size(count: int, solver: str, evaluations: int) -> dict:
     # The first evaluation solves everything cold in every mode: report it separately.
     return {"count": count, "solver": solver, "first": times[0],
             "median": statistics.median(times[1:]), "peak_rss_gb": peak_rss_gb()}
+
+
+def assignment_engines(count: int, evaluations: int) -> dict:
+    """Median seconds per evaluation in the exact engine's plans, with assignments solved by
+    lapx's batch from scratch or by the warm-started network simplex, interleaved per
+    evaluation so that both see the same machine load."""
+    problem = Problem(scale_scenario(count))
+    engines = {"lapx": count + 1, "warm simplex": 1}  # warm_assignment_agents of each
+    engines = {mode: [TimedTransport(ExactTransport(warm_assignment_agents=agents))
+                      for _ in range(2)] for mode, agents in engines.items()}
+    times = {mode: [] for mode in engines}
+    for controls in moving_controls(problem, evaluations):
+        for mode, (terminal, running) in engines.items():
+            problem.terminal_transport, problem.running_transport = terminal, running
+            before = terminal.seconds + running.seconds
+            with torch.no_grad():
+                problem.evaluate(controls)
+            times[mode].append(terminal.seconds + running.seconds - before)
+    return {"count": count, **{mode: {"first": values[0], "median": statistics.median(
+        values[1:])} for mode, values in times.items()}}
 
 
 def one_solve(name: str) -> dict:
@@ -139,6 +221,7 @@ def main() -> None:
                         "convergence runs")
     parser.add_argument("--one", nargs=2, metavar=("N", "SOLVER"), help=argparse.SUPPRESS)
     parser.add_argument("--solve", metavar="SCENARIO", help=argparse.SUPPRESS)
+    parser.add_argument("--assignments", type=int, metavar="N", help=argparse.SUPPRESS)
     parser.add_argument("--evaluations", type=int, default=5)
     args = parser.parse_args()
     if args.one:
@@ -146,6 +229,9 @@ def main() -> None:
         return
     if args.solve:
         print(json.dumps(one_solve(args.solve)))
+        return
+    if args.assignments:
+        print(json.dumps(assignment_engines(args.assignments, args.evaluations)))
         return
 
     paper_ratio(repeats=10 if args.quick else 30)
@@ -167,6 +253,19 @@ def main() -> None:
             ratio = f"{fresh / row['median']:8.1f}x" if fresh else ""
             print(f"{count:5d} {solver:9s} {row['first']:10.3f} {row['median']:11.4f} "
                   f"{row['peak_rss_gb']:14.2f} {ratio:>9s}")
+
+    print("\nseconds in the exact engine's plans per evaluation, assignments by lapx's batch "
+          "against the warm-started simplex (interleaved, same controls; median after a cold "
+          "first one):")
+    print(f"{'N':>5s} {'lapx':>9s} {'warm simplex':>13s} {'lapx / warm':>12s}")
+    for count in [n for n in ASSIGNMENT_SIZES if n <= 400] if args.quick else ASSIGNMENT_SIZES:
+        row = _child("--assignments", str(count), "--evaluations",
+                     str(min(args.evaluations, 2) if count >= 700 else args.evaluations))
+        if "error" in row:
+            print(f"{count:5d} failed: {row['error']}")
+            continue
+        lapx, warm = row["lapx"]["median"], row["warm simplex"]["median"]
+        print(f"{count:5d} {lapx:9.3f} {warm:13.3f} {lapx / warm:12.2f}")
 
     names = ["scale-200"] + ([] if args.quick else ["pincer-1000", "circle-in-circle-1000"])
     print("\ntime to a converged plan (exact engine, shipped settings; targets: 10 s at 200, "

@@ -8,14 +8,17 @@ import pytest
 import tomli_w
 import torch
 from conftest import BASE, assert_refused, merged
+from scipy.optimize import linear_sum_assignment
 
 from mascot_mj.plan import Problem, solve
 from mascot_mj.plan.transport import (
     ExactTransport,
     References,
     SinkhornTransport,
+    exact_plans,
     two_point_plans,
 )
+from mascot_mj.plan.transport import exact as exact_module
 from mascot_mj.scenario import resolve
 
 
@@ -29,6 +32,96 @@ def _emd(positions: np.ndarray, points: np.ndarray, weights: np.ndarray) -> floa
     """Exact EMD by POT's network simplex, from scratch."""
     a = np.full(len(positions), 1.0 / len(positions))
     return ot.emd2(a, weights, ot.dist(positions, points), numItermax=10 ** 7)
+
+
+def _reference_values(positions: np.ndarray, points: np.ndarray, weights: np.ndarray
+                      ) -> np.ndarray:
+    """Exact transport values (...) of positions (..., N, d), each solved from scratch here:
+    scipy's ``linear_sum_assignment`` for assignments, POT's ``ot.emd2`` otherwise."""
+    costs = ((positions[..., :, None, :] - points) ** 2).sum(axis=-1)
+    flat = costs.reshape(-1, *costs.shape[-2:])
+    count = costs.shape[-2]
+    if count == len(weights) and np.all(weights == weights[0]):
+        values = [cost[linear_sum_assignment(cost)].mean() for cost in flat]
+    else:
+        a = np.full(count, 1.0 / count)
+        values = [ot.emd2(a, weights, cost, numItermax=10 ** 7) for cost in flat]
+    return np.reshape(values, costs.shape[:-2])
+
+
+@pytest.mark.parametrize("count, batch", [(1, 3), (25, 40), (200, 6), (333, 3)])
+def test_batched_assignments_equal_scipy_assignments(count, batch):
+    rng = np.random.default_rng(count)
+    points = rng.normal(size=(count, 2))
+    positions = rng.normal(size=(batch, count, 2))
+    reference = _reference_values(positions, points, np.full(count, 1 / count))
+    references = _references(points, np.full(count, 1 / count))
+    for engine in (ExactTransport(), ExactTransport(reuse=False)):
+        plan = engine.plan(torch.tensor(positions), references, key="k")
+        np.testing.assert_allclose(plan.value, reference, rtol=1e-12, atol=0)
+        assert np.array_equal(np.sort(plan.assigned, axis=-1), np.tile(np.arange(count),
+                                                                        (batch, 1)))
+        assigned_cost = ((positions - points[plan.assigned]) ** 2).sum(axis=-1).mean(axis=-1)
+        np.testing.assert_allclose(assigned_cost, reference, rtol=1e-12, atol=0)
+    costs = ((positions[..., :, None, :] - points) ** 2).sum(axis=-1)
+    plans = exact_plans(costs, np.full(count, 1 / count), np.full(count, 1 / count))
+    np.testing.assert_allclose((plans * costs).sum(axis=(-2, -1)), reference, rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("layout", ["identical agents", "identical references", "lattice"])
+def test_tied_assignments_are_valid_permutations_of_optimal_cost(layout):
+    """Every permutation (or many) is optimal: the plan is still a permutation at the optimum."""
+    rng = np.random.default_rng(11)
+    count = 210
+    lattice = np.stack(np.meshgrid(np.arange(15), np.arange(14)), axis=-1).reshape(-1, 2)
+    points, positions = {
+        "identical agents": (rng.normal(size=(count, 2)), np.zeros((2, count, 2))),
+        "identical references": (np.ones((count, 2)), rng.normal(size=(2, count, 2))),
+        "lattice": (lattice + 0.5, np.stack([lattice, lattice[::-1]]).astype(float)),
+    }[layout]
+    references = _references(points, np.full(count, 1 / count))
+    plan = ExactTransport().plan(torch.tensor(positions), references, key="k")
+    assert np.array_equal(np.sort(plan.assigned, axis=-1), np.tile(np.arange(count), (2, 1)))
+    assert torch.allclose(plan.targets * count, torch.tensor(points[plan.assigned]))
+    np.testing.assert_allclose(plan.value, _reference_values(positions, points,
+                                                             np.full(count, 1 / count)),
+                               rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("count", [12, 200])
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_a_non_finite_position_gives_a_nan_value_and_leaves_the_batch_exact(count, bad):
+    rng = np.random.default_rng(12)
+    points = rng.normal(size=(count, 2))
+    positions = rng.normal(size=(3, count, 2))
+    positions[1, 4, 0] = bad
+    references = _references(points, np.full(count, 1 / count))
+    for engine in (ExactTransport(), ExactTransport(reuse=False),
+                   ExactTransport(warm_assignment_agents=1)):
+        value = engine.plan(torch.tensor(positions), references, key="k").value
+        assert np.isnan(value[1])
+        np.testing.assert_allclose(value[[0, 2]], _reference_values(positions[[0, 2]], points,
+                                                                    np.full(count, 1 / count)),
+                                   rtol=1e-12, atol=0)
+
+
+def test_assignment_threads_follow_torch(monkeypatch):
+    """The sweep's workers run one torch thread each; the native assignment batch follows."""
+    calls = []
+    solver = exact_module.lap.lapjvr_batch
+
+    def recording(costs, **options):
+        calls.append(options["n_threads"])
+        return solver(costs, **options)
+    monkeypatch.setattr(exact_module.lap, "lapjvr_batch", recording)
+    threads = torch.get_num_threads()
+    try:
+        for wanted in (1, 2):
+            torch.set_num_threads(wanted)
+            exact_module.solve_assignments(np.random.default_rng(0).random((4, 5, 5)))
+    finally:
+        torch.set_num_threads(threads)
+    assert calls == [1, 2]
 
 
 def test_two_point_closed_form_equals_network_simplex():
@@ -61,16 +154,17 @@ def test_a_carried_assignment_that_stopped_being_optimal_is_resolved():
 
 
 class _Checked:
-    """A transport engine that checks every plan against a fresh exact solve."""
+    """A transport engine that checks every plan against scipy / POT solves from scratch."""
 
-    def __init__(self, engine, fresh):
-        self.engine, self.fresh = engine, fresh
+    def __init__(self, engine):
+        self.engine = engine
         self.worst, self.calls, self.changes, self.previous = 0.0, 0, 0, None
 
     def plan(self, positions, references, *, key):
         plan = self.engine.plan(positions, references, key=key)
-        reference = self.fresh.plan(positions, references, key=key)
-        self.worst = max(self.worst, float(np.abs(plan.value - reference.value).max()))
+        reference = _reference_values(positions.detach().numpy(), references.points.numpy(),
+                                      references.weights)
+        self.worst = max(self.worst, float(np.abs(plan.value - reference).max()))
         if self.previous is not None and self.previous.shape == plan.assigned.shape:
             self.changes += int((self.previous != plan.assigned).any(axis=-1).sum())
         self.previous, self.calls = plan.assigned, self.calls + 1
@@ -87,8 +181,9 @@ RANDOM_SHAPES = {
 }
 
 
-@pytest.mark.parametrize("kind", sorted(RANDOM_SHAPES))
-def test_reused_plans_equal_fresh_solves_along_an_optimisation(kind):
+@pytest.mark.parametrize("kind, certify", [("assignment", True), ("assignment", False),
+                                           ("weighted", False), ("two points", False)])
+def test_reused_plans_equal_fresh_solves_along_an_optimisation(kind, certify):
     scenario = resolve(merged(BASE, {
         "seed": 4,
         "agents": {"count": 12, "radius": 0.02, "start": {
@@ -102,11 +197,9 @@ def test_reused_plans_equal_fresh_solves_along_an_optimisation(kind):
         "optimiser": {"method": "lbfgs", "iterations": 120},
     }))
     checked = Problem(scenario)
-    # Assignments certified rather than solved afresh (the default), to test the certificate.
-    checked.terminal_transport = _Checked(ExactTransport(certify_assignments=True),
-                                          ExactTransport(reuse=False))
-    checked.running_transport = _Checked(ExactTransport(certify_assignments=True),
-                                         ExactTransport(reuse=False))
+    # certify: assignments certified by duals rather than solved afresh (the default).
+    checked.terminal_transport = _Checked(ExactTransport(certify_assignments=certify))
+    checked.running_transport = _Checked(ExactTransport(certify_assignments=certify))
     reused = solve(checked, progress=False)
     fresh_problem = Problem(scenario)
     fresh_problem.terminal_transport = ExactTransport(reuse=False)
@@ -118,7 +211,7 @@ def test_reused_plans_equal_fresh_solves_along_an_optimisation(kind):
     assert checked.terminal_transport.worst <= 1e-12
     assert running.calls >= 40
     assert running.changes >= 20, running.changes
-    if kind == "assignment":
+    if certify:
         statistics = running.engine.statistics
         assert statistics.certified > statistics.resolved  # the reuse is real
     assert reused.costs["total"] == pytest.approx(fresh.costs["total"], rel=1e-8)
@@ -212,18 +305,20 @@ def test_sinkhorn_run_reports_its_gap_to_the_exact_emd(make_scenario, tmp_path):
         assert 0 <= transport[part]["error"] <= transport[part]["bound"]
 
 
-def test_large_assignments_by_the_warm_simplex_equal_fresh_assignments():
+def test_large_assignments_by_the_warm_simplex_equal_scipy_assignments():
     rng = np.random.default_rng(9)
     points = rng.normal(size=(200, 2))
-    references = _references(points, np.full(200, 1 / 200))
-    engine, fresh = ExactTransport(), ExactTransport(reuse=False)
-    positions = torch.tensor(rng.normal(size=(2, 200, 2)))
+    weights = np.full(200, 1 / 200)
+    references = _references(points, weights)
+    engine = ExactTransport(warm_assignment_agents=200)
+    positions = rng.normal(size=(2, 200, 2))
     for _ in range(3):  # cold, then warm-started from the previous duals
-        positions = positions + 0.05 * torch.randn(positions.shape, dtype=torch.float64)
-        plan = engine.plan(positions, references, key="k")
-        np.testing.assert_allclose(plan.value, fresh.plan(positions, references, key="k").value,
-                                   rtol=0, atol=1e-12)
+        positions = positions + 0.05 * rng.normal(size=positions.shape)
+        plan = engine.plan(torch.tensor(positions), references, key="k")
+        np.testing.assert_allclose(plan.value, _reference_values(positions, points, weights),
+                                   rtol=1e-12, atol=0)
         assert np.array_equal(np.sort(plan.assigned, axis=-1), np.tile(np.arange(200), (2, 1)))
+    assert engine.statistics.resolved == 6
 
 
 @pytest.mark.parametrize("name", ["pincer-1000", "circle-in-circle-1000"])

@@ -351,8 +351,8 @@ SCHEMA: dict[str, Any] = {
     },
     "transport": {
         "solver": Field("str", "exact", doc="plans of the running shape terms: exact (EMD: "
-                        "two reference points in closed form, assignments of fewer than 200 "
-                        "agents by linear_sum_assignment, the rest by the network simplex "
+                        "two reference points in closed form, assignments in one native batch "
+                        "by lapx's Jonker-Volgenant solver, other weights by the network simplex "
                         "warm-started from the previous evaluation's duals) or "
                         "sinkhorn (entropic, for thousands of agents; the term becomes "
                         "<pi, C> + reg KL(pi / a b^T), reg = 2 blur^2, and report.json gives its "

@@ -1,8 +1,9 @@
 """Exact optimal-transport plans solved from scratch, and the closed form for two references.
 
-Equal sizes with uniform weights are assignment problems (``linear_sum_assignment``); every
-other case goes to POT's network simplex (``ot.emd``). Never POT's batched proximal solver: in
-POT 0.9.7 it returns near-uniform plans (PythonOT/POT#842).
+Equal sizes with uniform weights are assignment problems, solved in one batch by lapx's native
+Jonker-Volgenant solver (:func:`solve_assignments`); every other case goes to POT's network
+simplex (``ot.emd``). Never POT's batched proximal solver: in POT 0.9.7 it returns near-uniform
+plans (PythonOT/POT#842).
 
 Examples
 --------
@@ -15,10 +16,9 @@ array([[[0.5, 0. ],
 
 from __future__ import annotations
 
+import lap
 import numpy as np
-import ot
 import torch
-from scipy.optimize import linear_sum_assignment
 
 EMD_MAX_ITERATIONS = 1_000_000
 
@@ -26,6 +26,41 @@ EMD_MAX_ITERATIONS = 1_000_000
 def is_assignment(a: np.ndarray, b: np.ndarray) -> bool:
     """Whether weights ``a`` (N,) and ``b`` (M,) make OT an assignment problem."""
     return len(a) == len(b) and bool(np.all(a == a[0])) and bool(np.all(b == b[0]))
+
+
+def solve_assignments(costs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Optimal assignments of a batch of square cost matrices, by ``lap.lapjvr_batch``.
+
+    The batch runs in native threads, as many as ``torch.get_num_threads()`` (the sweep's
+    workers set it to one, so they do not oversubscribe the cores). lapx's results are undefined
+    for NaN costs, so a problem with a non-finite cost is not solved: its total is NaN (the
+    optimiser stops on a non-finite cost) and its assignment the identity.
+
+    Parameters
+    ----------
+    costs : np.ndarray
+        Cost matrices, shape (B, N, N).
+
+    Returns
+    -------
+    columns : np.ndarray
+        Shape (B, N), int64: agent i goes to reference ``columns[b, i]``.
+    totals : np.ndarray
+        Shape (B,): the summed matched costs, NaN where ``costs[b]`` is not finite.
+    """
+    costs = np.ascontiguousarray(costs, dtype=np.float64)
+    if costs.ndim != 3 or costs.shape[1] != costs.shape[2]:
+        raise ValueError(f"costs must have shape (B, N, N), got {costs.shape}")
+    batch, count = costs.shape[:2]
+    columns = np.tile(np.arange(count), (batch, 1))
+    totals = np.full(batch, np.nan)
+    finite = np.flatnonzero(np.isfinite(costs).all(axis=(-2, -1)))
+    if len(finite):
+        totals[finite], rows, solved = lap.lapjvr_batch(
+            costs[finite], n_threads=torch.get_num_threads(), return_cost=True)
+        problems = np.repeat(finite, count)
+        columns[problems, np.concatenate(rows)] = np.concatenate(solved)
+    return columns, totals
 
 
 def exact_plans(costs: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -41,15 +76,18 @@ def exact_plans(costs: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     Returns
     -------
     np.ndarray
-        Plans of shape (..., N, M): rows sum to ``a``, columns to ``b``.
+        Plans of shape (..., N, M): rows sum to ``a``, columns to ``b``; an assignment with a
+        non-finite cost is NaN (see :func:`solve_assignments`).
     """
     costs = np.asarray(costs, dtype=np.float64)
     flat = costs.reshape(-1, *costs.shape[-2:])
     plans = np.zeros_like(flat)
     if is_assignment(a, b):
-        columns = np.array([linear_sum_assignment(cost)[1] for cost in flat])
+        columns, totals = solve_assignments(flat)
         plans[np.arange(len(flat))[:, None], np.arange(len(a)), columns] = a[0]
+        plans[np.isnan(totals)] = np.nan
     else:
+        import ot  # lazily: POT's import (scipy.stats, its backends) costs about 0.9 s
         for index, cost in enumerate(flat):
             plans[index] = ot.emd(a, b, cost, numItermax=EMD_MAX_ITERATIONS)
     return plans.reshape(costs.shape)

@@ -14,8 +14,8 @@ their LP duals, and per problem in the batch:
   Problems not certified within ``repair_passes`` (a plan that really changed, a negative cycle)
   are re-solved by the network simplex warm-started from the repaired duals
   (``ot.emd(..., potentials_init=...)``, POT PR #793), which returns fresh duals. Without it,
-  assignments below :data:`WARM_ASSIGNMENT_AGENTS` agents are solved afresh by
-  ``linear_sum_assignment`` and larger ones as the other weights are.
+  assignments below :data:`WARM_ASSIGNMENT_AGENTS` agents are solved afresh, all steps in one
+  native batch by lapx (:func:`solve_assignments`), and larger ones as the other weights are.
 - **Two references** (M = 2): the closed form by sorting (:func:`two_point_plans`).
 - **Any other weights** (and large assignments): the network simplex, warm-started from the
   previous duals.
@@ -29,14 +29,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import ot
 import torch
-from scipy.optimize import linear_sum_assignment
 
 from mascot_mj.plan.transport.exact import (
     EMD_MAX_ITERATIONS,
     exact_plans,
     is_assignment,
+    solve_assignments,
     two_point_plans,
 )
 from mascot_mj.plan.transport.plans import (
@@ -49,10 +48,11 @@ from mascot_mj.plan.transport.plans import (
 )
 
 #: From this many agents an assignment is re-solved by the network simplex warm-started from the
-#: previous evaluation's duals instead of ``linear_sum_assignment`` from scratch: on the
-#: grid-to-rings problem of ``bench_scale.py`` at N = 1000 the warm simplex took 0.33-0.65 s a
-#: plan against 2.9 s (both on a loaded machine); at N = 25 the assignment is 70x faster.
-WARM_ASSIGNMENT_AGENTS = 200
+#: previous evaluation's duals instead of lapx's batch from scratch. Seconds in the plans per
+#: evaluation (101 plans, grid to rings, slowly moving controls; ``bench_scale.py``, both in one
+#: run on 2 loaded cores), lapx against the warm simplex: 0.27 / 0.39 at N = 200, 1.21 / 1.47 at
+#: 400, 3.09 / 2.12 at 550, 5.47 / 4.27 at 700, 17.0 / 10.8 at 1000.
+WARM_ASSIGNMENT_AGENTS = 500
 #: Certificate tolerance relative to the largest cost of a problem: the certified plan's cost is
 #: within this of the optimum (far below the 1e-12 the solvers themselves agree to).
 RELATIVE_TOLERANCE = 1e-13
@@ -83,11 +83,10 @@ class ExactTransport:
     Parameters
     ----------
     reuse : bool
-        False solves every problem from scratch on every call (``linear_sum_assignment`` or
-        ``ot.emd``), the reference the engine is tested against.
+        False solves every problem from scratch on every call (lapx's batch or ``ot.emd``).
     certify_assignments : bool
         Carry assignments (N = M, uniform weights) and certify them instead of solving each
-        afresh by ``linear_sum_assignment``. Off by default: assignment duals are degenerate
+        afresh. Off by default: assignment duals are degenerate
         (a tight spanning tree), so the repair needs about as many passes as the tree is deep;
         measured here it certified 96 % of the plans at N = 25 but was slower than 101
         assignments, needed up to 66 passes at N = 400, and certified none of the perturbed plans
@@ -95,17 +94,23 @@ class ExactTransport:
         ``linear_sum_assignment`` either (35.6 against 31.6 ms at N = 400).
     repair_passes : int
         Bellman-Ford passes tried before an assignment is re-solved.
+    warm_assignment_agents : int
+        Assignments of at least this many agents go to the warm-started network simplex, smaller
+        ones to lapx's batch from scratch (default :data:`WARM_ASSIGNMENT_AGENTS`).
     """
 
     name = "exact"
 
     def __init__(self, *, reuse: bool = True, certify_assignments: bool = False,
-                 repair_passes: int = 8):
+                 repair_passes: int = 8, warm_assignment_agents: int = WARM_ASSIGNMENT_AGENTS):
         if repair_passes < 1:
             raise ValueError(f"repair_passes must be >= 1, got {repair_passes}")
+        if warm_assignment_agents < 1:
+            raise ValueError(f"warm_assignment_agents must be >= 1, got {warm_assignment_agents}")
         self.reuse = reuse
         self.certify_assignments = certify_assignments
         self.repair_passes = repair_passes
+        self.warm_assignment_agents = warm_assignment_agents
         self.statistics = EngineStatistics()
         self._cache: dict[str, _Duals] = {}
 
@@ -130,7 +135,7 @@ class ExactTransport:
             parts = [self._two_point(flat[part], references, a) for part in
                      chunks(len(flat), count, 2)]
         elif not self.reuse or (is_assignment(a, b) and not self.certify_assignments
-                                and count < WARM_ASSIGNMENT_AGENTS):
+                                and count < self.warm_assignment_agents):
             parts = [self._fresh(flat[part], references, a) for part in
                      chunks(len(flat), count, len(b))]
         else:
@@ -158,15 +163,15 @@ class ExactTransport:
         self.statistics.resolved += len(costs)
         if is_assignment(a, references.weights):
             # Kept as column indices: a gather instead of (B, N, M) plan products.
-            columns = torch.as_tensor(np.array([linear_sum_assignment(cost)[1] for cost in
-                                                costs.cpu().numpy()]), device=costs.device)
-            value = costs.gather(-1, columns[..., None]).squeeze(-1).mean(dim=-1)
-            return assignment_plan(columns, references, value=value.cpu().numpy()), None
+            columns, totals = solve_assignments(costs.cpu().numpy())
+            return assignment_plan(torch.as_tensor(columns, device=costs.device), references,
+                                   value=totals / len(a)), None
         costs = costs.cpu().numpy()
         plans = exact_plans(costs, a, references.weights)
         return dense_plan(plans, references, value=(plans * costs).sum(axis=(-2, -1))), None
 
     def _assignment(self, positions, references, a, state: _Duals, part: slice):
+        import ot  # lazily: POT's import (scipy.stats, its backends) costs about 0.9 s
         costs = squared_distances(positions, references.points)
         tolerance = RELATIVE_TOLERANCE * costs.amax(dim=(-2, -1))
         if state.columns is None:
@@ -211,6 +216,7 @@ class ExactTransport:
         return pending, rows
 
     def _network_simplex(self, positions, references, a, state: _Duals, part: slice):
+        import ot  # lazily: POT's import (scipy.stats, its backends) costs about 0.9 s
         costs = squared_distances(positions, references.points).cpu().numpy()
         plans = np.empty_like(costs)
         rows = np.empty(costs.shape[:-1])
