@@ -87,7 +87,7 @@ def exact_plans(costs: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         plans[np.arange(len(flat))[:, None], np.arange(len(a)), columns] = a[0]
         plans[np.isnan(totals)] = np.nan
     else:
-        import ot  # lazily: POT's import (scipy.stats, its backends) costs about 0.9 s
+        import ot  # lazily: POT's import (scipy.stats, its backends) costs about 0.8 s
         for index, cost in enumerate(flat):
             plans[index] = ot.emd(a, b, cost, numItermax=EMD_MAX_ITERATIONS)
     return plans.reshape(costs.shape)

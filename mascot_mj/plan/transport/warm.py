@@ -171,7 +171,7 @@ class ExactTransport:
         return dense_plan(plans, references, value=(plans * costs).sum(axis=(-2, -1))), None
 
     def _assignment(self, positions, references, a, state: _Duals, part: slice):
-        import ot  # lazily: POT's import (scipy.stats, its backends) costs about 0.9 s
+        import ot  # lazily: POT's import (scipy.stats, its backends) costs about 0.8 s
         costs = squared_distances(positions, references.points)
         tolerance = RELATIVE_TOLERANCE * costs.amax(dim=(-2, -1))
         if state.columns is None:
@@ -216,7 +216,7 @@ class ExactTransport:
         return pending, rows
 
     def _network_simplex(self, positions, references, a, state: _Duals, part: slice):
-        import ot  # lazily: POT's import (scipy.stats, its backends) costs about 0.9 s
+        import ot  # lazily: POT's import (scipy.stats, its backends) costs about 0.8 s
         costs = squared_distances(positions, references.points).cpu().numpy()
         plans = np.empty_like(costs)
         rows = np.empty(costs.shape[:-1])
