@@ -8,7 +8,12 @@ scenario's ``[transport]`` table asks for.
 
 from __future__ import annotations
 
-from mascot_mj.plan.transport.exact import exact_plans, is_assignment, two_point_plans
+from mascot_mj.plan.transport.exact import (
+    exact_plans,
+    is_assignment,
+    solve_assignments,
+    two_point_plans,
+)
 from mascot_mj.plan.transport.plans import (
     References,
     TransportPlan,
@@ -32,5 +37,5 @@ def make_transport(options) -> ExactTransport | SinkhornTransport:
 
 
 __all__ = ["ExactTransport", "References", "SinkhornTransport", "TransportPlan",
-           "chunks", "exact_plans", "is_assignment", "make_transport", "squared_distances",
-           "two_point_plans"]
+           "chunks", "exact_plans", "is_assignment", "make_transport", "solve_assignments",
+           "squared_distances", "two_point_plans"]
