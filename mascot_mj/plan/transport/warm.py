@@ -49,9 +49,12 @@ from mascot_mj.plan.transport.plans import (
 
 #: From this many agents an assignment is re-solved by the network simplex warm-started from the
 #: previous evaluation's duals instead of lapx's batch from scratch. Seconds in the plans per
-#: evaluation (101 plans, grid to rings, slowly moving controls; ``bench_scale.py``, both in one
-#: run on 2 loaded cores), lapx against the warm simplex: 0.27 / 0.39 at N = 200, 1.21 / 1.47 at
-#: 400, 3.09 / 2.12 at 550, 5.47 / 4.27 at 700, 17.0 / 10.8 at 1000.
+#: evaluation (101 plans, grid to rings, slowly moving controls; ``bench_scale.py``, both
+#: interleaved in one process on 2 shared cores), lapx against the warm simplex, two threads:
+#: 0.27 / 0.39 and 0.12 / 0.25 at N = 200, 1.21 / 1.47 and 0.65 / 1.02 at 400, 3.09 / 2.12 and
+#: 1.70 / 2.31 at 550, 5.47 / 4.27 and 3.64 / 4.09 at 700, 17.0 / 10.8 and 10.4 / 10.3 at 1000
+#: (the first series under heavier load); one thread at 1000: 16.1 / 9.6. lapx wins below 500
+#: in every run; above, the serial simplex wins under load or with one thread (a sweep worker).
 WARM_ASSIGNMENT_AGENTS = 500
 #: Certificate tolerance relative to the largest cost of a problem: the certified plan's cost is
 #: within this of the optimum (far below the 1e-12 the solvers themselves agree to).
