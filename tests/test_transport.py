@@ -194,7 +194,9 @@ def test_reused_plans_equal_fresh_solves_along_an_optimisation(kind, certify):
         "running": {"shape": RANDOM_SHAPES[kind]},
         "costs": {"terminal_shape": 100.0, "terminal_velocity": 10.0, "running_shape": 20.0,
                   "congestion": 0.5, "congestion_sigma": 0.2},
-        "optimiser": {"method": "lbfgs", "iterations": 120},
+        # Tolerances no solve meets: it runs long enough for many plan changes.
+        "optimiser": {"method": "lbfgs", "iterations": 120, "gtol": 1e-12, "ftol": 0.0,
+                      "xtol": 0.0},
     }))
     checked = Problem(scenario)
     # certify: assignments certified by duals rather than solved afresh (the default).
@@ -209,7 +211,7 @@ def test_reused_plans_equal_fresh_solves_along_an_optimisation(kind, certify):
     running = checked.running_transport
     assert running.worst <= 1e-12
     assert checked.terminal_transport.worst <= 1e-12
-    assert running.calls >= 40
+    assert running.calls >= 40, running.calls
     assert running.changes >= 20, running.changes
     if certify:
         statistics = running.engine.statistics

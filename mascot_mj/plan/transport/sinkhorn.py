@@ -94,9 +94,13 @@ class SinkhornTransport:
             a, b = self._weights(plans, references)
             rounded = _round_to_marginals(plans, a, b)
             upper.append((rounded * costs).sum(dim=(-2, -1)))
-            # Feasible duals: the plan's column potentials g and their c-transform.
+            # Feasible duals: the plan's column potentials g and their c-transform, less the
+            # worst rounding of their sums (when the duals are optimal the computed value would
+            # otherwise land a few ulps above the EMD).
             f = (costs - g[..., None, :]).amin(dim=-1)
-            lower.append((a * f).sum(dim=-1) + (b * g).sum(dim=-1))
+            magnitude = (a * f.abs()).sum(dim=-1) + (b * g.abs()).sum(dim=-1)
+            rounding = torch.finfo(costs.dtype).eps * sum(costs.shape[-2:]) * magnitude
+            lower.append((a * f).sum(dim=-1) + (b * g).sum(dim=-1) - rounding)
         return (torch.cat(upper).reshape(batch).cpu().numpy(),
                 torch.cat(lower).reshape(batch).cpu().numpy())
 
