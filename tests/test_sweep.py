@@ -169,6 +169,15 @@ def test_outputs_do_not_depend_on_the_worker_count(tmp_path):
 
 
 @needs_dask
+def test_dask_executor_returns_each_item_its_own_result():
+    """Items without a case id (any picklable argument) get their own task each: more items than
+    worker threads, so submissions continue while earlier futures are retired."""
+    with make_executor("dask", workers=2) as executor:
+        results = dict(executor.map_unordered(abs, [-index for index in range(12)]))
+    assert results == {-index: index for index in range(12)}
+
+
+@needs_dask
 def test_dask_local_cluster_gives_the_same_plans_as_local_processes(tmp_path):
     path = _write_sweep(tmp_path / "in", grid={"costs.congestion": [0.0, 1.0]})
     sweep, _ = load_sweep(path)

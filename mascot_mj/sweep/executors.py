@@ -171,14 +171,15 @@ class DaskExecutor:
         behind a long one on a busy worker while another worker idles (measured: all 24 cases
         submitted at once ran 1.3x slower than the local executor)."""
         token = uuid.uuid4().hex[:8]
-        pending = iter(items)
+        pending = enumerate(items)
         futures: dict = {}
         finished = self._distributed.as_completed()
 
         def submit_next() -> None:
-            item = next(pending, None)
-            if item is not None:
-                key = f"mascot-case-{getattr(item, 'id', len(futures))}-{token}"
+            index, item = next(pending, (None, None))
+            if index is not None:
+                # Unique per submission: Dask hands a repeated key the earlier task's result.
+                key = f"mascot-case-{index}-{getattr(item, 'id', 'item')}-{token}"
                 future = self.client.submit(function, item, key=key, pure=False)
                 futures[future] = item
                 finished.add(future)
