@@ -167,7 +167,7 @@ def _monotone(options) -> bool:
 
 
 class _Stop(Exception):
-    """Ends a solve from inside an evaluation (time budget, divergence)."""
+    """Ends a solve from inside an evaluation (time budget, non-finite cost)."""
 
     def __init__(self, reason: str):
         super().__init__(reason)
@@ -239,13 +239,12 @@ class _Objective:
             raise _Stop("time budget")
         return cost * self.scale, gradient * self.scale
 
-    def record(self) -> float:
-        """Append the last evaluation to the history; returns its J."""
+    def record(self) -> None:
+        """Append the last evaluation to the history."""
         _, cost, terms = self.last
         self.history["total"].append(cost)
         for name in TERMS:
             self.history[name].append(terms[name].item())
-        return cost
 
     def best_passes(self, gtol: float) -> bool:
         return relative_gradient(self.best["gradient_norm"], self.best["cost"], bound=self.bound,
@@ -274,11 +273,13 @@ def _lbfgs(objective: _Objective, theta: torch.Tensor, *, options, cap: int, bar
     fails L-BFGS-B has already retried from steepest descent, so a failure is final."""
     shape, device, dtype = theta.shape, theta.device, theta.dtype
     stop = {"reason": None}
-    previous: list[torch.Tensor | None] = [None]
+    previous = [_to_controls(theta, objective.bound)]  # the controls before the iteration
 
     def value_and_gradient(x: np.ndarray) -> tuple[float, np.ndarray]:
         cost, gradient = objective(torch.from_numpy(x).to(device=device, dtype=dtype)
                                    .reshape(shape))
+        if not objective.history["total"]:  # scipy evaluates the initial guess first
+            objective.record()
         if not np.isfinite(cost):
             raise _Stop("non-finite cost")
         return cost, gradient.detach().to("cpu", torch.float64).numpy().ravel()
@@ -301,23 +302,12 @@ def _lbfgs(objective: _Objective, theta: torch.Tensor, *, options, cap: int, bar
             raise StopIteration
 
     initial = theta.detach().to("cpu", torch.float64).numpy().ravel()
-    first = True
-
-    def start_and_record(x):
-        nonlocal first
-        result = value_and_gradient(x)
-        if first:  # the initial guess is history entry 0
-            first = False
-            objective.record()
-            previous[0] = _to_controls(objective.last[0], objective.bound)
-        return result
-
     # L-BFGS-B's vector operations go through scipy's OpenBLAS, whose idle threads spin between
     # calls and take the cores from torch: 4.6 s against 0.75 s for 100 iterations of
     # flying-v-obstacle on 2 cores. Its vectors are O(S N d): one thread is plenty.
     with threadpool_limits(limits=1, user_api="blas"):
         result = scipy.optimize.minimize(
-            start_and_record, initial, jac=True, method="L-BFGS-B", callback=callback,
+            value_and_gradient, initial, jac=True, method="L-BFGS-B", callback=callback,
             options={"maxiter": cap, "maxfun": np.iinfo(np.int32).max,
                      "maxcor": options.history_size, "maxls": LINE_SEARCH_EVALUATIONS,
                      "ftol": 0.0, "gtol": 0.0})
