@@ -18,7 +18,7 @@ from pathlib import Path
 from mascot_mj import pipeline, rundir, signals
 from mascot_mj.errors import MascotError
 from mascot_mj.resources import shipped_scenarios
-from mascot_mj.scenario.schema import schema_markdown, schema_rows
+from mascot_mj.scenario.schema import CAMERAS, SCHEMA, VIDEO_KINDS, schema_markdown, schema_rows
 
 EXIT_LIMIT = 1
 EXIT_USAGE = 2
@@ -130,7 +130,8 @@ def _video_options(args) -> pipeline.VideoOptions | None:
     if args.no_video:
         return None
     return pipeline.VideoOptions(fps=args.fps, width=args.width, height=args.height,
-                                 camera=args.camera, side_by_side=args.side_by_side)
+                                 camera=args.camera, trail=args.trail, samples=args.samples,
+                                 videos=args.videos, side_by_side=args.side_by_side)
 
 
 def _report_render(outcome: pipeline.RenderOutcome) -> int:
@@ -267,12 +268,24 @@ def _add_solve_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
+def _video_list(text: str) -> tuple[str, ...]:
+    return tuple(item.strip() for item in text.split(",") if item.strip())
+
+
 def _add_video_options(parser: argparse.ArgumentParser) -> None:
+    video = SCHEMA["video"]
     parser.add_argument("--no-video", action="store_true", help="figures only")
-    parser.add_argument("--fps", type=float, default=30.0, help="frames per second (30)")
-    parser.add_argument("--width", type=int, default=640, help="frame width, pixels (640)")
-    parser.add_argument("--height", type=int, default=480, help="frame height, pixels (480)")
-    parser.add_argument("--camera", choices=("top", "perspective"), default="top")
+    for name, kind in (("fps", float), ("width", int), ("height", int), ("trail", float),
+                       ("samples", int)):
+        field = video[name]
+        unit = f", {field.unit}" if field.unit else ""
+        parser.add_argument(f"--{name}", type=kind, help=f"override video.{name}: {field.doc}"
+                            f"{unit} (scenario's value; default {field.default:g})")
+    parser.add_argument("--camera", choices=CAMERAS, help="override video.camera (scenario's "
+                        "value; default top)")
+    parser.add_argument("--videos", type=_video_list, help="override video.videos: a comma-"
+                        f"separated list of {', '.join(VIDEO_KINDS)} (scenario's value; default "
+                        f"{','.join(video['videos'].default)})")
     parser.add_argument("--side-by-side", action="store_true",
                         help="also plan_vs_physics.mp4: the plan and the physics side by side")
 

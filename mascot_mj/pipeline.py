@@ -7,15 +7,11 @@
 
 from __future__ import annotations
 
-import math
-import numbers
 import os
 import shutil
 import tempfile
-from dataclasses import dataclass, field
-from functools import lru_cache
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from xml.etree import ElementTree
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -24,8 +20,7 @@ from mascot_mj import io, metrics, runcheck, rundir, signals
 from mascot_mj.errors import MascotError, OptionError, ScenarioError
 from mascot_mj.plan.costs import TERMS, Problem
 from mascot_mj.plan.optimise import Solution, solve
-from mascot_mj.resources import models_dir
-from mascot_mj.scenario import Scenario, feasibility, load_scenario
+from mascot_mj.scenario import Scenario, Video, check_video_fields, feasibility, load_scenario
 from mascot_mj.show import baseline, export, safety
 from mascot_mj.show.phases import formation_index
 
@@ -275,55 +270,45 @@ def track_plan(directory: str | Path, *, mode: str | None = None, progress: bool
     return report
 
 
-#: Highest frame rate accepted: beyond it frames only cost time (displays show at most 240).
-MAX_FPS = 240.0
-#: Smallest frame side accepted, pixels (the caption needs about 10 pixels of height).
-MIN_FRAME_PIXELS = 16
-CAMERAS = ("top", "perspective")
-
-
-@lru_cache(maxsize=1)
-def offscreen_buffer() -> tuple[int, int]:
-    """Largest frame (width, height) the scene can render: the arena's offscreen buffer
-    (``<visual><global offwidth offheight>`` of models/arena.xml, MuJoCo's 640 x 480 where
-    unset). Read as XML: default render options are built at import, which must not load
-    MuJoCo (planning runs without it)."""
-    buffer = ElementTree.parse(models_dir() / "arena.xml").find("visual/global")
-    attributes = {} if buffer is None else buffer.attrib
-    return int(attributes.get("offwidth", 640)), int(attributes.get("offheight", 480))
-
-
 @dataclass(frozen=True)
 class VideoOptions:
-    """How videos are rendered: frames per second, frame size (pixels), camera (``"top"`` or
-    ``"perspective"``), and whether to add ``plan_vs_physics.mp4``.
+    """Overrides of the scenario's ``[video]`` table (:class:`~mascot_mj.scenario.Video`) for
+    one render; None keeps the scenario's value. ``side_by_side`` adds ``plan_vs_physics.mp4``
+    to the videos.
 
-    Checked on construction (:class:`~mascot_mj.errors.OptionError`, before any work): ``fps`` in
-    (0, :data:`MAX_FPS`]; ``width`` and ``height`` even (H.264), at least
-    :data:`MIN_FRAME_PIXELS` and at most :func:`offscreen_buffer` (1920 x 1080); a side-by-side
-    video is two such panels wide.
+    Checked on construction against the same schema fields, errors naming the command-line
+    option (:class:`~mascot_mj.errors.OptionError`, before any work): ``fps`` in
+    (0, :data:`~mascot_mj.scenario.schema.MAX_FPS`]; ``width`` and ``height`` even (H.264), at
+    least :data:`~mascot_mj.scenario.schema.MIN_FRAME_PIXELS` and at most the offscreen buffer
+    (:func:`~mascot_mj.resources.offscreen_buffer`, 1920 x 1080); a side-by-side video is two
+    such panels wide.
     """
 
-    fps: float = 30.0
-    width: int = 640
-    height: int = 480
-    camera: str = "top"
+    fps: float | None = None
+    width: int | None = None
+    height: int | None = None
+    camera: str | None = None
+    trail: float | None = None
+    samples: int | None = None
+    videos: tuple[str, ...] | None = None
     side_by_side: bool = False
 
     def __post_init__(self):
-        if not (isinstance(self.fps, numbers.Real) and math.isfinite(self.fps)
-                and 0 < self.fps <= MAX_FPS):
-            raise OptionError(f"--fps must be a number in (0, {MAX_FPS:g}], got {self.fps!r}")
-        for name, value, limit in zip(("width", "height"), (self.width, self.height),
-                                      offscreen_buffer(), strict=True):
-            if not isinstance(value, numbers.Integral) or isinstance(value, bool) \
-                    or not MIN_FRAME_PIXELS <= value <= limit or value % 2:
-                raise OptionError(f"--{name} must be an even number of pixels from "
-                                  f"{MIN_FRAME_PIXELS} to {limit} (the scene's offscreen buffer; "
-                                  f"H.264 needs even sizes), got {value!r}")
-        if self.camera not in CAMERAS:
-            raise OptionError(f"--camera must be one of {', '.join(CAMERAS)}, got "
-                              f"{self.camera!r}")
+        try:
+            check_video_fields(self._given(), name=lambda key: f"--{key}")
+        except ScenarioError as error:
+            raise OptionError(str(error)) from None
+
+    def _given(self) -> dict:
+        return {key: value for key, value in vars(self).items()
+                if value is not None and key != "side_by_side"}
+
+    def settings(self, video: Video) -> Video:
+        """The scenario's ``video`` with these overrides."""
+        settings = replace(video, **self._given())
+        if self.side_by_side and "side-by-side" not in settings.videos:
+            settings = replace(settings, videos=(*settings.videos, "side-by-side"))
+        return settings
 
 
 @dataclass
@@ -345,12 +330,12 @@ def render_run(directory: str | Path, *, video: VideoOptions | None = VideoOptio
     Figures (matplotlib): ``trajectories.png`` (the plan, in the paper's style),
     ``trajectories_physics.png`` (the tracked run, else the replay), ``cost_history.png``,
     ``deviation.png`` (distance from the plan over time: open loop in the nominal world, open
-    loop among the disturbances, tracked). Videos (``video=None`` skips them): ``plan.mp4``
-    (kinematic playback of the plan), ``open_loop.mp4`` (the plan's controls in MuJoCo, among the
+    loop among the disturbances, tracked). Videos, those the scenario's ``video.videos`` names
+    (``video`` overrides its ``[video]`` table; None skips videos): ``plan.mp4`` (kinematic
+    playback of the plan), ``open_loop.mp4`` (the plan's controls in MuJoCo, among the
     disturbances when the tracking stage ran), ``video.mp4`` (the tracked run, else the
-    replay) and,
-    with ``side_by_side``, ``plan_vs_physics.mp4``. When no OpenGL context can be created, the
-    figures are still written and ``video_error`` says why the videos are not.
+    replay) and ``plan_vs_physics.mp4`` (side by side). When no OpenGL context can be created,
+    the figures are still written and ``video_error`` says why the videos are not.
     """
     with rundir.lock(directory, create=False) as directory:
         scenario, plan = load_run(directory)
@@ -412,19 +397,26 @@ def _render(directory: Path, scenario: Scenario, plan: dict, sim: dict | None,
     if video is None:
         return
 
+    settings = video.settings(scenario.video)
     problem = Problem(scenario)
-    options = dict(fps=video.fps, width=video.width, height=video.height, camera=video.camera)
-    jobs = [("plan.mp4", plan_positions, "plan", plan["assignment"], ())]
+    options = dict(fps=settings.fps, width=settings.width, height=settings.height,
+                   camera=settings.camera, trail=settings.trail, samples=settings.samples)
+    physics_stage = "tracking" if tracked is not None else "open loop"
+    jobs = {"plan": ("plan.mp4", plan_positions, "plan", plan["assignment"], ())}
     if open_loop is not None:
-        jobs.append(("open_loop.mp4", positions_of(open_loop[1]), open_loop[0], None, ()))
+        jobs["open-loop"] = ("open_loop.mp4", positions_of(open_loop[1]), open_loop[0], None, ())
     if physics is not None:
-        stage = "tracking" if tracked is not None else "open loop"
         resolves = tuple(tracked["resolve_times"]) if tracked is not None else ()
-        jobs.append(("video.mp4", positions_of(physics["states"]), stage, None, resolves))
+        jobs["physics"] = ("video.mp4", positions_of(physics["states"]), physics_stage, None,
+                           resolves)
+    chosen = [jobs[kind] for kind in settings.videos if kind in jobs]
+    side_by_side = "side-by-side" in settings.videos and physics is not None
+    if not chosen and not side_by_side:
+        return
     try:
         render.check_gl()
         for name, positions, stage, assignment, resolves in tqdm(
-                jobs, desc=f"render {scenario.name}", disable=None if progress else True,
+                chosen, desc=f"render {scenario.name}", disable=None if progress else True,
                 leave=False):
             if len(scenario.keyframes) > 1:
                 # A show's agents glow like LEDs in one colour per keyframe formation.
@@ -435,10 +427,10 @@ def _render(directory: Path, scenario: Scenario, plan: dict, sim: dict | None,
             files.append(render.render_trajectory(
                 scenario, positions, times, path=directory / name, stage=stage,
                 assignment=assignment, resolve_times=resolves, **options))
-        if video.side_by_side and physics is not None:
+        if side_by_side:
             files.append(render.render_side_by_side(
                 scenario, plan_positions, positions_of(physics["states"]), times,
-                path=directory / "plan_vs_physics.mp4", labels=("plan", jobs[-1][2]),
+                path=directory / "plan_vs_physics.mp4", labels=("plan", physics_stage),
                 assignments=(plan["assignment"], None), **options))
     except render.RenderUnavailable as error:
         outcome.video_error = str(error)

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import importlib.util
+from functools import lru_cache
 from pathlib import Path
+from xml.etree import ElementTree
 
 from mascot_mj.errors import MascotError
 
@@ -21,6 +23,16 @@ def _data_dir(package: str, folder: str) -> Path:
 def models_dir() -> Path:
     """Folder of the shipped MJCF pieces (agent, arena)."""
     return _data_dir("mascot_mj.models", "models")
+
+
+@lru_cache(maxsize=1)
+def offscreen_buffer() -> tuple[int, int]:
+    """Largest frame (width, height) the scene can render: the arena's offscreen buffer
+    (``<visual><global offwidth offheight>`` of models/arena.xml, MuJoCo's 640 x 480 where
+    unset). Read as XML, so that loading a scenario does not load MuJoCo."""
+    buffer = ElementTree.parse(models_dir() / "arena.xml").find("visual/global")
+    attributes = {} if buffer is None else buffer.attrib
+    return int(attributes.get("offwidth", 640)), int(attributes.get("offheight", 480))
 
 
 def pipelines_dir() -> Path:

@@ -13,11 +13,14 @@ from pathlib import Path
 import numpy as np
 import ot
 import pytest
+import tomli_w
+import tomllib
 from conftest import small_shipped_scenarios
 from scipy.spatial.distance import pdist
 
 from mascot_mj import pipeline
 from mascot_mj.cli import main
+from mascot_mj.resources import scenario_path
 
 SMALL_VIDEO = ["--fps", "10", "--width", "160", "--height", "120"]
 RUN_FILES = {"scenario.toml", "plan.npz", "sim.npz", "track.npz", "report.json", "video.mp4",
@@ -57,6 +60,24 @@ def test_run_writes_every_file_and_section(tmp_path, capsys):
     assert report["plan"]["iterations"] == 15
     assert "circle-in-circle" in captured.out.splitlines()[-1]  # the summary table's row
     _assert_complete(out)
+
+
+def test_render_writes_the_videos_the_scenario_or_the_options_name(tmp_path, capsys):
+    document = tomllib.loads(scenario_path("split").read_text())
+    document["video"] = {"videos": ["physics"], "width": 160, "height": 120, "fps": 10.0}
+    source = tmp_path / "split-one-video.toml"
+    source.write_text(tomli_w.dumps(document))
+    out = tmp_path / "run"
+    status = main(["run", str(source), "--out", str(out), "--iterations", "5", "--quiet"])
+    if status == 3:
+        pytest.skip(f"no OpenGL context here: {capsys.readouterr().err.strip()}")
+    assert status == 0, capsys.readouterr().err
+    assert {p.name for p in out.glob("*.mp4")} == {"video.mp4"}
+    assert main(["render", str(out), "--quiet", "--videos", "plan,open-loop", "--fps", "5"]) == 0
+    assert {p.name for p in out.glob("*.mp4")} == {"video.mp4", "plan.mp4", "open_loop.mp4"}
+    report = json.loads((out / "report.json").read_text())
+    assert {"plan.mp4", "open_loop.mp4", "video.mp4"} <= set(report["render"]["files"])
+    capsys.readouterr()
 
 
 def test_stages_work_alone_on_a_directory(tmp_path, capsys):

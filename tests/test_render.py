@@ -131,6 +131,19 @@ def test_trails_are_drawn_behind_moving_agents(gl, scenario):
     assert 20 < changed.sum() < 0.05 * changed.size
 
 
+def test_multisampling_smooths_edges_and_zero_samples_turns_it_off(gl, scenario):
+    positions, times = straight_lines(scenario)
+    frames = {samples: list(render.render_frames(
+        scenario, positions, times, stage="plan", width=WIDTH, height=HEIGHT, fps=FPS,
+        trail=0.0, samples=samples))[5] for samples in (0, 4)}
+    # Edges resolved from 4 samples blend the agent's and the floor's colours: more distinct
+    # colours, the same picture.
+    distinct = {samples: len(np.unique(frame.reshape(-1, 3), axis=0))
+                for samples, frame in frames.items()}
+    assert distinct[4] > 1.2 * distinct[0], distinct
+    assert np.abs(frames[0].astype(int) - frames[4]).mean() < 5
+
+
 def test_video_decodes_with_the_frame_count_and_size(gl, scenario, tmp_path):
     positions, times = straight_lines(scenario)
     path = render.render_trajectory(

@@ -19,7 +19,8 @@ import tomli_w
 import tomllib
 from conftest import BASE, merged
 
-from mascot_mj import pipeline, rundir, signals
+from mascot_mj import pipeline, resources, rundir, signals
+from mascot_mj.scenario import schema
 from mascot_mj.cli import main
 
 SMALL = merged(BASE, {"optimiser": {"iterations": 3}})
@@ -283,7 +284,9 @@ BAD_VIDEO = {"--fps 0": ["--fps", "0"], "--fps -5": ["--fps", "-5"],
              "--fps nan": ["--fps", "nan"], "--fps inf": ["--fps", "inf"],
              "--fps 1e9": ["--fps", "1e9"], "--width 0": ["--width", "0"],
              "--width -640": ["--width", "-640"], "--width 641": ["--width", "641"],
-             "--width 4000": ["--width", "4000"], "--height 2000": ["--height", "2000"]}
+             "--width 4000": ["--width", "4000"], "--height 2000": ["--height", "2000"],
+             "--samples -1": ["--samples", "-1"], "--trail -1": ["--trail", "-1"],
+             "--videos": ["--videos", "plan,film"]}
 
 
 @pytest.mark.parametrize("option", BAD_VIDEO, ids=list(BAD_VIDEO))
@@ -297,9 +300,9 @@ def test_bad_render_option_fails_before_run_optimises(option, tmp_path, capsys):
 
 
 def test_render_option_limits_are_the_offscreen_buffer():
-    width, height = pipeline.offscreen_buffer()
+    width, height = resources.offscreen_buffer()
     assert (width, height) == (1920, 1080)  # models/arena.xml
-    pipeline.VideoOptions(fps=pipeline.MAX_FPS, width=width, height=height)
+    pipeline.VideoOptions(fps=schema.MAX_FPS, width=width, height=height)
     with pytest.raises(ValueError, match="--width"):
         pipeline.VideoOptions(width=width + 2)
 

@@ -108,7 +108,25 @@ BAD_INPUTS = {
                                       "optimiser.line_search"),
     "non-positive gtol": ({"optimiser": {"gtol": 0.0}}, "optimiser.gtol"),
     "mean needs weight": ({"terminal": {"placement": "mean"}}, "costs.terminal_mean"),
+    "odd frame width": ({"video": {"width": 641}}, "video.width"),
+    "frame beyond the buffer": ({"video": {"height": 1200}}, "video.height"),
+    "unknown camera": ({"video": {"camera": "drone"}}, "video.camera"),
+    "unknown video": ({"video": {"videos": ["physics", "movie"]}}, "video.videos[1]"),
+    "video twice": ({"video": {"videos": ["plan", "plan"]}}, "video.videos[1]"),
+    "videos not a list": ({"video": {"videos": "plan"}}, "video.videos"),
+    "negative trail": ({"video": {"trail": -0.5}}, "video.trail"),
+    "unknown video field": ({"video": {"codec": "vp9"}}, "video.codec"),
 }
+
+
+def test_video_table_is_resolved_and_written_back(make_scenario):
+    scenario = make_scenario({"video": {"camera": "perspective", "width": 320, "samples": 0,
+                                        "videos": ["physics", "side-by-side"]}})
+    assert (scenario.video.camera, scenario.video.width, scenario.video.height) == (
+        "perspective", 320, 480)
+    assert scenario.video.videos == ("physics", "side-by-side")
+    assert scenario.config["video"]["videos"] == ["physics", "side-by-side"]
+    assert make_scenario({}).video.videos == ("plan", "open-loop", "physics")
 
 
 def _document(changes: dict) -> dict:

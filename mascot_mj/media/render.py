@@ -116,6 +116,10 @@ CAPTION_HEIGHT = 1 / 28
 CAPTION_MIN_PIXELS = 10
 CAPTION_BACKGROUND = (0, 0, 0, 150)
 
+#: x264 speed preset: "veryfast" encodes a 1280 x 720 frame of these scenes in 60 % of the CPU
+#: time of the default ("medium"), for files about 30 % larger.
+ENCODER_PRESET = "veryfast"
+
 #: Fix offered when the cause of a failed OpenGL context is not known more precisely.
 GL_FIX = ("install EGL/Mesa (apt install libegl1 libgl1-mesa-dri) and set MUJOCO_GL=egl, or set "
           "MUJOCO_GL=osmesa (apt install libosmesa6) or MUJOCO_GL=glfw (needs a display)")
@@ -247,18 +251,21 @@ class _Panel:
     resolve_times: np.ndarray
     trail: float
 
-    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, str]:
-        """Positions (N, d), trail (K + 1, N, 3) world, newest first, colours (N, 4) or None,
-        and the caption at instant ``t``."""
-        lags = np.linspace(0.0, self.trail, trail_segments(self.scenario.agents.count) + 1)
-        samples = interpolate(self.positions, self.times, t - lags)
+    def sample(self, t: float
+               ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, str]:
+        """Positions (N, d), trail (K + 1, N, 3) world, newest first (None without trails),
+        colours (N, 4) or None, and the caption at instant ``t``."""
+        segments = trail_segments(self.scenario.agents.count) if self.trail > 0 else 0
+        history = interpolate(self.positions, self.times,
+                              t - np.linspace(0.0, self.trail, segments + 1))
         colours = None
         if self.colours is not None:
             # Roles are held from the last state at or before the instant.
             colours = self.colours[np.searchsorted(self.times, t, side="right") - 1]
         resolves = np.searchsorted(self.resolve_times, t, side="right")
         caption = f"{self.label}   t = {t:5.2f} s   re-solves {resolves}"
-        return samples[0], to_world(self.scenario, samples), colours, caption
+        trail = to_world(self.scenario, history) if segments else None
+        return history[0], trail, colours, caption
 
 
 def _panel(scenario: Scenario, positions, times, *, label: str, assignment,
@@ -328,7 +335,7 @@ def _drawn_radius(model: mujoco.MjModel, data: mujoco.MjData, scenario: Scenario
 
 
 def _frames(scenario: Scenario, panels: Sequence[_Panel], *, fps: float, width: int,
-            height: int, camera: str) -> Iterator[np.ndarray]:
+            height: int, camera: str, samples: int) -> Iterator[np.ndarray]:
     """Frames (height, width * len(panels), 3) uint8 at :func:`frame_times` of the first panel's
     times, the panels side by side."""
     at = frame_times(panels[0].times, fps=fps)
@@ -351,6 +358,7 @@ def _frames(scenario: Scenario, panels: Sequence[_Panel], *, fps: float, width: 
     slices = int(np.clip(round(SLICES_PER_PIXEL * drawn_pixels), MIN_SLICES, quality.numslices))
     quality.numstacks = max(MIN_SLICES // 2, round(quality.numstacks * slices / quality.numslices))
     quality.numslices = slices
+    quality.offsamples = samples
     trail_width = float(np.clip(TRAIL_WIDTH * height, 1.0, max(1.0, drawn_pixels)))
     trail_geoms = scenario.agents.count * trail_segments(scenario.agents.count)
     with _open_renderer(model, width=width, height=height,
@@ -364,7 +372,8 @@ def _frames(scenario: Scenario, panels: Sequence[_Panel], *, fps: float, width: 
                 data.qpos[index.qpos] = positions
                 mujoco.mj_forward(model, data)
                 renderer.update_scene(data, camera)
-                _add_trails(renderer.scene, trail, colours, trail_width)
+                if trail is not None:
+                    _add_trails(renderer.scene, trail, colours, trail_width)
                 images.append(_caption(renderer.render(), caption))
             yield np.concatenate(images, axis=1)
 
@@ -372,8 +381,8 @@ def _frames(scenario: Scenario, panels: Sequence[_Panel], *, fps: float, width: 
 def render_frames(scenario: Scenario, positions: np.ndarray, times: np.ndarray, *,
                   stage: str, assignment: np.ndarray | None = None,
                   resolve_times: Sequence[float] = (), fps: float = 30, width: int = 640,
-                  height: int = 480, camera: str = "top", trail: float = 0.5
-                  ) -> Iterator[np.ndarray]:
+                  height: int = 480, camera: str = "top", trail: float = 0.5,
+                  samples: int = 4) -> Iterator[np.ndarray]:
     """Render a trajectory frame by frame (see :func:`render_trajectory` for the options).
 
     Yields
@@ -388,7 +397,8 @@ def render_frames(scenario: Scenario, positions: np.ndarray, times: np.ndarray, 
     """
     panel = _panel(scenario, positions, times, label=stage, assignment=assignment,
                    resolve_times=resolve_times, trail=trail)
-    return _frames(scenario, [panel], fps=fps, width=width, height=height, camera=camera)
+    return _frames(scenario, [panel], fps=fps, width=width, height=height, camera=camera,
+                   samples=samples)
 
 
 def write_video(path: str | Path, frames: Iterable[np.ndarray], *, fps: float = 30) -> Path:
@@ -407,7 +417,8 @@ def write_video(path: str | Path, frames: Iterable[np.ndarray], *, fps: float = 
                          f"{first.shape[1]} x {first.shape[0]}")
     mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
     with atomic_path(path) as temporary, mediapy.VideoWriter(
-            temporary, shape=first.shape[:2], fps=fps) as writer:
+            temporary, shape=first.shape[:2], fps=fps,
+            ffmpeg_args=["-preset", ENCODER_PRESET]) as writer:
         writer.add_image(first)
         for frame in frames:
             writer.add_image(frame)
@@ -417,7 +428,8 @@ def write_video(path: str | Path, frames: Iterable[np.ndarray], *, fps: float = 
 def render_trajectory(scenario: Scenario, positions: np.ndarray, times: np.ndarray, *,
                       path: str | Path, stage: str, assignment: np.ndarray | None = None,
                       resolve_times: Sequence[float] = (), fps: float = 30, width: int = 640,
-                      height: int = 480, camera: str = "top", trail: float = 0.5) -> Path:
+                      height: int = 480, camera: str = "top", trail: float = 0.5,
+                      samples: int = 4) -> Path:
     """Render a trajectory of the scenario's agents to a video file.
 
     Parameters
@@ -447,6 +459,9 @@ def render_trajectory(scenario: Scenario, positions: np.ndarray, times: np.ndarr
         ``"top"`` (top-down, default) or ``"perspective"``.
     trail : float
         Length of each agent's fading trail, s; 0 for none.
+    samples : int
+        Multisample anti-aliasing samples per pixel (MuJoCo's ``vis.quality.offsamples``); 0
+        for none. In software rendering, 4 samples cost about 40 % of a 1280 x 720 frame.
 
     Returns
     -------
@@ -460,7 +475,7 @@ def render_trajectory(scenario: Scenario, positions: np.ndarray, times: np.ndarr
     """
     frames = render_frames(scenario, positions, times, stage=stage, assignment=assignment,
                            resolve_times=resolve_times, fps=fps, width=width, height=height,
-                           camera=camera, trail=trail)
+                           camera=camera, trail=trail, samples=samples)
     return write_video(path, frames, fps=fps)
 
 
@@ -470,7 +485,7 @@ def render_side_by_side(scenario: Scenario, left_positions: np.ndarray,
                         assignments: tuple[np.ndarray | None, np.ndarray | None] = (None, None),
                         resolve_times: tuple[Sequence[float], Sequence[float]] = ((), ()),
                         fps: float = 30, width: int = 640, height: int = 480,
-                        camera: str = "top", trail: float = 0.5) -> Path:
+                        camera: str = "top", trail: float = 0.5, samples: int = 4) -> Path:
     """Render two trajectories of the same instants side by side, left and right.
 
     ``left_positions`` and ``right_positions`` are (T, N, d) at ``times`` (T,); ``labels``,
@@ -483,5 +498,6 @@ def render_side_by_side(scenario: Scenario, left_positions: np.ndarray,
               for positions, label, assignment, resolves in zip(
                   (left_positions, right_positions), labels, assignments, resolve_times,
                   strict=True)]
-    frames = _frames(scenario, panels, fps=fps, width=width, height=height, camera=camera)
+    frames = _frames(scenario, panels, fps=fps, width=width, height=height, camera=camera,
+                     samples=samples)
     return write_video(path, frames, fps=fps)

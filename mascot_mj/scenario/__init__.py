@@ -19,7 +19,9 @@ from mascot_mj.scenario.load import (
     Terminal,
     TrackingOptions,
     TransportOptions,
+    Video,
     apply_overrides,
+    check_video_fields,
     load_scenario,
     resolve,
 )
@@ -27,5 +29,5 @@ from mascot_mj.scenario.obstacles import Obstacle
 
 __all__ = ["Agents", "Costs", "Disturbance", "Horizon", "Keyframe", "Obstacle", "OptimiserOptions",
            "Running", "Safety", "Scenario", "Shape", "Terminal", "TrackingOptions",
-           "TransportOptions",
-           "apply_overrides", "load_scenario", "resolve"]
+           "TransportOptions", "Video",
+           "apply_overrides", "check_video_fields", "load_scenario", "resolve"]

@@ -18,6 +18,7 @@ import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -25,13 +26,14 @@ import torch
 from scipy.spatial import cKDTree
 
 from mascot_mj.errors import ScenarioError
-from mascot_mj.resources import scenario_path
+from mascot_mj.resources import offscreen_buffer, scenario_path
 from mascot_mj.scenario import feasibility, memory, shapes
 from mascot_mj.scenario.geometry import surface_distances_np
 from mascot_mj.scenario.obstacles import Obstacle
 from mascot_mj.scenario.schema import (
     KEYFRAME_FIELDS,
     LINE_SEARCHES,
+    MIN_FRAME_PIXELS,
     REQUIRED,
     SCHEMA,
     SHAPE_KINDS,
@@ -165,6 +167,21 @@ class Safety:
 
 
 @dataclass(frozen=True)
+class Video:
+    """How a run's videos are rendered (``[video]``): camera, frame size in pixels, frames per
+    second, trail length in s, multisamples per pixel, and which videos
+    (:data:`~mascot_mj.scenario.schema.VIDEO_KINDS`)."""
+
+    camera: str
+    width: int
+    height: int
+    fps: float
+    trail: float
+    samples: int
+    videos: tuple[str, ...]
+
+
+@dataclass(frozen=True)
 class Running:
     shape: Shape
     normalise: str
@@ -256,6 +273,7 @@ class Scenario:
     safety: Safety | None
     ground: bool
     config: dict
+    video: Video
     transport: TransportOptions = TransportOptions()
 
     @property
@@ -349,6 +367,17 @@ def _check_field(field: Field, value: Any, path: str, dim: int) -> Any:
         value = _vector(value, path, None)
     elif field.kind == "indices":
         value = _indices(value, path)
+    elif field.kind == "choice-list":
+        if not isinstance(value, (list, tuple)):
+            raise ScenarioError(path, f"expected a list of {', '.join(field.choices)}, got "
+                                      f"{value!r}")
+        for i, item in enumerate(value):
+            if item not in field.choices:
+                raise ScenarioError(f"{path}[{i}]", f"must be one of "
+                                                    f"{', '.join(field.choices)}; got {item!r}")
+            if item in value[:i]:
+                raise ScenarioError(f"{path}[{i}]", f"{item!r} is listed twice")
+        return tuple(value)
     elif field.kind == "float-or-choice":
         if isinstance(value, str):
             if value not in field.choices:
@@ -607,6 +636,9 @@ def resolve(raw: dict, *, name: str = "scenario", base_dir: str | Path | None = 
         config["keyframes"] = keyframe_tables
     keyframes = keyframes or (terminal_keyframe,)
     safety, ground = _show_limits(raw, config, start, agents["radius"], keyframes)
+    video = resolve_video(raw.get("video", {}))
+    if "video" in raw:
+        config["video"] = {**vars(video), "videos": list(video.videos)}
     scenario = Scenario(
         name=config["name"], description=config["description"], seed=config["seed"],
         dimension=dim,
@@ -625,9 +657,41 @@ def resolve(raw: dict, *, name: str = "scenario", base_dir: str | Path | None = 
         ground=ground,
         config=config,
         transport=TransportOptions(**transport),
+        video=video,
     )
     feasibility.formations(scenario)
     return scenario
+
+
+def check_video_fields(raw: dict, *, name: Callable[[str], str]) -> dict:
+    """The ``[video]`` fields given in ``raw``, each checked against its schema field, frame
+    sizes also even (H.264) and within the arena's offscreen buffer. ``name(key)`` is how an
+    error names a field (``video.width`` in a scenario, ``--width`` on the command line)."""
+    fields = SCHEMA["video"]
+    checked = {}
+    for key, value in raw.items():
+        if key not in fields:
+            raise ScenarioError(name(key), f"unknown field; known fields here: "
+                                           f"{', '.join(fields)}")
+        checked[key] = _check_field(fields[key], value, name(key), 0)
+    _check_frame_sizes(checked, name)
+    return checked
+
+
+def _check_frame_sizes(table: dict, name: Callable[[str], str]) -> None:
+    for key, limit in zip(("width", "height"), offscreen_buffer(), strict=True):
+        if key in table and (table[key] % 2 or table[key] > limit):
+            raise ScenarioError(name(key), f"must be an even number of pixels from "
+                                           f"{MIN_FRAME_PIXELS} to {limit} (the arena's "
+                                           f"offscreen buffer; H.264 needs even sizes), got "
+                                           f"{table[key]}")
+
+
+def resolve_video(raw: Any) -> Video:
+    """The ``[video]`` table as :class:`Video`, defaults filled."""
+    table = _resolve_fields(raw, SCHEMA["video"], "video", 0)
+    _check_frame_sizes(table, lambda key: f"video.{key}")
+    return Video(**table)
 
 
 def _resolve_transport(raw: Any, dim: int) -> dict:

@@ -12,6 +12,17 @@ from typing import Any
 
 REQUIRED = object()
 
+#: Cameras of the arena (models/arena.xml) a video can be seen from.
+CAMERAS = ("top", "perspective")
+#: Videos a render stage can write (``video.videos``).
+VIDEO_KINDS = ("plan", "open-loop", "physics", "side-by-side")
+#: Highest frame rate accepted: beyond it frames only cost time (displays show at most 240).
+MAX_FPS = 240.0
+#: Smallest frame side accepted, pixels (the caption needs about 10 pixels of height).
+MIN_FRAME_PIXELS = 16
+#: Most multisamples per pixel MuJoCo's offscreen buffer is asked for.
+MAX_SAMPLES = 16
+
 
 @dataclass(frozen=True)
 class Field:
@@ -20,7 +31,8 @@ class Field:
     ``kind`` is one of ``"float"``, ``"int"``, ``"str"``, ``"bool"``, ``"vector"`` (length d),
     ``"matrix"`` (rows of length d), ``"list"`` (list of floats of any length), ``"indices"``
     (non-empty list of distinct integers >= 0), ``"float-or-choice"`` (one of ``choices`` or a
-    number within the bounds).
+    number within the bounds), ``"choice-list"`` (a list of distinct ``choices``, kept as a
+    tuple).
     ``default`` may be a value, :data:`REQUIRED`, ``None`` (optional, no value) or a callable
     taking the partly resolved table and the dimension (a derived default). The loader may put
     values of other tables into that table under dotted keys (``"horizon.dt"``), so a default
@@ -43,7 +55,8 @@ class Field:
             return "unset"
         if callable(self.default):
             return getattr(self.default, "__doc__", None) or "derived"
-        return repr(self.default).replace("'", '"')
+        default = list(self.default) if isinstance(self.default, tuple) else self.default
+        return repr(default).replace("'", '"')
 
 
 def _zeros(_table: dict, dim: int) -> list[float]:
@@ -438,6 +451,26 @@ SCHEMA: dict[str, Any] = {
                         "each limit, so that the plan keeps a reserve", minimum=0, maximum=0.5),
     },
     "keyframes": "keyframe-list",
+    "video": {
+        "camera": Field("str", "top", doc="top: top-down; perspective: oblique, framed on the "
+                        "start and every formation", choices=CAMERAS),
+        "width": Field("int", 640, "px", "frame width: even (H.264), at most the arena's "
+                       "offscreen buffer (1920)", minimum=MIN_FRAME_PIXELS),
+        "height": Field("int", 480, "px", "frame height: even, at most the offscreen buffer "
+                        "(1080)", minimum=MIN_FRAME_PIXELS),
+        "fps": Field("float", 30.0, "1/s", "frames per second; a video has round(T fps) + 1 "
+                     "frames", minimum=0, strict_minimum=True, maximum=MAX_FPS),
+        "trail": Field("float", 0.5, "s", "length of each agent's fading trail (0: none)",
+                       minimum=0),
+        "samples": Field("int", 4, doc="multisample anti-aliasing samples per pixel "
+                         "(MuJoCo's vis.quality.offsamples; 0: none)", minimum=0,
+                         maximum=MAX_SAMPLES),
+        "videos": Field("choice-list", VIDEO_KINDS[:3], doc="videos a render writes: plan "
+                        "(plan.mp4, the plan played back), open-loop (open_loop.mp4, its "
+                        "controls in MuJoCo), physics (video.mp4, the tracked run, else the "
+                        "replay), side-by-side (plan_vs_physics.mp4); [] for none",
+                        choices=VIDEO_KINDS),
+    },
 }
 
 #: Fields of each ``[[keyframes]]`` entry besides its ``shape`` table. A scenario with only
