@@ -2,10 +2,11 @@
 
 The cases are ``pincer-congestion`` (25 agents) over 6 congestion weights x 4 kernel widths,
 each optimised with the scenario's own cap (600 L-BFGS iterations, as a study's cases are) and
-replayed in MuJoCo. Each figure is the wall time of
-the whole ``run_sweep`` call, executor start-up included (what a user waits for). Targets:
-2 workers at least 1.7x faster than 1; Dask LocalCluster (2 workers) within 10 % of the local
-executor with 2 workers.
+replayed in MuJoCo. Each figure is the wall time of the command a user runs,
+``mascot-mj sweep FILE --out DIR --executor KIND --workers N --quiet``, in a fresh process:
+interpreter start-up, imports and executor start-up included, nothing warmed by an earlier
+measurement. Targets: 2 workers at least 1.7x faster than 1; Dask LocalCluster (2 workers)
+within 10 % of the local executor with 2 workers.
 
 A control runs first: the same CPU-bound pure-Python loop in 1 process, then in 2 at once. Its
 speed-up is what the machine allows at that moment (2.0 on two idle cores; less when other jobs
@@ -17,18 +18,22 @@ hold the cores), the ceiling against which the sweep's speed-up is to be read.
 from __future__ import annotations
 
 import argparse
+import csv
 import multiprocessing
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-from mascot_mj.sweep.executors import make_executor
-from mascot_mj.sweep.run import run_sweep
+import tomli_w
+
+from mascot_mj.sweep.run import RESULTS_FILE
 from mascot_mj.sweep.spec import sweep_from_document
 
 
-def _sweep(iterations: int):
-    document = {
+def _sweep_document(iterations: int) -> dict:
+    return {
         "scenario": "pincer-congestion",
         "stages": ["optimise", "simulate"],
         "metric": "simulation.agent_contacts",
@@ -36,8 +41,6 @@ def _sweep(iterations: int):
         "grid": {"costs.congestion": [0.0, 0.5, 1.0, 2.0, 4.0, 8.0],
                  "costs.congestion_sigma": [0.05, 0.1, 0.15, 0.3]},
     }
-    sweep, _ = sweep_from_document(document, folder=Path.cwd())
-    return sweep
 
 
 def _spin(count: int) -> float:
@@ -59,15 +62,20 @@ def _control(count: int = 20_000_000) -> float:
     return 2 * one / two
 
 
-def _timed(sweep, kind: str, workers: int, folder: Path) -> float:
+def _timed(sweep_file: Path, kind: str, workers: int, folder: Path, cases: int) -> float:
+    out = folder / f"{kind}-{workers}"
     started = time.perf_counter()
-    with make_executor(kind, workers=workers) as executor:
-        outcome = run_sweep(sweep, folder / f"{kind}-{workers}", executor=executor,
-                            progress=False)
+    finished = subprocess.run([sys.executable, "-m", "mascot_mj", "sweep", str(sweep_file),
+                               "--out", str(out), "--executor", kind, "--workers", str(workers),
+                               "--quiet"], capture_output=True, text=True)
     seconds = time.perf_counter() - started
-    assert len(outcome.ok) == len(sweep.cases), outcome.failed
+    if finished.returncode:
+        raise SystemExit(f"the {kind} sweep failed: {finished.stderr.strip()}")
+    with (out / RESULTS_FILE).open() as results:
+        statuses = [row["status"] for row in csv.DictReader(results)]
+    assert statuses == ["ok"] * cases, statuses
     print(f"{kind:5s} {workers} worker{'s' if workers > 1 else ' '}: {seconds:6.1f} s "
-          f"({seconds / len(sweep.cases):.2f} s a case)", flush=True)
+          f"({seconds / cases:.2f} s a case)", flush=True)
     return seconds
 
 
@@ -76,17 +84,20 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=600)
     parser.add_argument("--skip-dask", action="store_true")
     args = parser.parse_args()
-    sweep = _sweep(args.iterations)
+    document = _sweep_document(args.iterations)
+    cases = len(sweep_from_document(document, folder=Path.cwd())[0].cases)
     print(f"control: 2 busy-loop processes run {_control():.2f}x the work of 1 in the same "
           "time (2.00 on two free cores)")
-    print(f"{len(sweep.cases)} cases of pincer-congestion, {args.iterations} iterations each")
+    print(f"{cases} cases of pincer-congestion, {args.iterations} iterations each")
     with tempfile.TemporaryDirectory() as temporary:
         folder = Path(temporary)
-        one = _timed(sweep, "local", 1, folder)
-        two = _timed(sweep, "local", 2, folder)
+        sweep_file = folder / "sweep.toml"
+        sweep_file.write_text(tomli_w.dumps(document))
+        one = _timed(sweep_file, "local", 1, folder, cases)
+        two = _timed(sweep_file, "local", 2, folder, cases)
         print(f"speed-up of 2 workers over 1: {one / two:.2f}x (target >= 1.7x)")
         if not args.skip_dask:
-            dask = _timed(sweep, "dask", 2, folder)
+            dask = _timed(sweep_file, "dask", 2, folder, cases)
             print(f"Dask LocalCluster / local, 2 workers each: {dask / two:.2f} "
                   "(target <= 1.10)")
 

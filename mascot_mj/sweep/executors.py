@@ -30,6 +30,9 @@ THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"
 EXECUTORS = ("local", "dask")
 CASE_MODULE = "mascot_mj.sweep.case"
 SCHEDULER_ADDRESS = re.compile(r"(tcp|tls|ws|wss|inproc|ucx)://[^\s/]+")
+#: Dask settings of LocalCluster workers. The statistical profiler walks the running case's stack
+#: every 10 ms under the GIL: off.
+LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
 DASK_MISSING = ("the dask executor needs dask distributed, an optional extra: "
                 "pip install 'mascot-mj[dask]'")
 
@@ -125,22 +128,24 @@ class DaskExecutor:
 
     def __init__(self, *, workers: int | None = None, scheduler: str | None = None,
                  timeout: float = 10.0):
+        if scheduler is not None and not SCHEDULER_ADDRESS.fullmatch(scheduler):
+            raise MascotError(f"--scheduler {scheduler}: expected an address such as "
+                              "tcp://HOST:8786")
+        # Local workers fork from the local executor's fork server, which starts with torch and
+        # the case runner already imported, as the local executor's workers do. Started first,
+        # it imports them on the other core while this process imports distributed.
+        method = _start_context().get_start_method() if scheduler is None else None
         try:
             import distributed
         except ImportError:
             raise MascotError(DASK_MISSING) from None
         self._distributed = distributed
-        if scheduler is not None and not SCHEDULER_ADDRESS.fullmatch(scheduler):
-            raise MascotError(f"--scheduler {scheduler}: expected an address such as "
-                              "tcp://HOST:8786")
         self.cluster = None
         if scheduler is None:
             import dask
 
-            # Worker processes forked from the local executor's fork server start with torch
-            # and the case runner already imported, as the local executor's do.
-            method = _start_context().get_start_method()
-            with dask.config.set({"distributed.worker.multiprocessing-method": method}):
+            with dask.config.set({"distributed.worker.multiprocessing-method": method,
+                                  **LOCAL_WORKER_CONFIG}):
                 self.cluster = distributed.LocalCluster(
                     n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                     dashboard_address=None, silence_logs=logging.ERROR)
