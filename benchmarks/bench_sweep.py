@@ -2,11 +2,17 @@
 
 The cases are ``pincer-congestion`` (25 agents) over 6 congestion weights x 4 kernel widths,
 each optimised with the scenario's own cap (600 L-BFGS iterations, as a study's cases are) and
-replayed in MuJoCo. Each figure is the wall time of the command a user runs,
-``mascot-mj sweep FILE --out DIR --executor KIND --workers N --quiet``, in a fresh process:
-interpreter start-up, imports and executor start-up included, nothing warmed by an earlier
-measurement. Targets: 2 workers at least 1.7x faster than 1; Dask LocalCluster (2 workers)
-within 10 % of the local executor with 2 workers.
+replayed in MuJoCo. Two sets of figures:
+
+- *in process*: the wall time of the ``run_sweep`` call in this process, executor start-up
+  included; the local executor's fork server (torch imported) is started by the first
+  measurement and reused by the later ones, Dask's workers included;
+- *command*: the wall time of the command a user runs, ``mascot-mj sweep FILE --out DIR
+  --executor KIND --workers N --quiet``, each in a fresh process: interpreter start-up, imports,
+  fork server and summary figure included, the same few seconds for every executor.
+
+Targets: 2 workers at least 1.7x faster than 1; Dask LocalCluster (2 workers) within 10 % of
+the local executor with 2 workers.
 
 A control runs first: the same CPU-bound pure-Python loop in 1 process, then in 2 at once. Its
 speed-up is what the machine allows at that moment (2.0 on two idle cores; less when other jobs
@@ -28,7 +34,8 @@ from pathlib import Path
 
 import tomli_w
 
-from mascot_mj.sweep.run import RESULTS_FILE
+from mascot_mj.sweep.executors import make_executor
+from mascot_mj.sweep.run import RESULTS_FILE, run_sweep
 from mascot_mj.sweep.spec import sweep_from_document
 
 
@@ -62,8 +69,19 @@ def _control(count: int = 20_000_000) -> float:
     return 2 * one / two
 
 
-def _timed(sweep_file: Path, kind: str, workers: int, folder: Path, cases: int) -> float:
-    out = folder / f"{kind}-{workers}"
+def _timed_in_process(sweep, kind: str, workers: int, folder: Path) -> float:
+    started = time.perf_counter()
+    with make_executor(kind, workers=workers) as executor:
+        outcome = run_sweep(sweep, folder / f"{kind}-{workers}", executor=executor,
+                            progress=False)
+    seconds = time.perf_counter() - started
+    assert len(outcome.ok) == len(sweep.cases), outcome.failed
+    return seconds
+
+
+def _timed_command(sweep_file: Path, kind: str, workers: int, folder: Path, cases: int
+                   ) -> float:
+    out = folder / f"command-{kind}-{workers}"
     started = time.perf_counter()
     finished = subprocess.run([sys.executable, "-m", "mascot_mj", "sweep", str(sweep_file),
                                "--out", str(out), "--executor", kind, "--workers", str(workers),
@@ -74,8 +92,6 @@ def _timed(sweep_file: Path, kind: str, workers: int, folder: Path, cases: int) 
     with (out / RESULTS_FILE).open() as results:
         statuses = [row["status"] for row in csv.DictReader(results)]
     assert statuses == ["ok"] * cases, statuses
-    print(f"{kind:5s} {workers} worker{'s' if workers > 1 else ' '}: {seconds:6.1f} s "
-          f"({seconds / cases:.2f} s a case)", flush=True)
     return seconds
 
 
@@ -85,21 +101,31 @@ def main() -> None:
     parser.add_argument("--skip-dask", action="store_true")
     args = parser.parse_args()
     document = _sweep_document(args.iterations)
-    cases = len(sweep_from_document(document, folder=Path.cwd())[0].cases)
+    sweep, _ = sweep_from_document(document, folder=Path.cwd())
+    cases = len(sweep.cases)
     print(f"control: 2 busy-loop processes run {_control():.2f}x the work of 1 in the same "
           "time (2.00 on two free cores)")
     print(f"{cases} cases of pincer-congestion, {args.iterations} iterations each")
+    runs = [("local", 1), ("local", 2)] + ([] if args.skip_dask else [("dask", 2)])
     with tempfile.TemporaryDirectory() as temporary:
         folder = Path(temporary)
         sweep_file = folder / "sweep.toml"
         sweep_file.write_text(tomli_w.dumps(document))
-        one = _timed(sweep_file, "local", 1, folder, cases)
-        two = _timed(sweep_file, "local", 2, folder, cases)
-        print(f"speed-up of 2 workers over 1: {one / two:.2f}x (target >= 1.7x)")
-        if not args.skip_dask:
-            dask = _timed(sweep_file, "dask", 2, folder, cases)
-            print(f"Dask LocalCluster / local, 2 workers each: {dask / two:.2f} "
-                  "(target <= 1.10)")
+        for label, timed in (
+                ("in process", lambda kind, n: _timed_in_process(sweep, kind, n, folder)),
+                ("command", lambda kind, n: _timed_command(sweep_file, kind, n, folder,
+                                                           cases))):
+            seconds = {}
+            for kind, workers in runs:
+                seconds[kind, workers] = timed(kind, workers)
+                print(f"{label:10s} {kind:5s} {workers} worker{'s' if workers > 1 else ' '}: "
+                      f"{seconds[kind, workers]:6.1f} s", flush=True)
+            two = seconds["local", 2]
+            print(f"{label:10s} speed-up of 2 workers over 1: {seconds['local', 1] / two:.2f}x "
+                  "(target >= 1.7x)")
+            if ("dask", 2) in seconds:
+                print(f"{label:10s} Dask LocalCluster / local, 2 workers each: "
+                      f"{seconds['dask', 2] / two:.2f} (target <= 1.10)")
 
 
 if __name__ == "__main__":
