@@ -20,8 +20,8 @@ import tomllib
 from conftest import BASE, merged
 
 from mascot_mj import pipeline, resources, rundir, signals
-from mascot_mj.scenario import schema
 from mascot_mj.cli import main
+from mascot_mj.scenario import schema
 
 SMALL = merged(BASE, {"optimiser": {"iterations": 3}})
 #: Another plan: six agents from a 2 x 3 grid to a wider ring.
