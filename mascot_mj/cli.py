@@ -282,7 +282,7 @@ def _add_video_options(parser: argparse.ArgumentParser) -> None:
         parser.add_argument(f"--{name}", type=kind, help=f"override video.{name}: {field.doc}"
                             f"{unit} (scenario's value; default {field.default:g})")
     parser.add_argument("--camera", choices=CAMERAS, help="override video.camera (scenario's "
-                        "value; default top)")
+                        f"value; default {video['camera'].default})")
     parser.add_argument("--videos", type=_video_list, help="override video.videos: a comma-"
                         f"separated list of {', '.join(VIDEO_KINDS)} (scenario's value; default "
                         f"{','.join(video['videos'].default)})")

@@ -272,8 +272,8 @@ def _lbfgs(objective: _Objective, theta: torch.Tensor, *, options, cap: int, bar
     off (``ftol = gtol = 0``): the solve's own tests end it from the callback. When a search
     fails L-BFGS-B has already retried from steepest descent, so a failure is final."""
     shape, device, dtype = theta.shape, theta.device, theta.dtype
-    stop = {"reason": None}
-    previous = [_to_controls(theta, objective.bound)]  # the controls before the iteration
+    reason = None  # set by the callback when the solve's own tests end it
+    previous = _to_controls(theta, objective.bound)  # the controls before the iteration
 
     def value_and_gradient(x: np.ndarray) -> tuple[float, np.ndarray]:
         cost, gradient = objective(torch.from_numpy(x).to(device=device, dtype=dtype)
@@ -285,6 +285,7 @@ def _lbfgs(objective: _Objective, theta: torch.Tensor, *, options, cap: int, bar
         return cost, gradient.detach().to("cpu", torch.float64).numpy().ravel()
 
     def callback(intermediate_result) -> None:
+        nonlocal previous, reason
         objective.iteration += 1
         x = torch.from_numpy(intermediate_result.x).to(device=device, dtype=dtype).reshape(shape)
         if not torch.equal(objective.last[0], x):
@@ -294,11 +295,11 @@ def _lbfgs(objective: _Objective, theta: torch.Tensor, *, options, cap: int, bar
         bar.set_postfix(J=f"{objective.history['total'][-1]:.6g}")
         controls = _to_controls(x, objective.bound)
         if objective.best_passes(options.gtol):
-            stop["reason"] = "gradient"
-        elif _stalled(options, objective.history["total"], controls, previous[0]):
-            stop["reason"] = "tolerance"
-        previous[0] = controls
-        if stop["reason"]:
+            reason = "gradient"
+        elif _stalled(options, objective.history["total"], controls, previous):
+            reason = "tolerance"
+        previous = controls
+        if reason:
             raise StopIteration
 
     initial = theta.detach().to("cpu", torch.float64).numpy().ravel()
@@ -311,8 +312,8 @@ def _lbfgs(objective: _Objective, theta: torch.Tensor, *, options, cap: int, bar
             options={"maxiter": cap, "maxfun": np.iinfo(np.int32).max,
                      "maxcor": options.history_size, "maxls": LINE_SEARCH_EVALUATIONS,
                      "ftol": 0.0, "gtol": 0.0})
-    if stop["reason"]:
-        return stop["reason"]
+    if reason:
+        return reason
     if result.status == 1:
         return "iterations"
     return "gradient" if objective.best_passes(options.gtol) else "no descent"
