@@ -461,7 +461,7 @@ def render_trajectory(scenario: Scenario, positions: np.ndarray, times: np.ndarr
         Length of each agent's fading trail, s; 0 for none.
     samples : int
         Multisample anti-aliasing samples per pixel (MuJoCo's ``vis.quality.offsamples``); 0
-        for none. In software rendering, 4 samples cost about 40 % of a 1280 x 720 frame.
+        for none. In software rendering, 4 samples cost a quarter to 40 % of a 1280 x 720 frame.
 
     Returns
     -------
