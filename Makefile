@@ -1,28 +1,38 @@
 # Set-up contract: `make demo` runs the main job end to end, `make test` runs the suite; both
-# create .venv and install what they need on first use.
+# create .venv and install what they need on first use, at the versions of requirements/lock.txt.
 PYTHON ?= python3
 VENV ?= .venv
 # A CPU build of torch is installed only when the venv has no torch at all; any build already
-# there (CUDA, ROCm) is kept. Elsewhere pick another build, e.g.
+# there (CUDA, ROCm) is kept. torch is not in the lock, so the lock never replaces it. Elsewhere
+# pick another build, e.g.
 #   make TORCH_INDEX=https://download.pytorch.org/whl/cpu        (CPU wheels off PyPI)
 #   make TORCH_SPEC="torch==2.13.0" TORCH_INDEX=https://download.pytorch.org/whl/cu126
 TORCH_SPEC ?= torch==2.13.0
 TORCH_INDEX ?=
 DEMO ?= pincer-hidden-obstacle
 OUT ?= runs
+LOCK := requirements/lock.txt
+# The newest releases the ranges of pyproject.toml allow, in a venv of their own.
+LATEST_VENV ?= .venv-latest
+# pytest-xdist workers, one torch thread each.
+WORKERS ?= 2
 
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.mascot-installed
+PIP_TORCH = $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX)) "$(TORCH_SPEC)"
+# One torch thread per test process: the problems in the suite are small, and two processes
+# spinning two OpenMP threads each on two cores were measured 10x slower.
+PYTEST = OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} $(1)/python -m pytest
 
-.PHONY: setup demo all test bench lint clean
+.PHONY: setup demo all test test-all test-latest lock bench lint clean
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(LOCK)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -c "import torch" 2>/dev/null || \
-		$(BIN)/pip install --quiet $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX)) "$(TORCH_SPEC)"
-	$(BIN)/pip install --quiet -e ".[test]"
+	$(BIN)/python -c "import torch" 2>/dev/null || $(BIN)/pip install --quiet $(PIP_TORCH)
+	$(BIN)/pip install --quiet -r $(LOCK)
+	$(BIN)/pip install --quiet --no-deps -e .
 	touch $@
 
 demo: $(STAMP)
@@ -31,10 +41,40 @@ demo: $(STAMP)
 all: $(STAMP)
 	$(BIN)/mascot-mj run all --out $(OUT)/all
 
-# One torch thread per test process: the problems in the suite are small, and two processes
-# spinning two OpenMP threads each on two cores were measured 10x slower.
+# The fast tier (what CI runs): everything not marked slow.
 test: $(STAMP)
-	OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} $(BIN)/python -m pytest
+	$(call PYTEST,$(BIN)) -m "not slow" -n $(WORKERS)
+
+# Every test, the slow ones (shipped-scenario runs, videos, 1000 agents, real processes
+# interrupted) included, on $(WORKERS) pytest-xdist workers.
+test-all: $(STAMP)
+	$(call PYTEST,$(BIN)) -n $(WORKERS)
+
+# The fast tier against the newest releases the ranges allow, ignoring the lock: an upstream
+# release that breaks the package shows here before a user meets it. torch stays TORCH_SPEC.
+test-latest:
+	rm -rf $(LATEST_VENV)
+	$(PYTHON) -m venv $(LATEST_VENV)
+	$(LATEST_VENV)/bin/pip install --quiet --upgrade pip
+	$(LATEST_VENV)/bin/pip install --quiet $(PIP_TORCH)
+	$(LATEST_VENV)/bin/pip freeze | grep -i "^torch==" > $(LATEST_VENV)/torch.txt
+	$(LATEST_VENV)/bin/pip install --quiet --upgrade --upgrade-strategy eager \
+		--constraint $(LATEST_VENV)/torch.txt -e ".[test]"
+	$(LATEST_VENV)/bin/pip list --format freeze > $(LATEST_VENV)/versions.txt
+	$(call PYTEST,$(LATEST_VENV)/bin) -m "not slow" -n $(WORKERS) -p no:cacheprovider
+
+# Re-resolve the lock from pyproject.toml's ranges (after changing a dependency, or to take
+# newer releases once `make test-latest` passes), against the torch of TORCH_SPEC.
+lock:
+	rm -rf $(VENV)-lock
+	$(PYTHON) -m venv $(VENV)-lock
+	$(VENV)-lock/bin/pip install --quiet "pip-tools==7.6.2"
+	echo "$(TORCH_SPEC)" > $(VENV)-lock/torch.txt
+	CUSTOM_COMPILE_COMMAND="make lock" $(VENV)-lock/bin/pip-compile --quiet --upgrade \
+		--extra test --strip-extras --no-emit-index-url --no-emit-find-links \
+		--unsafe-package torch --constraint $(VENV)-lock/torch.txt \
+		$(if $(TORCH_INDEX),--extra-index-url $(TORCH_INDEX)) --output-file $(LOCK) pyproject.toml
+	rm -rf $(VENV)-lock
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_optimiser.py
@@ -44,6 +84,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_memory.py
 	$(BIN)/python benchmarks/bench_scene.py
 	$(BIN)/python benchmarks/bench_sweep.py
+	$(BIN)/python benchmarks/bench_mujoco_releases.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
+import secrets
 import zipfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -22,8 +22,25 @@ from mascot_mj.errors import MascotError
 
 SCENARIO_FILE = "scenario.toml"
 REPORT_FILE = "report.json"
-_UMASK = os.umask(0)
-os.umask(_UMASK)
+#: Random names tried for a temporary file before giving up (as :mod:`tempfile` does).
+TEMPORARY_ATTEMPTS = 100
+
+
+def _create_temporary(path: Path) -> Path:
+    """Create an empty ``.NAME.XXXXXXXX.part.EXT`` beside ``path`` and return it.
+
+    Its mode is 0o666 less the process umask, as for any file ``open`` creates (mkstemp's 0o600
+    would need a chmod with the umask, which can only be read by setting it); ``O_EXCL`` makes
+    the name ours.
+    """
+    for _ in range(TEMPORARY_ATTEMPTS):
+        temporary = path.with_name(f".{path.name}.{secrets.token_hex(4)}.part{path.suffix}")
+        try:
+            os.close(os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        except FileExistsError:
+            continue
+        return temporary
+    raise FileExistsError(f"no free temporary name for {path} after {TEMPORARY_ATTEMPTS} tries")
 
 
 @contextmanager
@@ -31,13 +48,9 @@ def atomic_path(path: Path) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it onto ``path`` only on success."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part" + path.suffix,
-                                         dir=path.parent)
-    os.close(handle)
-    temporary = Path(temporary)
+    temporary = _create_temporary(path)
     try:
         yield temporary
-        os.chmod(temporary, 0o666 & ~_UMASK)
         os.replace(temporary, path)
     finally:
         temporary.unlink(missing_ok=True)

@@ -9,6 +9,7 @@ exactly, as the optimiser's dynamics assume.
 -->
 <mujoco model="agent">
   <compiler angle="radian"/>
+  <include file="collider.xml"/>
 
   <worldbody>
     <body name="body">
@@ -18,15 +19,10 @@ exactly, as the optimiser's dynamics assume.
       <joint name="x" type="slide" axis="1 0 0" damping="0" armature="0" frictionloss="0"/>
       <joint name="y" type="slide" axis="0 1 0" damping="0" armature="0" frictionloss="0"/>
       <joint name="z" type="slide" axis="0 0 1" damping="0" armature="0" frictionloss="0"/>
-      <!-- contype/conaffinity bit 0 is the physical layer shared with obstacles; the floor and
-           reference markers use neither bit. condim 1 (frictionless): a point mass cannot roll,
-           so tangential friction would only act as an unmodelled brake between agents.
-           solref is MuJoCo's default, written out because obstacles copy it: a critically
-           damped soft contact of time constant 0.02 s, so an impact at speed v overlaps by up
-           to about v * 0.02 s / e before the agents separate or come to rest. -->
-      <!-- group 1: agents; obstacles are group 0, the group obstacle-sensing rays see. -->
-      <geom name="sphere" type="sphere" size="0.05" contype="1" conaffinity="1" condim="1"
-            solref="0.02 1" rgba="0.15 0.4 0.85 1" group="1"/>
+      <!-- Contact parameters: the collider class (collider.xml). group 1: agents; obstacles
+           are group 0, the group obstacle-sensing rays see. -->
+      <geom name="sphere" class="collider" type="sphere" size="0.05" rgba="0.15 0.4 0.85 1"
+            group="1"/>
     </body>
   </worldbody>
 

@@ -5,6 +5,7 @@ the scene.
 -->
 <mujoco model="arena">
   <compiler angle="radian"/>
+  <include file="collider.xml"/>
 
   <!-- The double integrator has no gravity. Euler is MuJoCo's semi-implicit Euler, the scheme
        the optimiser's dynamics reproduce exactly. -->
@@ -24,8 +25,10 @@ the scene.
   <worldbody>
     <light name="sun" pos="0 0 10" dir="0 0 -1" directional="true" diffuse="0.45 0.45 0.45"
            specular="0.1 0.1 0.1"/>
-    <!-- Visual only (no contact bits): agents move in a plane or in free space, never on it. -->
-    <geom name="floor" type="plane" size="0 0 0.05" material="grid" contype="0" conaffinity="0"/>
+    <!-- Visual only (no contact bits) unless arena.ground gives it the collider's bits: agents
+         move in a plane or in free space, never on it. -->
+    <geom name="floor" class="collider" type="plane" size="0 0 0.05" material="grid" contype="0"
+          conaffinity="0"/>
     <camera name="top" pos="0 0 8" xyaxes="1 0 0 0 1 0"/>
     <camera name="perspective" pos="0 -6 6" xyaxes="1 0 0 0 0.7071 0.7071"/>
   </worldbody>

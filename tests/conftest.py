@@ -43,6 +43,17 @@ def make_scenario():
     return build
 
 
+#: Shipped scenarios whose solve takes more than about a second on 2 cores (stiff penalties,
+#: 100 drones): tests over every shipped scenario run them in the slow tier only.
+SLOW_SHIPPED = ("flying-v-obstacle", "pincer-congestion", "pincer-hidden-obstacle", "show-100")
+
+
+def tiered(names: list[str]) -> list:
+    """``names`` as pytest parameters, those of :data:`SLOW_SHIPPED` marked slow."""
+    return [pytest.param(name, marks=pytest.mark.slow) if name in SLOW_SHIPPED else name
+            for name in names]
+
+
 def small_shipped_scenarios(most_agents: int = 100) -> list[str]:
     """Shipped scenarios of at most ``most_agents`` agents (the 1000-agent ones are timed by
     ``benchmarks/bench_scale.py``, not solved in tests)."""

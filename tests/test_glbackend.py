@@ -1,6 +1,7 @@
 """MUJOCO_GL handling: every backend value leaves physics working and rendering explained.
 
-Each case runs in a fresh interpreter, since mujoco reads MUJOCO_GL once, at its first import.
+Each case runs in a fresh interpreter, since mujoco reads MUJOCO_GL once, at its first import;
+rendering must not depend on that, nor change the variable.
 """
 
 from __future__ import annotations
@@ -37,16 +38,19 @@ GL_FAILURES = {
                                "uses GLFW, which needs a display", "set MUJOCO_GL=egl"),
     "unknown value": ({"MUJOCO_GL": "bogus"}, "", "not a backend mujoco knows",
                       "set MUJOCO_GL=egl"),
-    "mujoco imported before the default": ({}, "import mujoco\n",
-                                           "import mascot_mj before mujoco", "MUJOCO_GL=egl"),
     "conflicting PYOPENGL_PLATFORM": ({"MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "glx"}, "",
                                       "PYOPENGL_PLATFORM='glx' conflicts",
                                       "unset PYOPENGL_PLATFORM"),
 }
 
 
-@pytest.mark.parametrize("environment, prelude, cause, fix", GL_FAILURES.values(),
-                         ids=GL_FAILURES.keys())
+#: Each case costs a fresh interpreter (about 4 s): the fast tier keeps one.
+FAST_GL_FAILURE = "unknown value"
+
+
+@pytest.mark.parametrize("environment, prelude, cause, fix", [
+    pytest.param(*case, id=name, marks=() if name == FAST_GL_FAILURE else pytest.mark.slow)
+    for name, case in GL_FAILURES.items()])
 def test_unusable_gl_gives_one_line_naming_cause_and_fix(environment, prelude, cause, fix):
     if platform.system() != "Linux" and environment.get("MUJOCO_GL") != "disable":
         pytest.skip("these backends fail this way only on Linux")
@@ -58,6 +62,22 @@ def test_unusable_gl_gives_one_line_naming_cause_and_fix(environment, prelude, c
     assert cause in message and fix in message, message
 
 
+@pytest.mark.skipif(platform.system() != "Linux", reason="EGL is the default on Linux")
+@pytest.mark.parametrize("prelude", ["import mujoco\n", pytest.param("", marks=pytest.mark.slow)],
+                         ids=["mujoco first", "mascot first"])
+def test_rendering_uses_egl_by_default_whoever_imported_mujoco_first(prelude):
+    """mujoco imported with MUJOCO_GL unset loads GLFW (no display here); rendering takes EGL."""
+    code = (prelude + "import os, sys\n" + CHECK_GL.replace("check_gl()", "backend = check_gl()")
+            + "import mujoco\n"
+            "print(backend, os.environ.get('MUJOCO_GL'), mujoco.GLContext.__module__)\n")
+    result = _python(code, {})
+    if result.returncode == 3:
+        pytest.skip(f"no EGL context here: {result.stdout.strip()}")
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == ["egl", "None", "mujoco.glfw"]
+
+
+@pytest.mark.slow
 @pytest.mark.skipif(platform.system() != "Linux", reason="OSMesa is a Linux backend")
 @pytest.mark.skipif(not NO_OSMESA, reason="libOSMesa is installed here, so it cannot fail")
 def test_osmesa_without_its_library_keeps_physics_and_explains_rendering(tmp_path):
@@ -83,13 +103,27 @@ def test_osmesa_without_its_library_keeps_physics_and_explains_rendering(tmp_pat
     assert "apt install libosmesa6" in warning[0] and "MUJOCO_GL=egl" in warning[0]
 
 
-@pytest.mark.parametrize("value", ["", "  "])
+@pytest.mark.skipif(platform.system() != "Linux", reason="EGL is the default on Linux")
+@pytest.mark.parametrize("value", ["", pytest.param("  ", marks=pytest.mark.slow)])
 def test_empty_mujoco_gl_defaults_to_egl(value):
-    result = _python("import os, mascot_mj, mujoco\n"
-                     "print(os.environ['MUJOCO_GL'], mujoco.GLContext.__module__)",
-                     {"MUJOCO_GL": value})
+    code = ("import os, sys\n" + CHECK_GL.replace("check_gl()", "backend = check_gl()")
+            + "print(repr(os.environ['MUJOCO_GL']), backend, 'mujoco.egl' in sys.modules)\n")
+    result = _python(code, {"MUJOCO_GL": value})
+    if result.returncode == 3:
+        pytest.skip(f"no EGL context here: {result.stdout.strip()}")
     assert result.returncode == 0, result.stderr
-    assert result.stdout.split() == ["egl", "mujoco.egl"]
+    assert result.stdout.split("\n")[0].rsplit(" ", 2) == [repr(value), "egl", "True"]
+
+
+def test_physics_imports_whatever_mujoco_gl_says():
+    """mujoco itself refuses to import for an unknown MUJOCO_GL; the variable is kept."""
+    code = ("import os\n"
+            "from mascot_mj.physics import simulate\n"
+            "import mujoco\n"
+            "print(os.environ['MUJOCO_GL'], hasattr(mujoco, 'GLContext'))\n")
+    result = _python(code, {"MUJOCO_GL": "bogus"})
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == ["bogus", "False"]
 
 
 def test_backend_problem_names_each_cause(monkeypatch):
@@ -104,6 +138,16 @@ def test_backend_problem_names_each_cause(monkeypatch):
     assert "MUJOCO_GL=osmesa" in problem
     monkeypatch.setenv("PYOPENGL_PLATFORM", "osmesa")
     assert "conflicts" in glbackend.backend_problem("egl", platform="linux")
+
+
+def test_resolve_defaults_only_an_unset_or_blank_value():
+    assert glbackend.resolve(None, platform="linux") == "egl"
+    assert glbackend.resolve("  ", platform="linux") == "egl"
+    assert glbackend.resolve(" OSMesa ", platform="linux") == "osmesa"
+    assert glbackend.resolve("disable", platform="linux") == "disable"
+    assert glbackend.describe(None, platform="linux") == "MUJOCO_GL unset (so 'egl')"
+    assert glbackend.describe(" ", platform="linux") == "MUJOCO_GL=' ' (so 'egl')"
+    assert glbackend.describe("glfw") == "MUJOCO_GL='glfw'"
 
 
 def test_library_problem_reports_missing_and_loadable_libraries():

@@ -10,9 +10,9 @@ import numpy as np
 import ot
 import pytest
 import torch
-from conftest import PAPER_SCALE, small_shipped_scenarios
+from conftest import PAPER_SCALE, small_shipped_scenarios, tiered
 from reference import semi_implicit_loop, terminal_only_optimum
-from scipy.optimize import minimize
+from scipy.optimize import linear_sum_assignment, minimize
 
 from mascot_mj import pipeline
 from mascot_mj.plan import optimise
@@ -137,6 +137,7 @@ def test_lbfgs_reaches_optimum_in_3d(make_scenario):
     assert solution.costs["total"] == pytest.approx(_terminal_reference(scenario), rel=1e-6)
 
 
+@pytest.mark.slow
 def test_adam_reaches_terminal_only_optimum(make_scenario):
     # J(u) is a minimum over assignments, so it has local optima: on circle-in-circle Adam can
     # settle on a neighbouring assignment ~1e-4 above the optimum. This problem has one clear
@@ -176,7 +177,7 @@ def test_split_sends_exactly_ten_up_and_fifteen_down(tmp_path):
     assert report["split_fractions"] == [0.4, 0.6]
 
 
-@pytest.mark.parametrize("name", small_shipped_scenarios(most_agents=PAPER_SCALE))
+@pytest.mark.parametrize("name", tiered(small_shipped_scenarios(most_agents=PAPER_SCALE)))
 def test_shipped_scenario_converges(name, tmp_path):
     scenario = pipeline.load(name)
     solution = pipeline.optimise(scenario, tmp_path, progress=False)
@@ -228,22 +229,38 @@ def test_controls_never_exceed_the_bound(make_scenario):
     assert np.abs(solution.controls).max() > 0.45  # the bound is active, not trivially met
 
 
-def test_flying_v_tip_and_reassignment_around_the_obstacle(tmp_path):
-    """The paper's observation: the middle agent of the right-most column leads the V; with an
-    obstacle the roles are re-assigned on the way and another agent ends at the tip."""
-    tips = {}
-    for name in ("flying-v", "flying-v-obstacle"):
-        pipeline.optimise(pipeline.load(name), tmp_path / name, progress=False)
-        assignment = np.load(tmp_path / name / "plan.npz")["assignment"]
-        tips[name] = [list(row).index(0) for row in assignment[1:]]
-        report = pipeline.io.read_report(tmp_path / name)["plan"]
-        tips[name + " switches"] = report["role_switches"]
+def test_flying_v_roles_are_exact_assignments_from_the_paper_tip(tmp_path):
+    """The paper's observation where exact OT decides it: the exact assignment of the start grid
+    to the V puts the middle agent of the right-most column at the tip (any other tip costs at
+    least 0.05 m^2 more), and the plan's roles are an exact assignment of its positions at every
+    state, that first one included.
+
+    Which agent leads later, and whether and how often the roles switch around the obstacle,
+    depends on the local optimum the solve reaches (which side of the disc the V parts), so
+    those are the scenarios' report, not asserted here."""
     middle_of_right_column = 2 * 5 + 4  # grid rows are y, row-major from the lower left
-    assert set(tips["flying-v"]) == {middle_of_right_column}
-    assert tips["flying-v switches"] == 0
-    assert tips["flying-v-obstacle"][0] == middle_of_right_column
-    assert tips["flying-v-obstacle"][-1] != middle_of_right_column
-    assert tips["flying-v-obstacle switches"] > 0
+    for name in ("flying-v", "flying-v-obstacle"):
+        scenario = pipeline.load(name)
+        pipeline.optimise(scenario, tmp_path / name, progress=False)
+        plan = np.load(tmp_path / name / "plan.npz")
+        shape = scenario.running.shape  # matched mean-centred, as the terminal V is
+        points = shape.points - shape.weights @ shape.points
+        start = scenario.agents.start - scenario.agents.start.mean(axis=0)
+        costs = ((start[:, None] - points) ** 2).sum(axis=-1)
+        rows, columns = linear_sum_assignment(costs)
+        assert list(columns).index(0) == middle_of_right_column
+        others = costs.copy()
+        others[middle_of_right_column, 0] = np.inf  # the best assignment with another tip
+        assert costs[linear_sum_assignment(others)].sum() > costs[rows, columns].sum() + 0.05
+        assignment = plan["assignment"]
+        assert list(assignment[0]).index(0) == middle_of_right_column, name
+        for positions, roles in zip(plan["states"][:, :, :2], assignment, strict=True):
+            centred = positions - positions.mean(axis=0)
+            costs = ((centred[:, None] - points) ** 2).sum(axis=-1)
+            exact = costs[linear_sum_assignment(costs)].sum()
+            assert costs[np.arange(len(roles)), roles].sum() == pytest.approx(exact, rel=1e-12)
+        report = pipeline.io.read_report(tmp_path / name)["plan"]
+        assert report["role_switches"] == int((assignment[1:] != assignment[:-1]).sum())
 
 
 def measured_relative_gradient(scenario, controls: np.ndarray, problem=None) -> float:
@@ -316,6 +333,7 @@ def test_default_optimiser_is_lbfgs_with_its_line_search(make_scenario):
     assert options.gtol > 0
 
 
+@pytest.mark.slow
 def test_gd_with_defaults_reaches_the_exact_optimum():
     """The paper's method works out of the box: backtracking steps, no tuned learning rate.
     Within the scenario's 600 iterations its gradient is a few times gtol (it converges linearly),

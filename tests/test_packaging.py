@@ -11,6 +11,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.slow
 def test_installed_wheel_finds_models_and_scenarios(tmp_path):
     pytest.importorskip("setuptools")
     build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps",
@@ -31,6 +32,6 @@ def test_installed_wheel_finds_models_and_scenarios(tmp_path):
     assert result.returncode == 0, result.stderr
     package, models, xml, names = result.stdout.splitlines()
     assert package.startswith(str(target)) and models.startswith(str(target))
-    assert xml == "['agent.xml', 'arena.xml']"
+    assert xml == "['agent.xml', 'arena.xml', 'collider.xml']"
     shipped = sorted(p.stem for p in (ROOT / "pipelines").glob("*.toml"))
     assert names == str(shipped)

@@ -231,16 +231,19 @@ def test_mujoco_clips_controls_beyond_ctrlrange():
 
 
 def test_optimised_plans_never_reach_the_clip():
-    # Far targets, a tight bound and cheap effort: the plan presses against the bound.
+    # Far targets, a tight bound and cheap effort: 3 m in 1 s from rest is out of reach of
+    # |u| <= 2 m/s^2 (at most 1 m), so the optimum presses every x control against the bound.
     start = [[0.0, 0.0], [0.0, 0.5], [0.0, 1.0]]
     targets = [[3.0, 0.0], [3.0, 0.5], [3.0, 1.0]]
     scenario = point_scenario(start, steps=20, substeps=2, max_accel=2.0, targets=targets,
                              costs={"terminal_shape": 100.0, "terminal_velocity": 0.0,
                                     "effort": 0.01},
                              optimiser={"method": "lbfgs"})
-    solution = solve(Problem(scenario), iterations=15, progress=False)
+    solution = solve(Problem(scenario), progress=False)
     result = replay(scenario, solution.controls)
-    assert np.abs(solution.controls).max() > 0.99 * scenario.agents.max_accel
+    assert solution.converged, solution.stop_reason
+    # Within 0.1 % of the bound at every step (the optimiser keeps controls strictly inside it).
+    assert np.all(solution.controls[..., 0] > 0.999 * scenario.agents.max_accel)
     assert result.saturated_steps == 0
     report = simulation_report(scenario, solution.positions, result)
     assert report["saturated_steps"] == 0 and report["max_deviation"] <= STATE_TOLERANCE
@@ -348,7 +351,7 @@ def test_scene_agents_equal_attached_copies_of_agent_xml(which):
         name = agent_prefix(agent) + "sphere"
         ours, theirs = built.geom(name), reference.geom(name)
         for field in ("type", "size", "contype", "conaffinity", "condim", "solref", "solimp",
-                      "solmix", "friction", "margin", "gap", "priority", "rgba", "group",
+                      "friction", "margin", "gap", "priority", "rgba", "group",
                       "pos", "quat", "bodyid"):
             assert np.array_equal(getattr(ours, field), getattr(theirs, field)), (name, field)
 
@@ -449,3 +452,44 @@ def test_bad_input_names_the_argument(call, argument):
     scenario = point_scenario([[0.0, 0.0], [1.0, 0.0]], steps=5)
     with pytest.raises(ValueError, match=argument):
         call(scenario)
+
+
+#: Compiled contact parameters of every geom that collides, as models/collider.xml sets them:
+#: condim 1, MuJoCo's default solref, solimp, friction, margin, gap and priority.
+COLLIDER_CONTACT = {"contype": 1, "conaffinity": 1, "condim": 1, "solref": [0.02, 1.0],
+                    "solimp": [0.9, 0.95, 0.001, 0.5, 2.0], "friction": [1.0, 0.005, 0.0001],
+                    "margin": 0.0, "gap": 0.0, "priority": 0}
+
+
+def test_every_colliding_geom_compiles_to_the_collider_contact_parameters():
+    """The same compiled values on MuJoCo 4.0 (solmix on each geom) and 4.1 (solmix a global
+    option): agents, the three obstacle kinds (one of them unmodelled) and a collidable floor."""
+    obstacles = [{"kind": "sphere", "centre": [3.0, 0.0, 1.0], "radius": 0.3},
+                 {"kind": "cylinder", "centre": [-3.0, 0.0, 0.0], "radius": 0.2},
+                 {"kind": "box", "centre": [0.0, 3.0, 1.0], "half_size": [0.2, 0.3, 0.4],
+                  "modelled": False}]
+    scenario = point_scenario([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0]], obstacles=obstacles,
+                              targets=[[0.0, 0.0, 1.0]])
+    scenario = resolve({**scenario.config, "arena": {"ground": True}})
+    model = compile_scene(scenario)
+    index = SceneIndex.from_model(model, scenario)
+    colliding = np.flatnonzero((index.geom_agent >= 0) | (index.geom_obstacle >= 0))
+    colliding = [*colliding, index.floor]
+    assert len(colliding) == 2 + 3 + 1
+    for field, value in COLLIDER_CONTACT.items():
+        compiled = getattr(model, f"geom_{field}")[colliding]
+        np.testing.assert_array_equal(compiled, np.broadcast_to(value, compiled.shape), field)
+    # How two geoms' parameters mix: the mean, in either release's own terms.
+    if hasattr(model, "geom_solmix"):
+        np.testing.assert_array_equal(model.geom_solmix[colliding], 1.0)
+    else:
+        assert model.opt.solmix == mujoco.mjtSolMix.mjSOLMIX_AVERAGE
+
+
+def test_floor_and_markers_do_not_collide_without_ground():
+    scenario = point_scenario([[0.0, 0.0], [1.0, 0.0]], targets=[[0.0, 0.0], [1.0, 1.0]])
+    model = compile_scene(scenario)
+    index = SceneIndex.from_model(model, scenario)
+    inert = np.flatnonzero((index.geom_agent < 0) & (index.geom_obstacle < 0))
+    assert len(inert) == 1 + 2  # the floor and two markers
+    assert not model.geom_contype[inert].any() and not model.geom_conaffinity[inert].any()

@@ -8,14 +8,14 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
 import ot
 import pytest
 import tomli_w
-import tomllib
-from conftest import small_shipped_scenarios
+from conftest import small_shipped_scenarios, tiered
 from scipy.spatial.distance import pdist
 
 from mascot_mj import pipeline
@@ -46,6 +46,7 @@ def _assert_complete(directory: Path) -> None:
             json.loads(path.read_text())
 
 
+@pytest.mark.slow
 def test_run_writes_every_file_and_section(tmp_path, capsys):
     out = tmp_path / "run"
     status = main(["run", "circle-in-circle", "--out", str(out), "--iterations", "15",
@@ -57,11 +58,17 @@ def test_run_writes_every_file_and_section(tmp_path, capsys):
     assert RUN_FILES <= {p.name for p in out.iterdir()}
     report = json.loads((out / "report.json").read_text())
     assert {"plan", "simulation", "tracking"} <= set(report)
-    assert report["plan"]["iterations"] == 15
+    # --iterations caps the solve, which may end sooner by its own tests: the cap is what the
+    # run records, and it bounds the iterations the report counts.
+    assert tomllib.loads((out / "scenario.toml").read_text())["optimiser"]["iterations"] == 15
+    plan = report["plan"]
+    assert 1 <= plan["iterations"] <= 15
+    assert plan["stop_reason"] != "iterations" or plan["iterations"] == 15
     assert "circle-in-circle" in captured.out.splitlines()[-1]  # the summary table's row
     _assert_complete(out)
 
 
+@pytest.mark.slow
 def test_render_writes_the_videos_the_scenario_or_the_options_name(tmp_path, capsys):
     document = tomllib.loads(scenario_path("split").read_text())
     document["video"] = {"videos": ["physics"], "width": 160, "height": 120, "fps": 10.0}
@@ -99,6 +106,7 @@ def test_stage_on_a_directory_that_is_not_a_run(tmp_path, capsys):
     assert "scenario.toml not found" in error and len(error.splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_unusable_gl_still_delivers_everything_else(tmp_path):
     out = tmp_path / "run"
     out.mkdir()
@@ -116,22 +124,41 @@ def test_unusable_gl_still_delivers_everything_else(tmp_path):
     assert not names & {"video.mp4", "plan.mp4", "open_loop.mp4"}
 
 
+@pytest.mark.slow
 def test_interrupted_run_leaves_no_partial_file(tmp_path):
+    """SIGINT to a run after its plan and replay are written: it exits 130 with the one-line
+    interruption message, and every file it leaves is whole."""
+    # The plan is quick (5 iterations); the tracking stage's first re-solve never stops by
+    # itself (constant-step Adam with no iteration cap it can reach and no tolerance it can
+    # meet), so the signal always finds the run working, however fast the machine.
+    endless = tmp_path / "endless.toml"
+    document = pipeline.load("circle-in-circle", overrides={
+        "optimiser": {"method": "adam", "iterations": 5, "decay": 1.0, "ftol": 0.0,
+                      "xtol": 0.0, "gtol": 1e-300},
+        "tracking": {"mode": "receding", "every": 1, "iterations": 10 ** 9}}).config
+    endless.write_text(tomli_w.dumps(document))
     out = tmp_path / "run"
-    process = _cli("run", "flying-v-obstacle", "--out", str(out), "--quiet", "--no-video")
-    deadline = time.monotonic() + 240
-    while not (out / "plan.npz").exists() and time.monotonic() < deadline:
-        assert process.poll() is None, process.communicate()[1]
-        time.sleep(0.05)
-    process.send_signal(signal.SIGINT)
-    _, err = process.communicate(timeout=120)
-    assert process.returncode in (130, 0), err
-    assert "Traceback" not in err
+    process = _cli("run", str(endless), "--out", str(out), "--quiet", "--no-video")
+    try:
+        deadline = time.monotonic() + 240
+        while not (out / "sim.npz").exists():  # written (with its report section) at once
+            assert process.poll() is None, process.communicate()[1]
+            assert time.monotonic() < deadline, "timed out"
+            time.sleep(0.05)
+        process.send_signal(signal.SIGINT)
+        _, err = process.communicate(timeout=120)
+    finally:
+        process.kill()
+    assert process.returncode == 130, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "interrupted by SIGINT" in err and "none is partial" in err
     _assert_complete(out)
-    assert (out / "plan.npz").exists()
+    assert {p.name for p in out.iterdir()} == {"scenario.toml", "plan.npz", "sim.npz",
+                                               "report.json"}
+    assert set(json.loads((out / "report.json").read_text())) == {"plan", "simulation"}
 
 
-@pytest.mark.parametrize("name", small_shipped_scenarios())
+@pytest.mark.parametrize("name", tiered(small_shipped_scenarios()))
 def test_shipped_replay_report_matches_sim_npz(name, tmp_path):
     """Every shipped scenario replays, and its report is what sim.npz recomputes to."""
     scenario = pipeline.load(name, overrides={"optimiser.iterations": 20})

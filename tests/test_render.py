@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 
 import imageio_ffmpeg
 import matplotlib.colors
@@ -76,6 +79,76 @@ def top_face(model: mujoco.MjModel, name: str) -> np.ndarray:
     geom = model.geom(name)
     half_height = geom.size[1 if geom.type == mujoco.mjtGeom.mjGEOM_CYLINDER else 2]
     return geom.pos + [0.0, 0.0, half_height]
+
+
+#: A lit floor, two spheres and a box seen by a fixed camera, plus a free-camera view.
+SIMPLE_SCENE = """
+<mujoco>
+  <worldbody>
+    <light pos="0 0 3" dir="0 0 -1"/>
+    <camera name="view" pos="0 -2 1.5" xyaxes="1 0 0 0 0.6 0.8"/>
+    <geom type="plane" size="2 2 0.1" rgba="0.8 0.8 0.8 1"/>
+    <geom type="sphere" pos="0 0 0.3" size="0.3" rgba="0.9 0.2 0.2 1"/>
+    <geom type="sphere" pos="0.6 0.4 0.2" size="0.2" rgba="0.2 0.3 0.9 0.5"/>
+    <geom type="box" pos="-0.6 0.3 0.15" size="0.15 0.2 0.15" rgba="0.2 0.8 0.3 1"/>
+  </worldbody>
+</mujoco>
+"""
+#: Renders SIMPLE_SCENE with mujoco.Renderer and with Offscreen, both EGL; exits 3 with the
+#: reason when no EGL context can be created.
+COMPARE_RENDERERS = f"""
+import sys, mujoco, numpy as np
+from mascot_mj.media.offscreen import Offscreen
+from mascot_mj.media.render import RenderUnavailable, check_gl
+try:
+    check_gl()
+except RenderUnavailable as error:
+    print(error)
+    raise SystemExit(3)
+from mujoco.egl import GLContext
+model = mujoco.MjModel.from_xml_string({SIMPLE_SCENE!r})
+data = mujoco.MjData(model)
+mujoco.mj_forward(model, data)
+for camera in ("view", -1):
+    with mujoco.Renderer(model, 48, 64) as theirs:
+        theirs.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        theirs.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+        theirs.update_scene(data, camera)
+        expected = theirs.render()
+    with Offscreen(model, GLContext, width=64, height=48, max_geom=10000) as ours:
+        ours.update_scene(data, camera)
+        frame = ours.render()
+    assert frame.shape == expected.shape and frame.dtype == expected.dtype, frame.shape
+    assert len(np.unique(expected.reshape(-1, 3), axis=0)) > 4, "a blank frame proves nothing"
+    assert np.array_equal(frame, expected), np.abs(frame.astype(int) - expected).max()
+print("equal")
+"""
+
+
+def test_offscreen_frames_equal_mujoco_renderer_frames():
+    """Same public calls, same pixels: checked with EGL, which both can use when MUJOCO_GL=egl
+    (mujoco.Renderer takes the backend mujoco picked at import)."""
+    env = {**os.environ, "MUJOCO_GL": "egl"}
+    env.pop("PYOPENGL_PLATFORM", None)
+    result = subprocess.run([sys.executable, "-c", COMPARE_RENDERERS], env=env,
+                            capture_output=True, text=True, timeout=300)
+    if result.returncode == 3:
+        pytest.skip(result.stdout.strip())
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "equal"
+
+
+def test_offscreen_refuses_a_frame_larger_than_the_buffer_before_any_context():
+    from mascot_mj.media.offscreen import Offscreen
+
+    def no_context(width, height):
+        raise AssertionError("a context was created")
+
+    model = mujoco.MjModel.from_xml_string(SIMPLE_SCENE)
+    with pytest.raises(ValueError, match="Image width 5000 > framebuffer width 640"):
+        Offscreen(model, no_context, width=5000, height=48, max_geom=10)
+    with pytest.raises(ValueError, match="Image height 5000 > framebuffer height 480"):
+        Offscreen(model, no_context, width=64, height=5000, max_geom=10)
 
 
 def test_frame_times_count_and_ends():

@@ -3,20 +3,23 @@ directories and bad output paths or render options refused with one line before 
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import io
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import threading
+import tomllib
 from pathlib import Path
 from unittest import mock
 
 import numpy as np
 import pytest
 import tomli_w
-import tomllib
 from conftest import BASE, merged
 
 from mascot_mj import pipeline, resources, rundir, signals
@@ -52,24 +55,32 @@ def _one_line_error(capsys) -> str:
     return error
 
 
-@pytest.fixture
-def old_run(tmp_path, capsys) -> Path:
+@pytest.fixture(scope="module")
+def old_run_template(tmp_path_factory) -> Path:
     """A directory holding every stage of the SMALL scenario, as if videos had been made too
-    (fake files: these tests must not need OpenGL), and a figure another stage listed."""
-    out = tmp_path / "run"
-    source = _toml(tmp_path, "small", SMALL)
-    assert main(["optimise", source, "--out", str(out), "--quiet"]) == 0
-    assert main(["simulate", str(out)]) == 0
-    assert main(["track", str(out), "--quiet", "--mode", "open-loop"]) == 0
-    assert main(["render", str(out), "--no-video", "--quiet"]) == 0
+    (fake files: these tests must not need OpenGL), and a figure another stage listed; made
+    once per module, each test gets a copy (:func:`old_run`)."""
+    folder = tmp_path_factory.mktemp("old-run")
+    out = folder / "run"
+    source = _toml(folder, "small", SMALL)
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        assert main(["optimise", source, "--out", str(out), "--quiet"]) == 0
+        assert main(["simulate", str(out)]) == 0
+        assert main(["track", str(out), "--quiet", "--mode", "open-loop"]) == 0
+        assert main(["render", str(out), "--no-video", "--quiet"]) == 0
     for name in FAKE_VIDEOS:
         (out / name).write_bytes(b"old video")
     report = json.loads((out / "report.json").read_text())
     report.setdefault("render", {}).setdefault("files", []).append("separation.png")
     (out / "report.json").write_text(json.dumps(report))
     (out / "separation.png").write_bytes(b"old figure")
-    capsys.readouterr()
     return out
+
+
+@pytest.fixture
+def old_run(old_run_template, tmp_path) -> Path:
+    """A copy of :func:`old_run_template` of this test's own."""
+    return Path(shutil.copytree(old_run_template, tmp_path / "run"))
 
 
 def test_optimise_into_an_old_run_leaves_nothing_of_it(old_run, tmp_path, capsys):

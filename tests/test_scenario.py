@@ -180,6 +180,7 @@ def test_missing_files_and_names(tmp_path, capsys, source, message):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_a_real_process_prints_no_traceback(tmp_path):
     path = _write(tmp_path, _document({"agents": {"count": "many"}}))
     result = subprocess.run([sys.executable, "-m", "mascot_mj", "optimise", str(path), "--out",

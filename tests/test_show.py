@@ -294,6 +294,7 @@ def _landing(ground: bool) -> dict:
                                                   "points": [[0.0, 0.0, 0.1]]}}]}
 
 
+@pytest.mark.slow
 def test_plan_stays_above_the_floor_with_ground():
     from mascot_mj.plan.optimise import solve
 

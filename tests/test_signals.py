@@ -19,6 +19,10 @@ import tomli_w
 from mascot_mj import pipeline
 from mascot_mj.cli import main
 
+#: Real processes, interrupted while they work: the slow tier (in-process signal handling has
+#: fast tests in test_rundir.py and test_optimiser.py).
+pytestmark = pytest.mark.slow
+
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 
 

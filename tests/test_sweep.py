@@ -150,6 +150,7 @@ def test_dask_executor_without_dask_says_how_to_install(tmp_path, capsys, monkey
     assert status == 2 and "mascot-mj[dask]" in err and not out.exists(), err
 
 
+@pytest.mark.slow
 def test_outputs_do_not_depend_on_the_worker_count(tmp_path):
     sweep, _ = load_sweep(_write_sweep(tmp_path / "in"))
     plans = []
@@ -177,6 +178,7 @@ def test_dask_executor_returns_each_item_its_own_result():
     assert results == {-index: index for index in range(12)}
 
 
+@pytest.mark.slow
 @needs_dask
 def test_dask_local_cluster_gives_the_same_plans_as_local_processes(tmp_path):
     path = _write_sweep(tmp_path / "in", grid={"costs.congestion": [0.0, 1.0]})
@@ -190,6 +192,7 @@ def test_dask_local_cluster_gives_the_same_plans_as_local_processes(tmp_path):
     assert plans[0] == plans[1] and len(set(plans[0].values())) == 2
 
 
+@pytest.mark.slow
 def test_resume_computes_exactly_the_missing_case(tmp_path, capsys):
     path = _write_sweep(tmp_path / "in")
     out = tmp_path / "out"
@@ -214,6 +217,7 @@ def test_resume_computes_exactly_the_missing_case(tmp_path, capsys):
     assert load_sweep(out / "sweep.toml")[0].cases == load_sweep(path)[0].cases
 
 
+@pytest.mark.slow
 def test_changed_settings_recompute_the_cases_they_change(tmp_path, capsys):
     out = tmp_path / "out"
     grid = {"costs.congestion": [0.0, 1.0]}

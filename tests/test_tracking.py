@@ -20,6 +20,7 @@ from conftest import BASE, merged
 from mascot_mj import metrics
 from mascot_mj.cli import main
 from mascot_mj.errors import ScenarioError
+from mascot_mj.physics import track as track_module
 from mascot_mj.physics.disturbances import Disturbances
 from mascot_mj.physics.sensing import fit_obstacle
 from mascot_mj.physics.simulate import Simulator, replay
@@ -38,7 +39,10 @@ from mascot_mj.plan.receding import RecedingProblem
 from mascot_mj.scenario import Scenario, load_scenario, resolve
 from mascot_mj.scenario.schema import schema_rows
 
-DISTURBED = ("split-push", "flying-v-wind", "pincer-hidden-obstacle", "circle-heavy")
+#: The shipped disturbed scenarios; the slow tier runs the two dearer ones (a plan and three
+#: tracked runs each).
+DISTURBED = (pytest.param("split-push", marks=pytest.mark.slow), "flying-v-wind",
+             pytest.param("pincer-hidden-obstacle", marks=pytest.mark.slow), "circle-heavy")
 
 #: Agreement of an undisturbed tracked run with the replay: the plan and MuJoCo agree to
 #: rounding, so the feedback only ever sees rounding errors.
@@ -189,19 +193,42 @@ def test_resolves_keep_the_split_that_feedback_alone_loses():
     assert fractions(scenario, run_plan(feedback_only, runs.plan).positions) != [0.4, 0.6]
 
 
-def test_warm_started_resolve_beats_a_cold_solve():
+class _Started(Exception):
+    """Raised in place of a re-solve, once its problem and warm start have been seen."""
+
+
+def test_a_resolve_starts_from_the_plan_in_force_and_ends_as_good_as_a_cold_solve(monkeypatch):
+    """The first re-solve is warm-started from the rest of the plan, which from the state it sees
+    costs a fraction of a cold start from rest, and it ends as good as a cold solve. (Not that it
+    takes fewer iterations: how many either takes is the optimiser's path, not behaviour.)"""
     runs = disturbed_runs("split-push")
     scenario, first = runs.scenario, runs.tracked.resolves[0]
+    seen = []
+
+    def started(problem, *, initial_controls, **_):
+        seen.append((problem, initial_controls))
+        raise _Started
+    monkeypatch.setattr(track_module, "solve", started)
+    with pytest.raises(_Started):
+        run_plan(scenario, runs.plan)
+    monkeypatch.undo()
+    (problem, warm), = seen
+    np.testing.assert_array_equal(problem.x0.numpy(), first.positions[0])
+    np.testing.assert_array_equal(warm, runs.plan.controls[first.step:])
+
     remaining = Problem(scenario, positions=first.positions[0], velocities=first.velocities[0],
                         steps=scenario.horizon.steps - first.step)
+    start_cost = remaining.evaluate(remaining.tensor(warm))[0].item()
+    rest_cost = remaining.evaluate(remaining.tensor(np.zeros_like(warm)))[0].item()
+    assert start_cost < 0.25 * rest_cost  # 0.13 here
     cold = solve(remaining, progress=False)
     assert first.converged and cold.converged
-    assert first.iterations < cold.iterations
     # Same problem, every cost term included: the warm re-solve is as good as the cold one.
     warm_cost = remaining.evaluate(remaining.tensor(first.controls))[0].item()
     assert warm_cost <= cold.costs["total"] * (1 + 1e-4)
 
 
+@pytest.mark.slow
 def test_unmodelled_obstacle_is_left_behind():
     runs = disturbed_runs("pincer-hidden-obstacle")
     scenario, tracked = runs.scenario, runs.tracked
@@ -439,7 +466,8 @@ def reference_loop(scenario: Scenario, plan: Solution) -> tuple[np.ndarray, list
     return np.array(positions), starts
 
 
-@pytest.mark.parametrize("name", ["split-push", "pincer-hidden-obstacle"])
+@pytest.mark.parametrize("name", ["split-push", pytest.param("pincer-hidden-obstacle",
+                                                              marks=pytest.mark.slow)])
 def test_no_latency_and_no_sensing_is_the_loop_of_before(name):
     runs = disturbed_runs(name)
     scenario = load_scenario(name, overrides={"tracking.sense_obstacles": False,

@@ -10,7 +10,8 @@ import torch
 from conftest import BASE, assert_refused, merged
 from scipy.optimize import linear_sum_assignment
 
-from mascot_mj.plan import Problem, solve
+from mascot_mj.plan import Problem
+from mascot_mj.plan.dynamics import rollout
 from mascot_mj.plan.transport import (
     ExactTransport,
     References,
@@ -154,7 +155,8 @@ def test_a_carried_assignment_that_stopped_being_optimal_is_resolved():
 
 
 class _Checked:
-    """A transport engine that checks every plan against scipy / POT solves from scratch."""
+    """A transport engine that checks every plan against scipy / POT solves from scratch: the
+    value it reports and the cost of the plan it returns (what the gradient is taken through)."""
 
     def __init__(self, engine):
         self.engine = engine
@@ -164,7 +166,9 @@ class _Checked:
         plan = self.engine.plan(positions, references, key=key)
         reference = _reference_values(positions.detach().numpy(), references.points.numpy(),
                                       references.weights)
-        self.worst = max(self.worst, float(np.abs(plan.value - reference).max()))
+        cost = plan.cost(positions.detach()).numpy()
+        self.worst = max(self.worst, float(np.abs(plan.value - reference).max()),
+                         float(np.abs(cost - reference).max()))
         if self.previous is not None and self.previous.shape == plan.assigned.shape:
             self.changes += int((self.previous != plan.assigned).any(axis=-1).sum())
         self.previous, self.calls = plan.assigned, self.calls + 1
@@ -181,9 +185,28 @@ RANDOM_SHAPES = {
 }
 
 
+def _controls_along(problem: Problem, path: np.ndarray) -> torch.Tensor:
+    """Controls (S, N, d) whose rollout from the problem's start passes through ``path``
+    (S, N, d) at x_1 .. x_S: each x_s - x_0 is the same lower-triangular, invertible linear map
+    of the controls, read off the rollout of unit controls and solved for."""
+    steps = problem.steps
+    units = torch.eye(steps, dtype=problem.dtype)[:, :, None, None]  # (S, S, 1, 1)
+    still = problem.x0.new_zeros((1, 1))
+    gains = rollout(still, still, units, dt=problem.dt, substeps=problem.substeps,
+                    integrator=problem.integrator)[0][:, 1:, 0, 0].T  # (S states, S controls)
+    moves = problem.tensor(path) - problem.x0
+    controls = torch.linalg.solve(gains, moves.reshape(steps, -1)).reshape(moves.shape)
+    positions, _ = problem.rollout(controls)
+    np.testing.assert_allclose(positions[1:].numpy(), path, rtol=0, atol=1e-9)
+    return controls
+
+
 @pytest.mark.parametrize("kind, certify", [("assignment", True), ("assignment", False),
                                            ("weighted", False), ("two points", False)])
-def test_reused_plans_equal_fresh_solves_along_an_optimisation(kind, certify):
+def test_reused_plans_equal_fresh_solves_along_a_prescribed_path(kind, certify):
+    """Evaluations along a fixed sequence of controls, not an optimisation (whose length would
+    depend on where its line search gives up): every plan carried from the previous evaluation
+    equals a fresh exact solve, and the sequence forces the plans to change many times."""
     scenario = resolve(merged(BASE, {
         "seed": 4,
         "agents": {"count": 12, "radius": 0.02, "start": {
@@ -194,29 +217,51 @@ def test_reused_plans_equal_fresh_solves_along_an_optimisation(kind, certify):
         "running": {"shape": RANDOM_SHAPES[kind]},
         "costs": {"terminal_shape": 100.0, "terminal_velocity": 10.0, "running_shape": 20.0,
                   "congestion": 0.5, "congestion_sigma": 0.2},
-        # Tolerances no solve meets: it runs long enough for many plan changes.
-        "optimiser": {"method": "lbfgs", "iterations": 120, "gtol": 1e-12, "ftol": 0.0,
-                      "xtol": 0.0},
     }))
     checked = Problem(scenario)
     # certify: assignments certified by duals rather than solved afresh (the default).
     checked.terminal_transport = _Checked(ExactTransport(certify_assignments=certify))
     checked.running_transport = _Checked(ExactTransport(certify_assignments=certify))
-    reused = solve(checked, progress=False)
-    fresh_problem = Problem(scenario)
-    fresh_problem.terminal_transport = ExactTransport(reuse=False)
-    fresh_problem.running_transport = ExactTransport(reuse=False)
-    fresh = solve(fresh_problem, progress=False)
+    fresh = Problem(scenario)
+    fresh.terminal_transport = ExactTransport(reuse=False)
+    fresh.running_transport = ExactTransport(reuse=False)
 
-    running = checked.running_transport
-    assert running.worst <= 1e-12
-    assert checked.terminal_transport.worst <= 1e-12
-    assert running.calls >= 40, running.calls
-    assert running.changes >= 20, running.changes
+    # From seeded controls to those of the same paths with agent i in agent i + 1's place at
+    # every step (the agents cross each other), and back. This relabelling has no fixed point
+    # and relabels the rows of the (generically unique) optimal plans, so at the two ends every
+    # step's plan and the terminal plan assign some agent differently: every agent of an
+    # assignment, and with fewer references an agent next to one of another reference (an
+    # exact, vertex plan uses more than one). Each sweep passes through every such change, on
+    # any machine: at least 2 S running and 2 terminal plan changes in the two sweeps.
+    rng = np.random.default_rng(8)
+    start, _ = checked.rollout(checked.tensor(rng.normal(scale=3.0, size=checked.shape)))
+    start = start[1:].numpy()
+    shifted = np.roll(np.arange(scenario.agents.count), -1)
+    ends = _controls_along(checked, start), _controls_along(checked, start[:, shifted])
+    sweep = np.concatenate([np.linspace(0, 1, 41), np.linspace(1, 0, 41)[1:]])
+    for t in sweep:
+        # Seeded perturbations as an optimiser's trial points make, none at the two ends.
+        noise = 4 * t * (1 - t) * rng.normal(scale=0.05, size=checked.shape)
+        controls = (1 - t) * ends[0] + t * ends[1] + checked.tensor(noise)
+        results = []
+        for problem in (checked, fresh):
+            u = controls.clone().requires_grad_(True)
+            total, terms, _ = problem.evaluate(u)
+            results.append((terms, torch.autograd.grad(total, u)[0]))
+        (terms, gradient), (fresh_terms, fresh_gradient) = results
+        for name in ("terminal_shape", "running_shape"):
+            assert terms[name].item() == pytest.approx(fresh_terms[name].item(), rel=1e-12)
+        torch.testing.assert_close(gradient, fresh_gradient, rtol=1e-9,
+                                   atol=1e-9 * fresh_gradient.abs().max().item())
+
+    running, terminal = checked.running_transport, checked.terminal_transport
+    assert running.worst <= 1e-12 and terminal.worst <= 1e-12
+    assert running.calls == terminal.calls == len(sweep)
+    assert running.changes >= 2 * scenario.horizon.steps, running.changes
+    assert terminal.changes >= 2, terminal.changes
     if certify:
         statistics = running.engine.statistics
         assert statistics.certified > statistics.resolved  # the reuse is real
-    assert reused.costs["total"] == pytest.approx(fresh.costs["total"], rel=1e-8)
 
 
 def test_sinkhorn_emd_is_within_its_bound_of_the_exact_emd():

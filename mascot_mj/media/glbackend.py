@@ -1,39 +1,61 @@
-"""MuJoCo's OpenGL backend, chosen and probed before mujoco is first imported.
+"""MuJoCo's OpenGL backend: chosen when rendering starts, probed before it is loaded.
 
-MuJoCo reads ``MUJOCO_GL`` once, at its first import; it defaults to GLFW (which needs a display),
-refuses to import at all for a value it does not know, and crashes at import (an AttributeError
-from PyOpenGL, not the ImportError it catches) when the backend's shared library is missing, as
-``MUJOCO_GL=osmesa`` does without libOSMesa. The package therefore defaults an unset or empty
-variable to headless EGL, keeps a backend the user chose, and first checks that the backend's
-library loads (:mod:`ctypes`, the way PyOpenGL finds it). An unknown value, a library that does
-not load or a conflicting ``PYOPENGL_PLATFORM`` becomes ``MUJOCO_GL=disable``: physics runs, and
-rendering reports :data:`unavailable` (the cause and its fix) instead of a crash.
+MuJoCo reads ``MUJOCO_GL`` once, at its first import, and keeps the backend it picked then
+(GLFW, which needs a display, when the variable is unset). Rendering here does not use that
+choice: :func:`resolve` reads the user's ``MUJOCO_GL`` when a render starts (unset or empty:
+headless EGL on Linux), :func:`backend_problem` says why that backend cannot work (an unknown
+value, a conflicting ``PYOPENGL_PLATFORM``, a shared library that does not load) and
+:func:`context_class` imports the backend's module itself, so the order in which mujoco and
+this package were imported does not matter. Nothing here changes ``MUJOCO_GL``.
+
+mujoco refuses to import at all for a value it does not know, and may crash at import (an
+AttributeError from PyOpenGL, not the ImportError it catches) when the backend's library is
+missing; :func:`import_mujoco`, which the physics package imports mujoco with, turns its
+rendering off for that one import so that physics still runs.
 """
 
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import importlib
 import os
 import sys
+from types import ModuleType
 
 VARIABLE = "MUJOCO_GL"
-DEFAULT = "egl"
+#: Backend for an unset or empty ``MUJOCO_GL``, by platform (sys.platform); GLFW elsewhere.
+DEFAULTS = {"linux": "egl", "darwin": "cgl"}
 #: Values that turn mujoco's rendering off.
 DISABLED = ("disable", "disabled", "off", "false", "0")
 #: Values that select GLFW (mujoco's default backend on Linux), on every platform.
 GLFW = ("enable", "enabled", "on", "true", "1", "glfw")
 PLATFORM_BACKENDS = {"linux": ("glx", "egl", "osmesa"), "win32": ("wgl",), "darwin": ("cgl",)}
+#: mujoco's module holding the GLContext of a backend; every other value uses mujoco.glfw, as
+#: mujoco's own choice does (GLX and WGL contexts come from GLFW).
+CONTEXT_MODULES = {"egl": "mujoco.egl", "osmesa": "mujoco.osmesa", "cgl": "mujoco.cgl"}
 #: Shared library (ctypes name) that PyOpenGL loads for a backend, and the Debian/Ubuntu package
 #: that provides it.
 LIBRARIES = {"egl": ("EGL", "libegl1"), "osmesa": ("OSMesa", "libosmesa6")}
 #: The PyOpenGL platform mujoco's module for a backend requires (it refuses another one).
 PYOPENGL_PLATFORMS = {"egl": "egl", "osmesa": "osmesa"}
 
-#: The user's ``MUJOCO_GL`` as it was before :func:`choose` (None: unset).
-requested: str | None = None
-#: Why rendering was disabled before mujoco's import, with the fix; None when it was not.
-unavailable: str | None = None
+
+def resolve(value: str | None, *, platform: str = sys.platform) -> str:
+    """The (lower-case) backend a ``MUJOCO_GL`` of ``value`` (None: unset) selects here.
+
+    An unset or blank value selects :data:`DEFAULTS` (EGL on Linux: headless, and Mesa's
+    software renderer where there is no GPU); any other value is honoured as it is.
+    """
+    return (value or "").lower().strip() or DEFAULTS.get(platform, "glfw")
+
+
+def describe(value: str | None, *, platform: str = sys.platform) -> str:
+    """``MUJOCO_GL`` as a message names it: its value, or that it is unset and what that means."""
+    if value is None or not value.strip():
+        shown = " unset" if value is None else f"={value!r}"
+        return f"MUJOCO_GL{shown} (so {resolve(value, platform=platform)!r})"
+    return f"MUJOCO_GL={value!r}"
 
 
 def library_problem(name: str) -> str | None:
@@ -49,11 +71,12 @@ def library_problem(name: str) -> str | None:
 
 
 def backend_problem(backend: str, *, platform: str = sys.platform) -> str | None:
-    """Why mujoco could not import the (lower-case) ``backend``, with the fix; None if it can.
+    """Why mujoco could not load the (lower-case) ``backend``, with the fix; None if it can.
 
-    Checks only what makes ``import mujoco`` fail or crash: an unknown value, a conflicting
-    ``PYOPENGL_PLATFORM``, and the backend's shared library. Whether a context can then be
-    created (a display for GLFW, a device for EGL) only creating one tells.
+    Checks only what makes importing the backend (or mujoco, for the value it reads) fail or
+    crash: an unknown value, a conflicting ``PYOPENGL_PLATFORM``, and the backend's shared
+    library. Whether a context can then be created (a display for GLFW, a device for EGL) only
+    creating one tells.
     """
     known = ("", *DISABLED, *GLFW, *PLATFORM_BACKENDS.get(platform, ()))
     if backend not in known:
@@ -75,16 +98,37 @@ def backend_problem(backend: str, *, platform: str = sys.platform) -> str | None
     return None
 
 
-def choose() -> str:
-    """Default an unset or empty ``MUJOCO_GL`` to EGL; disable a backend mujoco cannot import.
+def context_class(backend: str) -> type:
+    """mujoco's GLContext class of the (lower-case, enabled) ``backend``, imported directly.
 
-    Returns the value mujoco will see. Sets :data:`requested` and :data:`unavailable`.
+    Not ``mujoco.GLContext``: that is the backend ``MUJOCO_GL`` named when mujoco was first
+    imported, whoever imported it. Importing ``mujoco.egl`` or ``mujoco.osmesa`` sets an unset
+    ``PYOPENGL_PLATFORM`` to its platform, as PyOpenGL needs.
+
+    Raises
+    ------
+    ImportError
+        When the backend's Python package or library is missing (other errors, such as
+        AttributeError, where PyOpenGL fails less cleanly).
     """
-    global requested, unavailable
-    requested = os.environ.get(VARIABLE)
-    backend = (requested or "").lower().strip() or DEFAULT
-    os.environ[VARIABLE] = backend if requested is None or not requested.strip() else requested
-    unavailable = backend_problem(backend)
-    if unavailable is not None:
-        os.environ[VARIABLE] = "disable"
-    return os.environ[VARIABLE]
+    return importlib.import_module(CONTEXT_MODULES.get(backend, "mujoco.glfw")).GLContext
+
+
+def import_mujoco() -> ModuleType:
+    """Import mujoco so that any ``MUJOCO_GL`` leaves physics working; return the module.
+
+    A value that would make mujoco's import fail (:func:`backend_problem` of the value as mujoco
+    reads it) is replaced by ``disable`` for the duration of that first import only, and put
+    back before this returns: mujoco then loads no backend, which rendering never uses anyway
+    (:func:`context_class`), and rendering reports the problem when it starts.
+    """
+    if "mujoco" in sys.modules:
+        return sys.modules["mujoco"]
+    value = os.environ.get(VARIABLE)
+    if value is None or backend_problem(value.lower().strip()) is None:
+        return importlib.import_module("mujoco")
+    os.environ[VARIABLE] = "disable"
+    try:
+        return importlib.import_module("mujoco")
+    finally:
+        os.environ[VARIABLE] = value

@@ -10,8 +10,10 @@ colours) and leave fading trails; a caption gives the time, the stage and the nu
 so far. Agents and markers too small for the frame are drawn enlarged to MIN_AGENT_PIXELS, and
 trails thin out as the agent count grows, so a thousand agents stay readable.
 
-MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` once, when it is first imported; importing
-``mascot_mj`` first defaults it to headless EGL (:mod:`mascot_mj.media.glbackend`). When no
+The OpenGL backend is chosen when a render starts, from ``MUJOCO_GL`` as the user set it
+(unset or empty: headless EGL), whenever and by whom mujoco was imported
+(:mod:`mascot_mj.media.glbackend`), and frames are drawn in a context of that backend
+(:class:`~mascot_mj.media.offscreen.Offscreen`). ``MUJOCO_GL`` itself is never changed. When no
 context can be created, :class:`RenderUnavailable` says why in one line.
 
 Examples
@@ -35,13 +37,13 @@ from pathlib import Path
 import imageio_ffmpeg
 import matplotlib
 import mediapy
-import mujoco
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from mascot_mj.errors import MascotError
 from mascot_mj.io import atomic_path
 from mascot_mj.media import glbackend
+from mascot_mj.media.offscreen import Offscreen
 from mascot_mj.physics.scene import (
     HIDDEN_RGBA,
     MARKER_GROUP,
@@ -53,6 +55,9 @@ from mascot_mj.physics.scene import (
     to_world,
 )
 from mascot_mj.scenario import Scenario
+
+# Not `import mujoco`: a MUJOCO_GL that mujoco refuses must not stop this import (physics too).
+mujoco = glbackend.import_mujoco()
 
 #: Colours (RGB) an agent must not take: reference markers, obstacles, unmodelled obstacles.
 RESERVED_COLOURS = np.array([MARKER_RGBA[:3], OBSTACLE_RGBA[:3], HIDDEN_RGBA[:3]])
@@ -129,71 +134,78 @@ class RenderUnavailable(MascotError):
     """No OpenGL context could be created, so nothing can be rendered."""
 
 
-def _loaded_backend() -> str | None:
-    """The backend mujoco loaded when it was imported ("egl", "glfw", ...), None if unknown."""
-    # mujoco exports the backend's GLContext class, defined in mujoco.<backend>; it exports
-    # none when MUJOCO_GL disables rendering.
-    module = getattr(getattr(mujoco, "GLContext", None), "__module__", "")
-    package, _, backend = module.rpartition(".")
-    return backend if package == "mujoco" else None
-
-
-def _gl_cause(error: BaseException) -> str:
-    """The reason no context could be created, naming MUJOCO_GL's value, and the fix."""
-    chosen = os.environ.get(glbackend.VARIABLE, "")
-    backend = chosen.lower().strip()
-    loaded = _loaded_backend()
+def _gl_cause(value: str | None, backend: str, error: BaseException) -> str:
+    """Why a context of ``backend`` (from a ``MUJOCO_GL`` of ``value``) failed, and the fix."""
+    setting = glbackend.describe(value)
     detail = f"{type(error).__name__}: {' '.join(str(error).split()) or 'no message'}"
-    if glbackend.unavailable is not None:
-        return (f"MUJOCO_GL={glbackend.requested!r} cannot work, so rendering is disabled: "
-                f"{glbackend.unavailable}")
-    if loaded and loaded != backend:
-        return (f"MUJOCO_GL={chosen!r}, but mujoco was imported before that and loaded {loaded}: "
-                "import mascot_mj before mujoco, or set MUJOCO_GL=egl before starting Python")
-    if backend in glbackend.DISABLED:
-        return (f"MUJOCO_GL={chosen!r} turns rendering off; set MUJOCO_GL=egl for headless "
-                "rendering (apt install libegl1 libgl1-mesa-dri)")
     if backend in (*glbackend.GLFW, "glx") and not (os.environ.get("DISPLAY")
                                                     or os.environ.get("WAYLAND_DISPLAY")):
-        return (f"MUJOCO_GL={chosen!r} uses GLFW, which needs a display, and neither DISPLAY nor "
+        return (f"{setting} uses GLFW, which needs a display, and neither DISPLAY nor "
                 f"WAYLAND_DISPLAY is set ({detail}); set MUJOCO_GL=egl for headless rendering "
                 "(apt install libegl1 libgl1-mesa-dri)")
     if backend == "egl":
-        return (f"MUJOCO_GL='egl' found no usable EGL device ({detail}); install Mesa's EGL "
+        return (f"{setting} found no usable EGL device ({detail}); install Mesa's EGL "
                 "drivers (apt install libegl1 libegl-mesa0 libgl1-mesa-dri) or a GPU driver, or "
                 "set MUJOCO_GL=osmesa (apt install libosmesa6)")
-    return f"MUJOCO_GL={chosen!r} ({detail}); {GL_FIX}"
+    return f"{setting} ({detail}); {GL_FIX}"
 
 
-def _gl_error(error: BaseException) -> RenderUnavailable:
-    return RenderUnavailable(f"cannot create an OpenGL context for rendering: {_gl_cause(error)}")
+def _unusable(value: str | None, backend: str) -> str | None:
+    """Why ``backend`` (from a ``MUJOCO_GL`` of ``value``) cannot render, known before trying."""
+    setting = glbackend.describe(value)
+    if backend in glbackend.DISABLED:
+        return (f"{setting} turns rendering off; set MUJOCO_GL=egl for headless rendering "
+                "(apt install libegl1 libgl1-mesa-dri)")
+    problem = glbackend.backend_problem(backend)
+    return None if problem is None else f"{setting} cannot work: {problem}"
+
+
+def _gl_error(reason: str) -> RenderUnavailable:
+    return RenderUnavailable(f"cannot create an OpenGL context for rendering: {reason}")
+
+
+#: What a missing or unusable backend raises depends on it: FatalError (no context current when
+#: MuJoCo loads OpenGL, as after GLFW without a display), ImportError (a backend's Python package
+#: or library missing), AttributeError (PyOpenGL without a library), RuntimeError/OSError (no EGL
+#: device). A too-large frame is a ValueError with its own clear message and is not caught.
+GL_ERRORS = (mujoco.FatalError, ImportError, AttributeError, RuntimeError, OSError)
 
 
 def _open_renderer(model: mujoco.MjModel, *, width: int, height: int, max_geom: int
-                   ) -> mujoco.Renderer:
+                   ) -> Offscreen:
+    """An :class:`Offscreen` renderer of ``model`` in a context of the backend MUJOCO_GL names.
+
+    Raises
+    ------
+    RenderUnavailable
+        When that backend is off, cannot load, or gives no context.
+    """
+    value = os.environ.get(glbackend.VARIABLE)
+    backend = glbackend.resolve(value)
+    reason = _unusable(value, backend)
+    if reason is not None:
+        raise _gl_error(reason)
     try:
-        renderer = mujoco.Renderer(model, height, width, max_geom=max_geom)
-    # What a missing or unusable backend raises depends on it: FatalError (GLFW without a
-    # display), ImportError (EGL or OSMesa libraries missing), AttributeError (MUJOCO_GL=disable,
-    # no GLContext at all), RuntimeError/OSError (no EGL device). A too-large frame is a
-    # ValueError with its own clear message and is not caught.
-    except (mujoco.FatalError, ImportError, AttributeError, RuntimeError, OSError) as error:
-        raise _gl_error(error) from error
-    # Shadows and reflections cost about 4x per frame in software rendering and show nothing
-    # here (agents float just above a plain floor).
-    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
-    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
-    return renderer
+        return Offscreen(model, glbackend.context_class(backend), width=width, height=height,
+                         max_geom=max_geom)
+    except GL_ERRORS as error:
+        raise _gl_error(_gl_cause(value, backend, error)) from error
 
 
-def check_gl() -> None:
+def check_gl() -> str:
     """Raise :class:`RenderUnavailable` unless an OpenGL context can be created.
 
     Cheap (one tiny offscreen context); lets a pipeline fail before hours of work rather than
     at its rendering stage.
+
+    Returns
+    -------
+    str
+        The backend rendering uses (``"egl"``, ``"osmesa"``, ``"glfw"``, ...).
     """
     model = mujoco.MjModel.from_xml_string("<mujoco/>")
     _open_renderer(model, width=8, height=8, max_geom=1).close()
+    return glbackend.resolve(os.environ.get(glbackend.VARIABLE))
 
 
 def frame_times(times: np.ndarray, *, fps: float) -> np.ndarray:

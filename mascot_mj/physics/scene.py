@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from xml.etree import ElementTree
 
@@ -37,8 +38,9 @@ from mascot_mj.scenario import Obstacle, Scenario
 
 AXES = "xyz"
 
-#: Contact parameters obstacles copy from the agent geom, so agent.xml alone sets them.
-CONTACT_ATTRIBUTES = ("condim", "friction", "solref", "solimp", "solmix")
+#: The MJCF default class (models/collider.xml) that sets the contact parameters of every
+#: geom that collides: agents, obstacles and a collidable floor.
+COLLIDER_CLASS = "collider"
 
 #: Height of a 2D scene's cylinders and boxes, in agent radii (only their footprint matters).
 PILLAR_HEIGHT_RADII = 4.0
@@ -137,10 +139,15 @@ def _template_attributes(element, fresh) -> dict[str, object]:
 @dataclass(frozen=True)
 class _AgentTemplate:
     """What an agent copies from ``models/agent.xml``: the body's, its geom's, and (per axis,
-    axes beyond d dropped) the joints' and motors' attributes, with the element names."""
+    axes beyond d dropped) the joints' and motors' attributes, with the element names.
+
+    The geom's attributes are those it sets beyond its default class, whose name
+    :attr:`geom_class` gives; the scene's copy is made in the scene's class of that name.
+    """
 
     body: tuple[str, dict[str, object]]
     geom: tuple[str, dict[str, object]]
+    geom_class: str
     joints: tuple[tuple[str, dict[str, object]], ...]
     #: Name, attributes and the name of the joint it drives, per motor.
     motors: tuple[tuple[str, dict[str, object], str], ...]
@@ -159,8 +166,11 @@ class _AgentTemplate:
 
         body = spec.body("body")
         (geom,) = body.geoms
+        # Compared with a fresh geom of the same class, so that the class's values stay the
+        # class's and are not copied as the geom's own.
+        fresh["geom"] = spec.worldbody.add_body().add_geom(default=geom.classname)
         axes = AXES[:dimension]
-        return cls(entry(body, "body"), entry(geom, "geom"),
+        return cls(entry(body, "body"), entry(geom, "geom"), geom.classname.name,
                    tuple(entry(spec.joint(axis), "joint") for axis in axes),
                    tuple((*entry(spec.actuator(axis), "actuator"), spec.actuator(axis).target)
                          for axis in axes))
@@ -182,6 +192,10 @@ def _add_agents(spec: mujoco.MjSpec, scenario: Scenario, scales: np.ndarray) -> 
     mujoco 4.0.1 (2.4 s at N = 1000).
     """
     template = _AgentTemplate.read(scenario.dimension)
+    geom_class = spec.find_default(template.geom_class)
+    if geom_class is None:
+        raise ValueError(f"models/arena.xml has no default class {template.geom_class!r}, "
+                         "which models/agent.xml's geom uses; include the file that defines it")
     agents = scenario.agents
     for agent, (start, scale) in enumerate(zip(agents.start, scales, strict=True)):
         prefix = agent_prefix(agent)
@@ -194,7 +208,8 @@ def _add_agents(spec: mujoco.MjSpec, scenario: Scenario, scales: np.ndarray) -> 
         for (name, attributes), coordinate in zip(template.joints, start, strict=True):
             _new(body.add_joint, prefix + name, attributes).ref = coordinate
         name, attributes = template.geom
-        _new(body.add_geom, prefix + name, attributes).size[0] = agents.radius
+        _new(partial(body.add_geom, default=geom_class), prefix + name,
+             attributes).size[0] = agents.radius
         for name, attributes, joint in template.motors:
             motor = _new(spec.add_actuator, prefix + name, attributes)
             motor.target = prefix + joint
@@ -293,19 +308,17 @@ def build_spec(scenario: Scenario, *, include_unmodelled: bool = True,
 
     _add_agents(spec, scenario, scales)
 
-    contact = spec.geom(agent_prefix(0) + "sphere")
+    collider = spec.find_default(COLLIDER_CLASS)
     if scenario.ground:
-        _collidable_floor(spec.geom("floor"), contact)
+        _collidable_floor(spec.geom("floor"), collider)
     for index, obstacle in enumerate(scenario.obstacles):
         if not (obstacle.modelled or include_unmodelled):
             continue
         kind, size, pos = _obstacle_geometry(scenario, obstacle, (low[2], high[2]))
-        geom = spec.worldbody.add_geom(
-            name=obstacle_name(index, obstacle), type=kind, size=size, pos=pos,
-            rgba=OBSTACLE_RGBA if obstacle.modelled else HIDDEN_RGBA,
-            contype=contact.contype, conaffinity=contact.conaffinity, group=OBSTACLE_GROUP)
-        for attribute in CONTACT_ATTRIBUTES:
-            setattr(geom, attribute, getattr(contact, attribute))
+        spec.worldbody.add_geom(
+            default=collider, name=obstacle_name(index, obstacle), type=kind, size=size,
+            pos=pos, rgba=OBSTACLE_RGBA if obstacle.modelled else HIDDEN_RGBA,
+            group=OBSTACLE_GROUP)
 
     for j, point in enumerate(to_world(scenario, scenario.terminal.placed_shape.points)):
         spec.worldbody.add_geom(
@@ -316,13 +329,12 @@ def build_spec(scenario: Scenario, *, include_unmodelled: bool = True,
     return spec
 
 
-def _collidable_floor(floor: mujoco.MjsGeom, agent: mujoco.MjsGeom) -> None:
-    """Give the visual floor the agents' contact bits and parameters (``arena.ground``): agents
-    then land on it, and an agent driven into it is stopped by a soft contact that
+def _collidable_floor(floor: mujoco.MjsGeom, collider: mujoco.MjsDefault) -> None:
+    """Give the visual floor the collider class's contact bits (``arena.ground``; its other
+    contact parameters are the class's already, arena.xml): agents then land on it, and an agent
+    driven into it is stopped by a soft contact that
     :class:`~mascot_mj.physics.simulate.ContactLog` counts."""
-    floor.contype, floor.conaffinity = agent.contype, agent.conaffinity
-    for attribute in CONTACT_ATTRIBUTES:
-        setattr(floor, attribute, getattr(agent, attribute))
+    floor.contype, floor.conaffinity = collider.geom.contype, collider.geom.conaffinity
 
 
 def compile_scene(scenario: Scenario, *, include_unmodelled: bool = True,

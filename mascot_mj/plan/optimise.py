@@ -27,7 +27,6 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.optimize
 import torch
-from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from mascot_mj.plan.costs import TERMS, Problem
@@ -306,6 +305,10 @@ def _lbfgs(objective: _Objective, theta: torch.Tensor, *, options, cap: int, bar
     # L-BFGS-B's vector operations go through scipy's OpenBLAS, whose idle threads spin between
     # calls and take the cores from torch: 4.6 s against 0.75 s for 100 iterations of
     # flying-v-obstacle on 2 cores. Its vectors are O(S N d): one thread is plenty.
+    # Imported here, not with the module: threadpoolctl's import sets KMP_DUPLICATE_LIB_OK in
+    # os.environ, and importing this package must leave the environment alone.
+    from threadpoolctl import threadpool_limits
+
     with threadpool_limits(limits=1, user_api="blas"):
         result = scipy.optimize.minimize(
             value_and_gradient, initial, jac=True, method="L-BFGS-B", callback=callback,

@@ -15,7 +15,7 @@ Examples
 from __future__ import annotations
 
 import math
-import sys
+import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,11 +41,6 @@ from mascot_mj.scenario.schema import (
     TAGGED_LISTS,
     Field,
 )
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 WEIGHT_SUM_TOLERANCE = 1e-9
 #: Largest magnitude of any number in a scenario, and smallest non-zero magnitude of a physical

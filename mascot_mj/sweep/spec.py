@@ -32,7 +32,7 @@ import hashlib
 import itertools
 import json
 import re
-import sys
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -42,11 +42,6 @@ import numpy as np
 from mascot_mj.errors import ScenarioError
 from mascot_mj.resources import scenario_path, shipped_scenarios, shipped_sweeps
 from mascot_mj.scenario import Scenario, resolve
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 STAGES = ("optimise", "simulate", "track", "render")
 DEFAULT_STAGES = ("optimise", "simulate", "track")
