@@ -59,7 +59,7 @@ test-latest:
 	$(LATEST_VENV)/bin/pip install --quiet $(PIP_TORCH)
 	$(LATEST_VENV)/bin/pip freeze | grep -i "^torch==" > $(LATEST_VENV)/torch.txt
 	$(LATEST_VENV)/bin/pip install --quiet --upgrade --upgrade-strategy eager \
-		--constraint $(LATEST_VENV)/torch.txt -e ".[test]"
+		--constraint $(LATEST_VENV)/torch.txt -e ".[test,dask]"
 	$(LATEST_VENV)/bin/pip list --format freeze > $(LATEST_VENV)/versions.txt
 	$(call PYTEST,$(LATEST_VENV)/bin) -m "not slow" -n $(WORKERS) -p no:cacheprovider
 
@@ -71,7 +71,7 @@ lock:
 	$(VENV)-lock/bin/pip install --quiet "pip-tools==7.6.2"
 	echo "$(TORCH_SPEC)" > $(VENV)-lock/torch.txt
 	CUSTOM_COMPILE_COMMAND="make lock" $(VENV)-lock/bin/pip-compile --quiet --upgrade \
-		--extra test --strip-extras --no-emit-index-url --no-emit-find-links \
+		--extra test --extra dask --strip-extras --no-emit-index-url --no-emit-find-links \
 		--unsafe-package torch --constraint $(VENV)-lock/torch.txt \
 		$(if $(TORCH_INDEX),--extra-index-url $(TORCH_INDEX)) --output-file $(LOCK) pyproject.toml
 	rm -rf $(VENV)-lock

@@ -1,5 +1,3 @@
-import sys
+from mascot_mj.cli import program
 
-from mascot_mj.cli import main
-
-sys.exit(main())
+program()

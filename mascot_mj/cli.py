@@ -14,11 +14,11 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import NoReturn
 
-from mascot_mj import pipeline, rundir, signals
+from mascot_mj import signals
 from mascot_mj.errors import MascotError
 from mascot_mj.resources import shipped_scenarios
-from mascot_mj.scenario.schema import CAMERAS, SCHEMA, VIDEO_KINDS, schema_markdown, schema_rows
 
 EXIT_LIMIT = 1
 EXIT_USAGE = 2
@@ -214,9 +214,13 @@ def _add_show_commands(commands) -> None:
     export.add_argument("--source", choices=pipeline.EXPORT_SOURCES, default="physics",
                         help="physics (tracked run, else the replay; default), simulation, "
                         "tracking or plan")
-    export.add_argument("--rate", type=float, help="resample at this many Hz")
-    export.add_argument("--out", type=Path, help="file (csv) or folder (skybrush-json); "
-                        "default DIR/trajectories.csv or DIR/skybrush")
+    export.add_argument("--rate", type=float, help="resample at this many Hz, at most "
+                        f"{pipeline.MAX_EXPORT_RATE:g}")
+    # A string, not a Path: Path("") is ".", and an empty --out must be refused, not read as
+    # the current directory.
+    export.add_argument("--out", help="file (csv) or folder (skybrush-json): new, or an earlier "
+                        "export (never a run file or a folder holding other files); default "
+                        "DIR/trajectories.csv or DIR/skybrush")
     export.set_defaults(run=_cmd_export)
 
 
@@ -224,10 +228,13 @@ def _cmd_sweep(args) -> int:
     from mascot_mj.sweep import executors, run, spec  # dask and the sweep machinery on demand
 
     sweep, warnings = spec.load_sweep(args.sweep)
+    run.check_folder(args.out)  # before a cluster is started or reached, or the folder made
+    executors.check_timeout(args.scheduler_timeout)
     for warning in warnings:
         print(f"mascot-mj: warning: {warning}", file=sys.stderr)
-    with executors.make_executor(args.executor, workers=args.workers, scheduler=args.scheduler,
-                                 timeout=args.scheduler_timeout) as executor:
+    with run.locked(args.out), executors.make_executor(
+            args.executor, workers=args.workers, scheduler=args.scheduler,
+            timeout=args.scheduler_timeout) as executor:
         print(f"{len(sweep.cases)} cases of {sweep.scenario} on {executor.description}",
               file=sys.stderr)
         outcome = run.run_sweep(sweep, args.out, executor=executor, force=args.force,
@@ -241,17 +248,22 @@ def _cmd_sweep(args) -> int:
 
 
 def _add_sweep_parser(commands) -> None:
+    from mascot_mj.sweep.executors import MAX_SCHEDULER_TIMEOUT  # light: no dask, no torch
+
     sweep = commands.add_parser("sweep", help="run a scenario over a grid of fields and seeds, "
                                 "locally or on a Dask cluster")
     sweep.add_argument("sweep", type=Path, help="sweep file (.toml; see README, Sweeps)")
-    sweep.add_argument("--out", required=True, type=Path, help="sweep folder to write")
+    # A string, not a Path: Path("") is ".", and an empty --out must be refused.
+    sweep.add_argument("--out", required=True, help="sweep folder to write: new, or one "
+                       "mascot-mj sweep wrote (never a run directory)")
     sweep.add_argument("--executor", choices=("local", "dask"), default="local",
                        help="local worker processes (default) or a Dask LocalCluster")
     sweep.add_argument("--workers", type=int, help="worker processes (default: number of cores)")
     sweep.add_argument("--scheduler", help="address of a running Dask scheduler, "
                        "tcp://HOST:PORT (implies the dask executor)")
     sweep.add_argument("--scheduler-timeout", type=float, default=10.0,
-                       help="seconds to wait for --scheduler to answer (10)")
+                       help="seconds to wait for --scheduler to answer (10; at most "
+                       f"{MAX_SCHEDULER_TIMEOUT:g})")
     sweep.add_argument("--force", action="store_true", help="recompute complete cases too")
     sweep.add_argument("--strict", action="store_true",
                        help="exit 1 if any case failed (default: only if all did)")
@@ -290,7 +302,26 @@ def _add_video_options(parser: argparse.ArgumentParser) -> None:
                         help="also plan_vs_physics.mp4: the plan and the physics side by side")
 
 
+def _import_stages() -> None:
+    """Import the stages, and what the parser reads from the schema, into this module.
+
+    Not at this module's import: :func:`main` installs its signal handlers first, since torch
+    alone takes seconds to import and an interruption meanwhile must end like any other (one
+    line, exit 130), not in Python's default traceback or silent death.
+    """
+    global pipeline, rundir, CAMERAS, SCHEMA, VIDEO_KINDS, schema_markdown, schema_rows
+    from mascot_mj import pipeline, rundir
+    from mascot_mj.scenario.schema import (
+        CAMERAS,
+        SCHEMA,
+        VIDEO_KINDS,
+        schema_markdown,
+        schema_rows,
+    )
+
+
 def _parser() -> argparse.ArgumentParser:
+    _import_stages()
     parser = argparse.ArgumentParser(prog="mascot-mj", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
     commands.add_parser("list", help="shipped scenarios, one line each").set_defaults(
@@ -334,7 +365,7 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _interrupted(error: BaseException) -> int:
+def _interrupted(error: BaseException | None) -> int:
     signum = signals.received()
     by = f" by {signal.Signals(signum).name}" if signum else ""
     # A KeyboardInterrupt raised again by a stage says what it kept (the best plan so far).
@@ -344,27 +375,58 @@ def _interrupted(error: BaseException) -> int:
     return EXIT_INTERRUPTED
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    with signals.handled():  # SIGTERM stops a run as Ctrl-C does
-        try:
-            return args.run(args)
-        except MascotError as error:
-            if signals.received():
-                return _interrupted(error)
-            print(f"mascot-mj: error: {error}", file=sys.stderr)
-            return EXIT_USAGE
-        except KeyboardInterrupt as error:
+def _command(argv: list[str] | None) -> int:
+    """Parse ``argv`` and run its command; a user mistake or an interruption ends in one line."""
+    try:
+        args = _parser().parse_args(argv)
+        return args.run(args)
+    except MascotError as error:
+        if signals.received():
             return _interrupted(error)
-        except Exception as error:
-            # The same Ctrl-C reaches child processes (the video encoder), whose death then
-            # surfaces here as their caller's error (RuntimeError, BrokenPipeError) instead.
-            if signals.received():
-                return _interrupted(error)
-            if isinstance(error, BrokenPipeError):
-                return 0
-            raise
+        print(f"mascot-mj: error: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt as error:
+        return _interrupted(error)
+    except Exception as error:
+        # The same Ctrl-C reaches child processes (the video encoder), whose death then
+        # surfaces here as their caller's error (RuntimeError, BrokenPipeError) instead.
+        if signals.received():
+            return _interrupted(error)
+        if isinstance(error, BrokenPipeError):
+            return 0
+        raise
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The ``mascot-mj`` command (and ``python -m mascot_mj``); returns the exit status."""
+    # The handlers go in before anything heavy is imported (see _import_stages). SIGTERM stops
+    # a command as Ctrl-C does.
+    try:
+        with signals.handled():
+            status = _command(argv)
+    except KeyboardInterrupt as error:  # came after the command's own handling
+        return _interrupted(error)
+    if signals.received() and status != EXIT_INTERRUPTED:
+        # The signal came, but its KeyboardInterrupt never reached _command: library code
+        # swallowed it (one raised inside a finalizer is only printed as ignored), or it came
+        # as the handlers were being restored.
+        return _interrupted(None)
+    return status
+
+def program() -> NoReturn:
+    """``mascot-mj`` as a program (``python -m mascot_mj``): :func:`main` on the command line,
+    then exit with its status.
+
+    Once the command has ended, SIGINT and SIGTERM are ignored: its status is decided and its
+    files written, and while the interpreter shuts down (joining threads, freeing torch)
+    Python's default handling would print a traceback or end the process by the signal,
+    silently.
+    """
+    status = main()
+    for signum in signals.TERMINATING:
+        signal.signal(signum, signal.SIG_IGN)
+    sys.exit(status)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    program()

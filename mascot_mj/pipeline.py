@@ -7,9 +7,8 @@
 
 from __future__ import annotations
 
+import math
 import os
-import shutil
-import tempfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -278,8 +277,9 @@ class VideoOptions:
 
     Checked on construction against the same schema fields, errors naming the command-line
     option (:class:`~mascot_mj.errors.OptionError`, before any work): ``fps`` in
-    (0, :data:`~mascot_mj.scenario.schema.MAX_FPS`]; ``width`` and ``height`` even (H.264), at
-    least :data:`~mascot_mj.scenario.schema.MIN_FRAME_PIXELS` and at most the offscreen buffer
+    [:data:`~mascot_mj.scenario.schema.MIN_FPS`, :data:`~mascot_mj.scenario.schema.MAX_FPS`];
+    ``width`` and ``height`` even (H.264), at least
+    :data:`~mascot_mj.scenario.schema.MIN_FRAME_PIXELS` and at most the offscreen buffer
     (:func:`~mascot_mj.resources.offscreen_buffer`, 1920 x 1080); a side-by-side video is two
     such panels wide.
     """
@@ -489,44 +489,63 @@ PHYSICS_FILES = {"simulation": SIM_FILE, "tracking": TRACK_FILE}
 EXPORT_SOURCES = ("physics", "simulation", "tracking", "plan")
 
 
-def _stage_arrays(directory: Path, stage: str) -> dict[str, np.ndarray]:
-    if stage == "plan":
-        return io.read_npz(directory / PLAN_FILE)
-    path = directory / PHYSICS_FILES[stage]
-    if not path.is_file():
-        command = "simulate" if stage == "simulation" else "track"
-        raise MascotError(f"{path} not found; run mascot-mj {command} {directory} first")
-    return io.read_npz(path)
+#: Highest ``--rate`` accepted, Hz: show controllers take setpoints at tens of Hz, and a finer
+#: grid only interpolates the run's own samples further.
+MAX_EXPORT_RATE = 1000.0
+#: Most rows (samples x agents) an export writes: its text is built in memory.
+MAX_EXPORT_ROWS = 10_000_000
+
+
+def _source_arrays(directory: Path, source: str, runs: dict[str, dict | None]
+                   ) -> dict[str, np.ndarray]:
+    """The checked arrays of ``source`` among ``runs`` (plan, simulation, tracking)."""
+    if source == "physics":
+        source = "tracking" if runs["tracking"] is not None else "simulation"
+    if runs[source] is None:
+        command = "simulate" if source == "simulation" else "track"
+        raise MascotError(f"{directory / PHYSICS_FILES[source]} not found; run mascot-mj "
+                          f"{command} {directory} first")
+    return runs[source]
 
 
 def check_safety(directory: str | Path, *, baseline_profile: str = "smooth") -> dict:
     """Check the show limits on a run's plan and on every MuJoCo run it holds (replay, tracked)
     and compare the plan with the straight-line baseline; writes the report's ``safety``
-    section (see :func:`mascot_mj.show.safety.safety_report`)."""
+    section (see :func:`mascot_mj.show.safety.safety_report`). The directory is checked as
+    :func:`render_run` checks it first: a damaged or foreign plan, sim.npz or track.npz is a
+    one-line :class:`MascotError` naming the file and the stage to re-run."""
     with rundir.lock(directory, create=False) as directory:
         return _check_safety(directory, baseline_profile=baseline_profile)
 
 
 def _check_safety(directory: Path, *, baseline_profile: str) -> dict:
     scenario, plan = load_run(directory)
+    stamp = rundir.plan_stamp(directory)
+    # sim.npz and track.npz pass render's checks (stamp, shapes, finiteness) first.
+    derived = dict(zip(PHYSICS_FILES, load_derived(directory, scenario, stamp=stamp),
+                       strict=True))
     if scenario.safety is None:
         raise MascotError(f"{directory / io.SCENARIO_FILE} has no [safety] table; add one "
                           "(its defaults are Skybrush Studio's) and re-run")
     dt = scenario.horizon.dt
     runs = {"plan": safety.from_states(plan["times"], plan["states"], dt, plan["controls"])}
-    for stage, name in PHYSICS_FILES.items():
-        if (directory / name).is_file():
-            arrays = io.read_npz(directory / name)
+    for stage, arrays in derived.items():
+        if arrays is not None:
             runs[stage] = safety.from_states(arrays["times"], arrays["states"], dt)
     reference = baseline.straight_line_baseline(scenario, profile=baseline_profile)
     report = safety.safety_report(scenario, runs, reference, baseline_profile=baseline_profile)
-    rundir.write_section(directory, "safety", report, stamp=rundir.plan_stamp(directory))
+    rundir.write_section(directory, "safety", report, stamp=stamp)
     return report
 
 
 def export_run(directory: str | Path, *, format: str = "csv", source: str = "physics",
                rate: float | None = None, out: str | Path | None = None) -> list[Path]:
     """Export a run's trajectories (:mod:`mascot_mj.show.export`).
+
+    The run directory is checked as :func:`render_run` checks it (plan, sim.npz and track.npz:
+    stamps, shapes, finiteness), and ``out`` against the rules of :mod:`mascot_mj.show.export`
+    (never a file of the run, never over a file or into a folder an export did not write),
+    before anything is written; errors are one line.
 
     Parameters
     ----------
@@ -537,54 +556,65 @@ def export_run(directory: str | Path, *, format: str = "csv", source: str = "phy
         ``"physics"`` (the tracked run when the directory holds one, else the open-loop
         replay), ``"simulation"``, ``"tracking"`` or ``"plan"``.
     rate : float, optional
-        Resample at this many Hz (cubic Hermite through positions and velocities).
+        Resample at this many Hz, in (0, :data:`MAX_EXPORT_RATE`] (cubic Hermite through
+        positions and velocities); at most :data:`MAX_EXPORT_ROWS` samples x agents.
+    out : str or Path, optional
+        The file (csv) or folder (skybrush-json) to write. Inside the run directory what is
+        written is recorded in the report's ``export`` section, so a new plan or physics run
+        removes it; outside it nothing is recorded.
 
     Returns
     -------
     list of Path
-        The files written; each is complete (written aside and renamed into place).
+        The files written (resolved); each is complete (written aside and renamed into place).
     """
-    if format not in export.FORMATS:
-        raise MascotError(f"--format must be one of {', '.join(export.FORMATS)}, got {format!r}")
-    if source not in EXPORT_SOURCES:
-        raise MascotError(f"--source must be one of {', '.join(EXPORT_SOURCES)}, got {source!r}")
-    if rate is not None and not rate > 0:
-        raise MascotError(f"--rate must be a positive number of Hz, got {rate!r}")
+    _check_export_options(format=format, source=source, rate=rate)
     with rundir.lock(directory, create=False) as directory:
-        written = _export(directory, format=format, source=source, rate=rate, out=out)
-        # The file, or the per-drone folder, when it lies in the run directory.
-        inside = {path.name if path.parent == directory else path.parent.name
-                  for path in written if directory in (path.parent, path.parent.parent)}
-        if inside:
-            previous = io.read_report(directory).get("export", {}).get("files", [])
-            rundir.write_section(directory, "export", {"files": sorted(inside | set(previous))},
-                                 stamp=rundir.plan_stamp(directory))
-    return written
+        scenario, plan = load_run(directory)
+        stamp = rundir.plan_stamp(directory)
+        sim, tracked = load_derived(directory, scenario, stamp=stamp)
+        arrays = _source_arrays(directory, source,
+                                {"plan": plan, "simulation": sim, "tracking": tracked})
+        report = io.read_report(directory)
+        earlier = rundir.current_sections(report, stamp).get("export", {})
+        target = export.destination(directory, format=format, out=out, report=report,
+                                    recorded=rundir.recorded_paths(directory, earlier))
+        d = arrays["states"].shape[-1] // 2
+        rows = export.sample_count(arrays["times"], rate) * scenario.agents.count
+        if rate is not None and rows > MAX_EXPORT_ROWS:
+            raise OptionError(f"--rate {rate:g} gives {rows} rows (samples x agents), more than "
+                              f"{MAX_EXPORT_ROWS}; choose a lower rate")
+        times, positions, velocities = export.resample(
+            arrays["times"], arrays["states"][..., :d], arrays["states"][..., d:], rate)
+        with signals.deferred():  # the files and the record of them belong together
+            written = export.write(target, times, positions, velocities)
+            _record_export(directory, target, written, earlier, stamp=stamp)
+    return written.files
 
 
-def _export(directory: Path, *, format: str, source: str, rate: float | None,
-            out: str | Path | None) -> list[Path]:
-    load_run(directory)
-    if source == "physics":
-        source = "tracking" if (directory / TRACK_FILE).is_file() else "simulation"
-    arrays = _stage_arrays(directory, source)
-    d = arrays["states"].shape[-1] // 2
-    times, positions, velocities = export.resample(
-        arrays["times"], arrays["states"][..., :d], arrays["states"][..., d:], rate)
-    if format == "csv":
-        path = Path(out) if out is not None else directory / "trajectories.csv"
-        with io.atomic_path(path) as temporary:
-            temporary.write_text(export.csv_text(times, positions, velocities), encoding="utf-8")
-        return [path]
-    folder = Path(out) if out is not None else directory / "skybrush"
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
-    try:
-        written = export.write_skybrush(staging, times, positions)
-        if folder.exists():
-            shutil.rmtree(folder)
-        staging.rename(folder)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
-    return [folder / path.name for path in written]
+def _check_export_options(*, format: str, source: str, rate: float | None) -> None:
+    if format not in export.FORMATS:
+        raise OptionError(f"--format must be one of {', '.join(export.FORMATS)}, got {format!r}")
+    if source not in EXPORT_SOURCES:
+        raise OptionError(f"--source must be one of {', '.join(EXPORT_SOURCES)}, got {source!r}")
+    if rate is not None and not (isinstance(rate, (int, float)) and math.isfinite(rate)
+                                 and 0 < rate <= MAX_EXPORT_RATE):
+        raise OptionError(f"--rate must be a number of Hz in (0, {MAX_EXPORT_RATE:g}], got "
+                          f"{rate!r}")
+
+
+def _record_export(directory: Path, target: export.Destination, written: export.Written,
+                   earlier: dict, *, stamp: str) -> None:
+    """List an export made inside the run directory in the report's ``export`` section, with
+    what earlier exports of this plan left there, so that clearing removes exactly those."""
+    if target.entry is None:
+        return
+    files = {entry for entry in rundir.recorded_paths(directory, earlier)
+             if (directory / entry).is_file()}
+    folders = {entry for entry in rundir.recorded_paths(directory, earlier, "folders")
+               if (directory / entry).is_dir()}
+    files.update(rundir.run_path(directory, path) for path in written.files)
+    folders.update(rundir.run_path(directory, path) for path in written.folders)
+    rundir.write_section(directory, "export", {"files": sorted(files - {None}),
+                                               "folders": sorted(folders - {None})},
+                         stamp=stamp)

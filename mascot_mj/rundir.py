@@ -5,9 +5,14 @@ older plan or a killed writer left.
 Stages register what they write and what they are derived from (:func:`register_stage`); a
 stage that rewrites its outputs calls :func:`clear_derived` first, which removes the files and
 report sections of every stage derived from it (transitively), including files a stage listed
-under ``"files"`` in its report section. Derived files and sections carry the SHA-256 of the
-plan.npz they came from (:data:`STAMP_KEY`, :func:`plan_stamp`), so a file that escaped
-clearing (copied in, or written by an older version) is recognised and refused.
+under ``"files"`` in its report section and, once emptied, folders it listed under
+``"folders"``. A listed path is used only if it is relative, normalised and inside the run
+directory without passing a symbolic link (:func:`recorded_paths`), and never when it names the
+report or a file of a stage that is not being cleared, so a hand-edited report cannot make a
+stage delete anything else; a listed folder is removed only when empty, never with what a user
+put in it. Derived files and sections carry the SHA-256 of the plan.npz they came from
+(:data:`STAMP_KEY`, :func:`plan_stamp`), so a file that escaped clearing (copied in, or written
+by an older version) is recognised and refused.
 
 >>> with lock("runs/split"):            # doctest: +SKIP
 ...     clear_derived("runs/split", "simulation")
@@ -16,10 +21,12 @@ clearing (copied in, or written by an older version) is recognised and refused.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import hashlib
 import os
 import re
+import secrets
 import shutil
 import tempfile
 import threading
@@ -34,7 +41,8 @@ from mascot_mj.errors import MascotError
 PLAN_FILE = "plan.npz"
 #: Key of the stamp in derived .npz files and report sections: the SHA-256 (hex) of plan.npz.
 STAMP_KEY = "plan_sha256"
-#: What :func:`io.atomic_path` names its temporary files: ``.NAME.XXXXXXXX.part.EXT``.
+#: What :func:`io.atomic_path` names its temporary files, ``.NAME.XXXXXXXX.part.EXT``, and
+#: :func:`make_staging` its folders, ``.NAME.XXXXXXXX.part``.
 PART_PATTERN = re.compile(r"^\..+\.[a-z0-9_]{8}\.part(\.[^.]*)?$")
 
 
@@ -100,15 +108,34 @@ def check_writable(directory: str | os.PathLike) -> Path:
     if not existing.is_dir():
         raise MascotError(f"cannot create run directory {path}: {existing} is a file")
     try:
-        handle, probe = tempfile.mkstemp(prefix=".write-test.", suffix=".part", dir=existing)
-        os.close(handle)
-        os.unlink(probe)
+        _probe(existing)
     except OSError as error:
         place = "run directory" if existing == path else "the parent directory"
         raise MascotError(f"cannot write run directory {path}: {place} {existing} is not "
                           f"writable ({error.strerror or error}); choose a writable place"
                           ) from None
     return path
+
+
+def _probe(folder: Path) -> None:
+    """Create and remove a temporary file in ``folder``: OSError where nothing can be written."""
+    handle, probe = tempfile.mkstemp(prefix=".write-test.", suffix=".part", dir=folder)
+    os.close(handle)
+    os.unlink(probe)
+
+
+def check_place(path: str | os.PathLike, *, what: str) -> None:
+    """Check, creating nothing, that ``path`` (a file or folder to write) can be made: its
+    nearest existing parent is a folder in which files can be created. ``what`` names it in the
+    one-line error, e.g. ``"--out shows/a.csv"``."""
+    existing = next(parent for parent in Path(path).absolute().parents if parent.exists())
+    if not existing.is_dir():
+        raise MascotError(f"cannot write {what}: {existing} is a file; choose another place")
+    try:
+        _probe(existing)
+    except OSError as error:
+        raise MascotError(f"cannot write {what}: {existing} is not writable "
+                          f"({error.strerror or error}); choose a writable place") from None
 
 
 def prepare(directory: str | os.PathLike, *, create: bool = True) -> Path:
@@ -127,16 +154,43 @@ def prepare(directory: str | os.PathLike, *, create: bool = True) -> Path:
 
 
 def remove_stale_parts(directory: str | os.PathLike) -> list[Path]:
-    """Delete temporary files (:data:`PART_PATTERN`) that killed writers left; return them.
+    """Delete temporary files and staging folders (:data:`PART_PATTERN`) that killed writers
+    left; return them. A folder goes only if it holds nothing but plain files (what
+    :func:`make_staging` folders receive), so no user's folder tree is ever removed.
 
     Only safe while holding the directory's :func:`lock`, when no other writer can be active.
     """
     removed = []
     for path in Path(directory).iterdir():
-        if PART_PATTERN.match(path.name) and path.is_file() and not path.is_symlink():
+        if not PART_PATTERN.match(path.name) or path.is_symlink():
+            continue
+        if path.is_file():
             path.unlink(missing_ok=True)
             removed.append(path)
+        elif path.is_dir() and all(entry.is_file() and not entry.is_symlink()
+                                   for entry in path.iterdir()):
+            shutil.rmtree(path)
+            removed.append(path)
     return removed
+
+
+def make_staging(parent: str | os.PathLike, name: str) -> Path:
+    """Create an empty hidden folder ``.NAME.XXXXXXXX.part`` in ``parent`` and return it.
+
+    Files written there are renamed into place together (a whole folder appears at once). Its
+    mode is 0o777 less the umask, as for any folder ``mkdir`` creates (``tempfile.mkdtemp``
+    would make it 0o700, and so the folder it becomes); the name matches :data:`PART_PATTERN`,
+    so :func:`lock` removes one that a killed writer left in a run directory.
+    """
+    for _ in range(io.TEMPORARY_ATTEMPTS):
+        staging = Path(parent) / f".{name}.{secrets.token_hex(4)}.part"
+        try:
+            staging.mkdir(mode=0o777)
+        except FileExistsError:
+            continue
+        return staging
+    raise FileExistsError(f"no free staging folder name for {name} in {parent} after "
+                          f"{io.TEMPORARY_ATTEMPTS} tries")
 
 
 @contextmanager
@@ -200,21 +254,64 @@ def plan_stamp(directory: str | os.PathLike) -> str:
     return file_sha256(Path(directory) / PLAN_FILE)
 
 
+def run_path(directory: str | os.PathLike, path: str | os.PathLike) -> str | None:
+    """Where ``path`` lies in the run directory: a normalised relative POSIX path (``"."`` for
+    the directory itself), or None when it lies outside. Both are resolved, symbolic links
+    followed, so a path through a link out of the directory is outside."""
+    try:
+        relative = Path(path).resolve().relative_to(Path(directory).resolve())
+    except ValueError:
+        return None
+    return relative.as_posix()
+
+
+def recorded_paths(directory: str | os.PathLike, content: dict, key: str = "files"
+                   ) -> list[str]:
+    """The paths a report section lists under ``key`` that may be acted on: strings that are
+    relative, normalised (no empty, ``.`` or ``..`` part) and name themselves inside the run
+    directory without passing a symbolic link. Anything else (a hand-edited ``".."``, an
+    absolute path) is ignored, never followed."""
+    listed = content.get(key, []) if isinstance(content, dict) else []
+    if not isinstance(listed, list):
+        return []
+    return [entry for entry in listed
+            if isinstance(entry, str) and entry and "\0" not in entry
+            and all(part not in ("", ".", "..") for part in entry.split("/"))
+            and run_path(directory, Path(directory) / entry) == entry]
+
+
+def owned_paths(directory: str | os.PathLike, report: dict, *, besides: Iterable[str] = ()
+                ) -> set[str]:
+    """Paths of the run that stages other than ``besides`` write or list, and report.json:
+    what those stages must not write over or delete."""
+    besides = set(besides)
+    owned = {io.REPORT_FILE}
+    for name, stage in _STAGES.items():
+        if name not in besides:
+            owned.update(stage.files)
+            owned.update(recorded_paths(directory, report.get(name, {})))
+    return owned
+
+
 def clear_derived(directory: str | os.PathLike, section: str) -> None:
-    """Remove the files and report sections of every stage derived from ``section``."""
+    """Remove the files and report sections of every stage derived from ``section``, and the
+    folders those stages listed once they are empty (see the module's notes on what a listed
+    path may be)."""
     directory = Path(directory)
     stale = derived_stages(section)
     report = io.read_report(directory)
+    kept = owned_paths(directory, report, besides=stale)  # the report, and stages that stay
+    folders: set[str] = set()
     for name in stale:
-        listed = report.get(name, {}).get("files", [])
-        listed = [file for file in listed if isinstance(file, str)] if isinstance(
-            listed, list) else []
-        for file in (*_STAGES[name].files, *listed):
-            target = directory / Path(file).name
-            if target.is_file():
+        content = report.get(name, {})
+        for file in (*_STAGES[name].files, *recorded_paths(directory, content)):
+            target = directory / file
+            if file not in kept and target.is_file():
                 target.unlink()
-            elif target.is_dir() and file in listed:  # a folder a stage listed (an export)
-                shutil.rmtree(target)
+        folders.update(recorded_paths(directory, content, "folders"))
+    for folder in sorted(folders, key=lambda entry: entry.count("/"), reverse=True):
+        with contextlib.suppress(OSError):  # not empty: it holds files no stage wrote
+            (directory / folder).rmdir()
     if any(name in report for name in stale):
         io.write_report(directory, {key: value for key, value in report.items()
                                     if key not in stale})

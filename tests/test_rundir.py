@@ -185,6 +185,16 @@ DAMAGE = {
                        "states holds NaN"),
     "track.npz of fewer steps": ("track.npz", lambda p: _rewrite_npz(p, _set(
         "states", lambda a: a[:-2])), "has shape"),
+    "track.npz of another plan": ("track.npz", lambda p: _rewrite_npz(p, _set(
+        "plan_sha256", lambda a: np.array("0" * 64))), "another plan"),
+    "NaN in track.npz": ("track.npz", lambda p: _rewrite_npz(p, _set("states", _nan_states)),
+                         "states holds NaN"),
+    "truncated track.npz": ("track.npz", lambda p: p.write_bytes(p.read_bytes()[:700]),
+                            "not a readable .npz"),
+    "sim.npz without times": ("sim.npz", lambda p: _rewrite_npz(p, lambda arrays: arrays.pop(
+        "times")), "lacks times"),
+    "sim.npz of fewer agents": ("sim.npz", lambda p: _rewrite_npz(p, lambda arrays: arrays.update(
+        states=arrays["states"][:, :3], deviation=arrays["deviation"][:, :3])), "has shape"),
 }
 
 
@@ -203,6 +213,33 @@ def test_damaged_run_directory_is_refused_and_left_alone(damage, old_run, capsys
     assert _snapshot(old_run) == before
 
 
+def _tree(root: Path) -> dict[str, str | None]:
+    """Every file (SHA-256) and folder (None) under ``root``, by relative path."""
+    return {path.relative_to(root).as_posix(): None if path.is_dir() else _sha256(path)
+            for path in sorted(root.rglob("*"))}
+
+
+SHOW_STAGES = {"check": ["check"], "export csv": ["export", "--source", "plan"],
+               "export skybrush-json": ["export", "--format", "skybrush-json"]}
+
+
+@pytest.mark.parametrize("command", SHOW_STAGES, ids=list(SHOW_STAGES))
+@pytest.mark.parametrize("damage", DAMAGE, ids=list(DAMAGE))
+def test_check_and_export_refuse_a_damaged_directory_as_render_does(damage, command, old_run,
+                                                                    tmp_path, capsys):
+    name, spoil, problem = DAMAGE[damage]
+    spoil(old_run / name)
+    before = _tree(tmp_path)
+    assert main(["render", str(old_run), "--no-video", "--quiet"]) == 2
+    refused = _one_line_error(capsys)
+    verb, *options = SHOW_STAGES[command]
+    assert main([verb, str(old_run), *options]) == 2
+    error = _one_line_error(capsys)
+    # The same line as render's: the file, the problem and the stage to re-run.
+    assert error == refused and name in error and problem in error, error
+    assert _tree(tmp_path) == before
+
+
 def test_killed_writers_leftovers_are_removed_by_the_next_stage(old_run, capsys):
     leftovers = [".plan.npz.ab12cd_9.part.npz", ".video.mp4.zzzzzzzz.part.mp4",
                  ".report.json.0a1b2c3d.part.json"]
@@ -213,6 +250,178 @@ def test_killed_writers_leftovers_are_removed_by_the_next_stage(old_run, capsys)
     names = {p.name for p in old_run.iterdir()}
     assert not names & set(leftovers) and set(kept) <= names
     capsys.readouterr()
+
+
+def test_staging_folders_of_killed_exports_are_removed_by_the_next_stage(old_run, capsys):
+    staging = old_run / ".skybrush.0a1b2c3d.part"
+    staging.mkdir()
+    (staging / "drone_000.json").write_text("{}")
+    (old_run / ".empty.0a1b2c3d.part").mkdir()
+    # Not what a staging folder holds (a folder), or not its name: kept.
+    (old_run / ".tree.0a1b2c3d.part" / "sub").mkdir(parents=True)
+    (old_run / ".skybrush.short.part").mkdir()
+    assert main(["export", str(old_run), "--source", "plan"]) == 0
+    names = {p.name for p in old_run.iterdir()}
+    assert not names & {staging.name, ".empty.0a1b2c3d.part"}, names
+    assert {".tree.0a1b2c3d.part", ".skybrush.short.part"} <= names
+    capsys.readouterr()
+
+
+KILLED_EXPORT = """
+import os, signal, sys
+from mascot_mj.cli import main
+from mascot_mj.show import export
+written = export.write_skybrush
+def killed(folder, *arguments):
+    written(folder, *arguments)
+    os.kill(os.getpid(), signal.SIGKILL)
+export.write_skybrush = killed
+main(["export", sys.argv[1], "--format", "skybrush-json"])
+"""
+
+
+@pytest.mark.slow
+def test_a_killed_skybrush_export_leaves_nothing_after_the_next_stage(old_run, capsys):
+    killed = subprocess.run([sys.executable, "-c", KILLED_EXPORT, str(old_run)])
+    assert killed.returncode == -signal.SIGKILL
+    left = [p for p in old_run.iterdir() if p.name.startswith(".skybrush.")]
+    assert len(left) == 1 and rundir.PART_PATTERN.match(left[0].name), left  # in the run dir
+    assert not (old_run / "skybrush").exists()
+    assert main(["export", str(old_run), "--source", "plan"]) == 0
+    assert not left[0].exists()
+    capsys.readouterr()
+
+
+def _user_files(old_run: Path, tmp_path: Path) -> None:
+    """Files of the user's in and beside the run directory, which no export may change."""
+    (old_run / "mine").mkdir()
+    (old_run / "mine" / "keep.txt").write_text("mine")
+    (tmp_path / "user" / "sky").mkdir(parents=True)
+    (tmp_path / "user" / "sky" / "readme.txt").write_text("my show")
+    (tmp_path / "user" / "data.csv").write_text("a,b\n1,2\n")
+    (tmp_path / "file").write_text("x")
+
+
+#: --out ({run}: the run directory, {tmp}: its parent), --format, what the one line says.
+BAD_EXPORT_OUTS = {
+    "the plan (csv)": ("{run}/plan.npz", "csv", "plan.npz, a file of the run"),
+    "the plan": ("{run}/plan.npz", "skybrush-json", "plan.npz, a file of the run"),
+    "the scenario": ("{run}/scenario.toml", "csv", "scenario.toml, a file of the run"),
+    "the report": ("{run}/report.json", "csv", "report.json, a file of the run"),
+    "sim.npz": ("{run}/sim.npz", "skybrush-json", "sim.npz, a file of the run"),
+    "a video": ("{run}/video.mp4", "csv", "video.mp4, a file of the run"),
+    "a figure render listed": ("{run}/separation.png", "csv", "separation.png, a file of"),
+    "under the plan": ("{run}/plan.npz/x.csv", "csv", "plan.npz, a file of the run"),
+    "the run directory (csv)": ("{run}", "csv", "the run directory itself"),
+    "the run directory": ("{run}", "skybrush-json", "the run directory itself"),
+    "the run directory by ..": ("{run}/skybrush/..", "skybrush-json", "run directory itself"),
+    "its parent by .. (csv)": ("{run}/..", "csv", "is a folder"),
+    "its parent by ..": ("{run}/..", "skybrush-json", "which no export wrote"),
+    "a user's folder in the run (csv)": ("{run}/mine", "csv", "is a folder"),
+    "a user's folder in the run": ("{run}/mine", "skybrush-json", "holds keep.txt"),
+    "a user's folder": ("{tmp}/user/sky", "skybrush-json", "holds readme.txt"),
+    "an existing folder (csv)": ("{tmp}/user", "csv", "is a folder"),
+    "a user's CSV": ("{tmp}/user/data.csv", "csv", "not a CSV an export wrote"),
+    "an existing file": ("{tmp}/user/data.csv", "skybrush-json", "is a file"),
+    "under a file": ("{tmp}/file/x.csv", "csv", "is a file"),
+    "an unwritable place (csv)": ("/proc/mascot-mj.csv", "csv", "not writable"),
+    "an unwritable place": ("/proc/mascot-mj", "skybrush-json", "not writable"),
+    "empty (csv)": ("", "csv", "empty path"),
+    "empty": ("", "skybrush-json", "empty path"),
+}
+
+
+@pytest.mark.parametrize("case", BAD_EXPORT_OUTS, ids=list(BAD_EXPORT_OUTS))
+def test_export_never_writes_over_or_into_what_it_did_not_write(case, old_run, tmp_path,
+                                                                 capsys):
+    _user_files(old_run, tmp_path)
+    out, format, problem = BAD_EXPORT_OUTS[case]
+    before = _tree(tmp_path)
+    assert main(["export", str(old_run), "--format", format, "--out",
+                 out.format(run=old_run, tmp=tmp_path)]) == 2
+    error = _one_line_error(capsys)
+    assert problem in error and "--out" in error, error
+    assert _tree(tmp_path) == before
+
+
+@pytest.mark.parametrize("rate", ["inf", "nan", "1e9", "1e300", "0", "-1"])
+def test_bad_export_rate_is_one_line(rate, old_run, tmp_path, capsys):
+    before = _tree(tmp_path)
+    assert main(["export", str(old_run), "--rate", rate]) == 2
+    assert "--rate" in _one_line_error(capsys)
+    assert _tree(tmp_path) == before
+
+
+def test_an_export_too_large_for_memory_is_refused(old_run, tmp_path, monkeypatch):
+    monkeypatch.setattr(pipeline, "MAX_EXPORT_ROWS", 100)
+    before = _tree(tmp_path)
+    with pytest.raises(pipeline.MascotError, match=r"--rate 100 gives 404 rows"):
+        pipeline.export_run(old_run, rate=100.0)  # 101 samples of 4 agents
+    assert _tree(tmp_path) == before
+
+
+def _drones(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.iterdir())
+
+
+def test_exports_replace_their_own_files_and_a_new_plan_removes_only_those(old_run, tmp_path,
+                                                                           capsys):
+    _user_files(old_run, tmp_path)
+    run, user = str(old_run), tmp_path / "user"
+    outside = user / "show.csv"
+    (user / "empty").mkdir()
+    for options in (["--out", f"{run}/mine/t.csv"], ["--out", f"{run}/new/deeper/t.csv"], [],
+                    [], ["--format", "skybrush-json"], ["--out", str(outside)],
+                    ["--out", str(outside)], ["--format", "skybrush-json", "--out",
+                                              str(user / "empty")]):
+        assert main(["export", run, *options]) == 0, options  # twice: its own files again
+    # A drone file of an earlier export of more drones is replaced by this one's set.
+    (old_run / "skybrush" / "drone_999.json").write_text("{}")
+    assert main(["export", run, "--format", "skybrush-json", "--source", "plan"]) == 0
+    drones = [f"drone_{k:03d}.json" for k in range(4)]
+    assert _drones(old_run / "skybrush") == drones == _drones(user / "empty")
+    section = json.loads((old_run / "report.json").read_text())["export"]
+    assert section["files"] == ["mine/t.csv", "new/deeper/t.csv",
+                                *(f"skybrush/{name}" for name in drones), "trajectories.csv"]
+    assert section["folders"] == ["new", "new/deeper", "skybrush"]  # not mine/, not outside
+    # A hand-edited report must not make clearing leave the run directory.
+    report = json.loads((old_run / "report.json").read_text())
+    report["export"]["files"] += ["..", "../user/data.csv", str(user / "data.csv"),
+                                  "mine/../../file", "./trajectories.csv", "plan.npz"]
+    report["export"]["folders"] += ["..", "../user", str(user), "mine"]
+    report["render"]["files"] += ["../user/sky/readme.txt"]
+    (old_run / "report.json").write_text(json.dumps(report))
+    theirs = {key: value for key, value in _tree(tmp_path).items() if not key.startswith("run/")}
+    assert main(["optimise", _toml(tmp_path, "other", OTHER), "--out", run, "--quiet"]) == 0
+    assert {key: value for key, value in _tree(tmp_path).items()
+            if not key.startswith("run/")} == {**theirs, "other.toml": _sha256(tmp_path /
+                                                                              "other.toml")}
+    assert sorted(_tree(old_run)) == ["mine", "mine/keep.txt", "plan.npz", "report.json",
+                                      "scenario.toml"]
+    capsys.readouterr()
+
+
+def test_folders_an_export_creates_get_the_usual_mode(old_run, tmp_path, capsys):
+    umask = os.umask(0o027)
+    try:
+        for out in (old_run / "skybrush", tmp_path / "shows" / "sky"):
+            assert main(["export", str(old_run), "--format", "skybrush-json", "--out",
+                         str(out)]) == 0
+            assert (out.stat().st_mode & 0o777) == 0o750, out
+        assert (tmp_path / "shows").stat().st_mode & 0o777 == 0o750
+    finally:
+        os.umask(umask)
+    capsys.readouterr()
+
+
+def test_only_recorded_paths_inside_the_run_directory_are_acted_on(tmp_path):
+    (tmp_path / "run" / "sub").mkdir(parents=True)
+    (tmp_path / "run" / "link").symlink_to(tmp_path)
+    listed = ["ok.png", "sub/ok.csv", "..", "../x", str(tmp_path / "x"), "a/../b", "./a",
+              "a//b", "sub/", "", 3, "link/x", "link"]
+    assert rundir.recorded_paths(tmp_path / "run", {"files": listed}) == ["ok.png",
+                                                                          "sub/ok.csv"]
+    assert rundir.recorded_paths(tmp_path / "run", {"files": "ok.png"}) == []
 
 
 def test_a_directory_locked_by_another_process_is_refused(old_run, tmp_path, capsys):
@@ -293,7 +502,8 @@ def test_bad_model_out_is_one_line(tmp_path, capsys):
 
 BAD_VIDEO = {"--fps 0": ["--fps", "0"], "--fps -5": ["--fps", "-5"],
              "--fps nan": ["--fps", "nan"], "--fps inf": ["--fps", "inf"],
-             "--fps 1e9": ["--fps", "1e9"], "--width 0": ["--width", "0"],
+             "--fps 1e9": ["--fps", "1e9"], "--fps 1e-9": ["--fps", "1e-9"],
+             "--fps 0.5": ["--fps", "0.5"], "--width 0": ["--width", "0"],
              "--width -640": ["--width", "-640"], "--width 641": ["--width", "641"],
              "--width 4000": ["--width", "4000"], "--height 2000": ["--height", "2000"],
              "--samples -1": ["--samples", "-1"], "--trail -1": ["--trail", "-1"],
@@ -314,13 +524,15 @@ def test_render_option_limits_are_the_offscreen_buffer():
     width, height = resources.offscreen_buffer()
     assert (width, height) == (1920, 1080)  # models/arena.xml
     pipeline.VideoOptions(fps=schema.MAX_FPS, width=width, height=height)
+    pipeline.VideoOptions(fps=schema.MIN_FPS)
     with pytest.raises(ValueError, match="--width"):
         pipeline.VideoOptions(width=width + 2)
 
 
-def test_bad_render_option_on_render_leaves_the_directory_alone(old_run, capsys):
+@pytest.mark.parametrize("fps", ["0", "1e-9"])
+def test_bad_render_option_on_render_leaves_the_directory_alone(fps, old_run, capsys):
     before = _snapshot(old_run)
-    assert main(["render", str(old_run), "--fps", "0"]) == 2
+    assert main(["render", str(old_run), "--fps", fps]) == 2
     assert "--fps" in _one_line_error(capsys)
     assert _snapshot(old_run) == before
 

@@ -116,6 +116,11 @@ BAD_INPUTS = {
     "videos not a list": ({"video": {"videos": "plan"}}, "video.videos"),
     "negative trail": ({"video": {"trail": -0.5}}, "video.trail"),
     "unknown video field": ({"video": {"codec": "vp9"}}, "video.codec"),
+    "random box thinner than an agent": ({"agents": {"start": {
+        "layout": "random", "low": [0.0, 0.0], "high": [2.0, 0.05]}}}, "agents.start.high"),
+    "unreachable with safety limits": ({"terminal": {"shape": {
+        "kind": "ring", "centre": [1e6, 0.0], "radius": 0.4, "count": 4}},
+        "safety": {"min_distance": 0.1}}, "terminal.shape"),
 }
 
 

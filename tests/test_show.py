@@ -6,23 +6,28 @@ import copy
 import itertools
 import json
 import math
+import os
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 import tomli_w
 import torch
-from conftest import assert_refused
+from conftest import BASE, assert_refused
 from scipy.spatial.distance import pdist
 
 from mascot_mj import pipeline
 from mascot_mj.cli import main
+from mascot_mj.errors import ScenarioError
 from mascot_mj.physics import simulate
 from mascot_mj.plan.costs import Problem
 from mascot_mj.plan.limits import close_pairs
-from mascot_mj.scenario import resolve, shapes
+from mascot_mj.scenario import feasibility, load, memory, resolve, shapes
 from mascot_mj.show import baseline, export, safety
 
-#: A small 3D show: takeoff grid on the floor, a ring held still, a sphere at T.
+#: A small 3D show: takeoff grid on the floor, a ring held still, a sphere at T. Both formations
+#: are spaced wider than safety.min_distance (ring 0.7 m, sphere 0.63 m).
 SHOW = {
     "dimension": 3,
     "agents": {"count": 6, "radius": 0.1, "max_accel": 20.0,
@@ -36,7 +41,7 @@ SHOW = {
               "keyframe_hold": 2.0},
     "keyframes": [
         {"time": 0.8, "hold": 0.4,
-         "shape": {"kind": "ring", "centre": [0.0, 0.0, 0.8], "radius": 0.5, "count": 6}},
+         "shape": {"kind": "ring", "centre": [0.0, 0.0, 0.8], "radius": 0.7, "count": 6}},
         {"time": 2.0, "shape": {"kind": "sphere", "centre": [0.0, 0.0, 0.6], "radius": 0.5,
                                 "count": 6}},
     ],
@@ -263,6 +268,32 @@ BAD_SHOWS = {
         **d["agents"], "start": {"layout": "grid", "rows": 2, "cols": 3, "spacing": 0.5}},
         keyframes=[{"time": 2.0, "shape": {"kind": "sphere", "radius": 0.5, "count": 6}}],
         safety={}), "keyframes[0].shape.kind"),
+    # Issue 17: each of these loaded silently or ended in a traceback.
+    "zero-width text": (lambda d: d["keyframes"][0].update(
+        shape={"kind": "text", "text": "\u200b\u200b", "count": 6}), "keyframes[0].shape.text"),
+    "text with a newline": (lambda d: d["keyframes"][0].update(
+        shape={"kind": "text", "text": "MA\nSCOT", "count": 6}), "keyframes[0].shape.text"),
+    "text the font lacks": (lambda d: d["keyframes"][0].update(
+        shape={"kind": "text", "text": "中文", "count": 6}), "keyframes[0].shape.text"),
+    "text too small for its agents": (lambda d: d["keyframes"][0].update(shape={
+        "kind": "text", "text": "I", "count": 6, "height": 0.3, "centre": [0.0, 0.0, 0.8]}),
+        "keyframes[0].shape"),
+    "formation denser than min_distance": (lambda d: d["safety"].update(min_distance=0.8),
+                                           "keyframes[0].shape"),
+    "formation out of reach": (lambda d: d["keyframes"][0]["shape"].update(radius=1e6),
+                               "keyframes[0].shape"),
+    "random start thinner than an agent": (lambda d: d["agents"].update(start={
+        "layout": "random", "low": [-1.0, -1.0, 0.0], "high": [1.0, 1.0, 0.15]}),
+        "agents.start.high"),
+    # Seed 1 happens to draw every agent above the floor; seed 0 does not. Both are refused.
+    "random start below the floor (seed 0)": (lambda d: d["agents"].update(start={
+        "layout": "random", "low": [-1.5, -1.5, -0.02], "high": [1.5, 1.5, 0.6]}),
+        "agents.start.low"),
+    "random start below the floor (seed 1)": (lambda d: (d.update(seed=1), d["agents"].update(
+        start={"layout": "random", "low": [-1.5, -1.5, -0.02], "high": [1.5, 1.5, 0.6]})),
+        "agents.start.low"),
+    "points file is a directory": (lambda d: d["keyframes"][0].update(
+        shape={"kind": "points-file", "points_file": "."}), "keyframes[0].shape.points_file"),
 }
 
 
@@ -346,16 +377,22 @@ def _safe_positions() -> np.ndarray:
     return base + 0.5 * times[:, None, None] * np.array([0.0, 0.0, 1.0])
 
 
+#: Limits for three agents 5 m apart (_safe_positions), which fly no formation of the show.
+SPREAD_OUT = {"min_distance": 3.0, "max_altitude": 50.0, "allow_dense_formations": True,
+              "max_formation_error": 1e3}
+
+
 def test_a_safe_plan_passes():
-    scenario = resolve(_show(safety={"min_distance": 3.0, "max_altitude": 50.0}))
+    scenario = resolve(_show(safety=SPREAD_OUT))
     results = safety.check(scenario, _trajectory(_safe_positions(), 0.1))
     assert safety.passed(results)
     assert set(results) == {"min_distance", "max_speed_xy", "max_speed_z", "max_accel",
-                            "min_altitude", "max_altitude"}
+                            "min_altitude", "max_altitude", "keyframes[0].max_formation_error",
+                            "keyframes[1].max_formation_error"}
 
 
 def test_too_fast_and_too_close_plans_are_flagged_with_agents_and_times():
-    scenario = resolve(_show(safety={"min_distance": 3.0, "max_altitude": 50.0}))
+    scenario = resolve(_show(safety=SPREAD_OUT))
     positions = _safe_positions()
     # Agent 2 dashes along x at 20 m/s from t = 4.0 s to 4.5 s; agent 1 climbs at 3 m/s
     # from 7.0 s to 7.5 s.
@@ -434,7 +471,7 @@ def test_check_prints_the_table_and_exits_1_on_a_failed_limit(show_run, capsys):
 
 def test_check_passes_with_generous_limits(tmp_path, capsys):
     generous = {"min_distance": 0.05, "max_speed_xy": 1e3, "max_speed_z": 1e3,
-                "max_accel": 1e3}
+                "max_accel": 1e3, "max_formation_error": 1e3}
     out = tmp_path / "run"
     scenario = resolve(_show(safety=generous, optimiser={"method": "adam", "iterations": 3}))
     pipeline.optimise(scenario, out, progress=False)
@@ -483,6 +520,19 @@ def test_hermite_resampling_is_exact_on_cubics():
     np.testing.assert_allclose(v[:, 1, 2], 3 * grid ** 2 - 1, atol=1e-12)
 
 
+@pytest.mark.parametrize("duration, rate", [(2.1, 2.0), (2.0, 0.3), (1.0, 0.5)])
+def test_resampled_export_ends_on_the_final_state(duration, rate):
+    """A rate whose grid misses the last instant (2.1 s at 2 Hz), or a rate below 1 / T, still
+    exports the run's final state: a show's last formation is never dropped."""
+    times = np.linspace(0.0, duration, 8)
+    positions = np.sin(times)[:, None, None] * np.ones((1, 3, 2))
+    velocities = np.cos(times)[:, None, None] * np.ones((1, 3, 2))
+    grid, x, _ = export.resample(times, positions, velocities, rate)
+    assert grid[-1] == times[-1] and np.all(np.diff(grid) > 0)
+    np.testing.assert_array_equal(x[-1], positions[-1])
+    assert export.sample_count(times, rate) == len(grid)
+
+
 def test_export_of_a_missing_stage_is_a_one_line_error(tmp_path, capsys):
     out = tmp_path / "run"
     pipeline.optimise(resolve(_show(optimiser={"iterations": 1})), out, progress=False)
@@ -490,6 +540,35 @@ def test_export_of_a_missing_stage_is_a_one_line_error(tmp_path, capsys):
     error = capsys.readouterr().err.strip()
     assert len(error.splitlines()) == 1 and "sim.npz" in error
     assert not (out / "trajectories.csv").exists()
+
+
+def _spoil_sim(path, change) -> None:
+    arrays = dict(np.load(path))
+    change(arrays)
+    np.savez(path, **arrays)
+
+
+SIM_DAMAGE = {
+    "NaN": (lambda arrays: arrays["states"].__setitem__((3, 1, 0), np.nan), "states holds NaN"),
+    "no times": (lambda arrays: arrays.pop("times"), "lacks times"),
+    "another plan": (lambda arrays: arrays.update(plan_sha256=np.array("0" * 64)),
+                     "another plan"),
+    "fewer agents": (lambda arrays: arrays.update(states=arrays["states"][:, :5]), "has shape"),
+}
+
+
+@pytest.mark.parametrize("damage", SIM_DAMAGE, ids=list(SIM_DAMAGE))
+def test_check_refuses_a_damaged_simulation_in_one_line(damage, show_run, tmp_path, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(show_run, run)
+    change, problem = SIM_DAMAGE[damage]
+    _spoil_sim(run / "sim.npz", change)
+    report = (run / "report.json").read_bytes()
+    assert main(["check", str(run)]) == 2
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1 and "sim.npz" in error and problem in error, error
+    assert f"re-run mascot-mj simulate {run}" in error
+    assert (run / "report.json").read_bytes() == report  # no safety section written
 
 
 def test_formation_index_changes_when_each_formation_is_released():
@@ -513,3 +592,254 @@ def test_keyframe_strip_has_one_3d_panel_per_keyframe():
     assert "t = 0.8 s, hold 0.4 s" in panels[0].get_title()
     miss = float(panels[1].get_title().split("worst miss ")[1].split(" m")[0])
     assert miss < 1e-12  # the baseline lands on the sphere exactly
+
+
+# ---------------------------------------------------------------------------------------------
+# Issue 17: formations denser than the safety distance, formation errors, shapes and start
+# layouts refused in one line, bounded inputs
+
+
+def _dense_show(*, text: bool = True, allow: bool | None = None) -> dict:
+    """The 64-drone show of issue 17: safety.min_distance = 1.8 m, "OT" 10 m high (points
+    1.24 m apart), a ring of radius 12 m (1.18 m apart), landing on the takeoff grid."""
+    formations = [
+        {"time": 18.0, "hold": 3.0, "shape": {"kind": "text", "text": "OT", "count": 64,
+                                              "height": 10.0, "centre": [0.0, 0.0, 20.0],
+                                              "normal": [0.0, -1.0, 0.0]}},
+        {"time": 36.0, "hold": 3.0, "shape": {"kind": "ring", "centre": [0.0, 0.0, 20.0],
+                                              "radius": 12.0, "count": 64}},
+        {"time": 60.0, "shape": {"kind": "grid", "rows": 8, "cols": 8, "spacing": 2.0,
+                                 "centre": [0.0, 0.0, 0.25]}}]
+    safety = {"min_distance": 1.8, "max_altitude": 40.0}
+    if allow is not None:
+        safety["allow_dense_formations"] = allow
+    return {"dimension": 3,
+            "agents": {"count": 64, "radius": 0.25, "max_accel": 6.0,
+                       "start": {"layout": "grid", "rows": 8, "cols": 8, "spacing": 2.0,
+                                 "centre": [0.0, 0.0, 0.25]}},
+            "arena": {"ground": True}, "horizon": {"duration": 60.0, "steps": 300},
+            "safety": safety,
+            "costs": {"terminal_shape": 1000.0, "terminal_velocity": 10.0, "effort": 0.01,
+                      "keyframe_hold": 100.0, "separation": 100.0, "speed_limit": 100.0,
+                      "accel_limit": 100.0, "altitude": 1000.0},
+            "optimiser": {"method": "lbfgs", "iterations": 300, "initial": "straight-lines"},
+            "keyframes": formations if text else formations[1:]}
+
+
+@pytest.mark.parametrize("text, field, spacing", [(True, "keyframes[0].shape", "1.24 m"),
+                                                  (False, "keyframes[0].shape", "1.18 m")])
+def test_a_formation_denser_than_min_distance_is_refused_naming_it(text, field, spacing):
+    with pytest.raises(ScenarioError) as caught:
+        resolve(_dense_show(text=text))
+    assert caught.value.field == field
+    message = caught.value.problem
+    assert f"{spacing} apart" in message and "safety.min_distance = 1.8 m" in message
+    assert "safety.allow_dense_formations = true" in message
+    assert len(str(caught.value).splitlines()) == 1
+
+
+def test_allowed_dense_formations_load_with_a_warning_naming_each():
+    scenario = resolve(_dense_show(allow=True))
+    report = feasibility.formations(scenario)
+    for name, keyframe in (("keyframes[0]", 0), ("keyframes[1]", 1)):
+        points = scenario.keyframes[keyframe].shape.points
+        assert pdist(points).min() < 1.8  # the independent fact the warning states
+        assert report[name]["warning"].startswith(f"keyframes[{keyframe}].shape: points ")
+        assert "safety.min_distance = 1.8 m" in report[name]["warning"]
+    assert report["terminal"]["warning"] is None  # the 2 m landing grid is not dense
+    assert resolve(scenario.config).safety.allow_dense_formations  # kept in scenario.toml
+
+
+def _brute_force_misses(scenario, positions, times) -> list[float]:
+    """Worst distance from an agent to its point, over each keyframe's instant and hold, with
+    the assignment of least summed squared distance at the keyframe (all permutations)."""
+    misses = []
+    for keyframe in scenario.keyframes:
+        first = int(np.argmin(np.abs(times - keyframe.time)))
+        last = int(np.argmin(np.abs(times - keyframe.time - keyframe.hold)))
+        targets = keyframe.placed_shape.points
+        best = min(itertools.permutations(range(len(targets))), key=lambda order: (
+            (positions[first] - targets[list(order)]) ** 2).sum())
+        misses.append(max(np.linalg.norm(positions[t] - targets[list(best)], axis=1).max()
+                          for t in range(first, last + 1)))
+    return misses
+
+
+def test_formation_errors_match_a_brute_force_assignment_and_can_fail():
+    scenario = resolve(_show())
+    flown = baseline.straight_line_baseline(scenario)
+    positions = flown.positions + np.random.default_rng(5).normal(
+        scale=0.05, size=flown.positions.shape)
+    positions[5, 3] += [0.2, 0.0, 0.0]  # inside the ring's hold (0.8 s to 1.2 s), not at 0.8 s
+    run = baseline.Trajectory(flown.times, positions, flown.velocities, flown.accelerations)
+    expected = _brute_force_misses(scenario, positions, flown.times)
+    errors = safety.formation_errors(scenario, run)
+    assert [error["keyframe"] for error in errors] == ["keyframes[0]", "keyframes[1]"]
+    np.testing.assert_allclose([error["worst"] for error in errors], expected, rtol=1e-12)
+    assert errors[0]["agent"] == 3 and errors[0]["at"] == pytest.approx(1.0)
+    between = (expected[0] + expected[1]) / 2
+    limits = {**SHOW["safety"], "max_formation_error": between}
+    results = safety.check(resolve(_show(safety=limits)), run)
+    first, second = (results[f"keyframes[{k}].max_formation_error"] for k in (0, 1))
+    assert (first["pass"], second["pass"]) == (expected[0] <= between, expected[1] <= between)
+    assert {first["pass"], second["pass"]} == {True, False}
+    assert first["limit"] == between
+
+
+def test_the_default_formation_error_limit_is_half_the_minimum_distance():
+    assert resolve(_show()).safety.max_formation_error == SHOW["safety"]["min_distance"] / 2
+
+
+def test_check_prints_each_keyframes_worst_miss(show_run, capsys):
+    main(["check", str(show_run)])
+    output = capsys.readouterr().out
+    report = json.loads((show_run / "report.json").read_text())["safety"]
+    scenario, plan = pipeline.load_run(show_run)
+    flown = safety.from_states(plan["times"], plan["states"], scenario.horizon.dt)
+    expected = _brute_force_misses(scenario, flown.positions, flown.times)
+    for k, miss in enumerate(expected):
+        entry = report["plan"][f"keyframes[{k}].max_formation_error"]
+        assert entry["worst"] == pytest.approx(miss, rel=1e-9)
+        row = next(line for line in output.splitlines()
+                   if line.startswith("plan") and f"keyframes[{k}].max_formation_error" in line)
+        assert f"{miss:.4g}" in row and ("pass" if entry["pass"] else "FAIL") in row
+        if not entry["pass"]:
+            assert f"plan.keyframes[{k}].max_formation_error" in report["failures"]
+    assert report["limits"]["max_formation_error"] == scenario.safety.max_formation_error
+
+
+@pytest.mark.slow
+def test_the_issue_show_plan_misses_its_dense_formations_and_check_fails(tmp_path, capsys):
+    out = tmp_path / "run"
+    document = _dense_show(allow=True)
+    document["optimiser"]["iterations"] = 60
+    pipeline.optimise(resolve(document), out, progress=False)
+    assert main(["check", str(out)]) == 1
+    output = capsys.readouterr().out
+    report = json.loads((out / "report.json").read_text())["safety"]
+    for k in (0, 1):  # a ring 1.18 m apart cannot be flown 1.8 m apart without missing it
+        assert not report["plan"][f"keyframes[{k}].max_formation_error"]["pass"]
+        assert f"plan.keyframes[{k}].max_formation_error" in output
+
+
+def test_a_formation_out_of_reach_warns_without_safety_limits(make_scenario):
+    scenario = make_scenario({"terminal": {"shape": {"kind": "ring", "centre": [1e6, 0.0],
+                                                     "radius": 0.4, "count": 4}}})
+    warning = feasibility.formations(scenario)["terminal"]["warning"]
+    assert warning.startswith("terminal.shape: unreachable formation: point ")
+    # max_accel 50 m/s^2, T = 1 s, dt = 0.1 s: at most 50 * 1 * 1.1 / 2 m along any axis.
+    assert "27.5 m by t = 1 s" in warning
+
+
+def test_text_dollars_are_drawn_literally_not_as_mathtext():
+    def contours(text):
+        return len(shapes.glyph_outline(text).to_polygons(closed_only=True))
+    # Two dollar signs and an x, not mathtext's italic x alone.
+    assert contours("$x$") == 2 * contours("$") + contours("x")
+    resolve(_show(keyframes=[SHOW["keyframes"][0], {"time": 2.0, "shape": {
+        "kind": "text", "text": "$\\frac$", "count": 6, "height": 2.0, "centre": [0, 0, 1.0]}}],
+        safety={**SHOW["safety"], "max_altitude": 3.0}))
+
+
+def _points_file_show(tmp_path, content: str | None) -> Path:
+    if content is not None:
+        (tmp_path / "points.csv").write_text(content)
+    document = _show()
+    document["keyframes"][0]["shape"] = {"kind": "points-file", "points_file": "points.csv"}
+    path = tmp_path / "show.toml"
+    path.write_text(tomli_w.dumps(document))
+    return path
+
+
+@pytest.mark.filterwarnings("error")  # numpy's "input contained no data" must not escape
+@pytest.mark.parametrize("content", ["", "# x, y, z\n\n# nothing else\n"])
+def test_an_empty_points_file_is_one_line(content, tmp_path, capsys):
+    assert_refused(_points_file_show(tmp_path, content), "keyframes[0].shape.points_file",
+                   tmp_path, capsys)
+
+
+def test_an_unreadable_points_file_is_one_line(tmp_path, capsys, monkeypatch):
+    # Tests may run as root, whom mode 000 does not stop: the read itself is made to fail.
+    def denied(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+    monkeypatch.setattr(np, "loadtxt", denied)
+    path = _points_file_show(tmp_path, "0,0,1\n")
+    assert_refused(path, "keyframes[0].shape.points_file", tmp_path, capsys)
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() == 0,
+                    reason="root reads files of mode 000")
+def test_a_points_file_of_mode_000_is_one_line(tmp_path, capsys):
+    path = _points_file_show(tmp_path, "0,0,1\n")
+    (tmp_path / "points.csv").chmod(0)
+    assert_refused(path, "keyframes[0].shape.points_file", tmp_path, capsys)
+    (tmp_path / "points.csv").chmod(0o644)
+
+
+def test_a_points_file_beyond_the_point_limit_is_refused_unread(tmp_path, capsys):
+    rows = np.random.default_rng(0).uniform(0.2, 0.9, size=(load.MAX_POINTS + 1, 3))
+    path = _points_file_show(tmp_path, None)
+    np.savetxt(tmp_path / "points.csv", rows, delimiter=",", fmt="%.6f")
+    assert_refused(path, "keyframes[0].shape.points_file", tmp_path, capsys)
+
+
+def test_shapes_declaring_too_many_points_are_refused_before_building(monkeypatch):
+    monkeypatch.setattr(load, "MAX_POINTS", 10)
+    ring = {"kind": "ring", "centre": [0.0, 0.0, 0.8], "radius": 0.7, "count": 11}
+    with pytest.raises(ScenarioError) as caught:
+        resolve(_show(keyframes=[{"time": 0.8, "shape": ring}, SHOW["keyframes"][1]]))
+    assert caught.value.field == "keyframes[0].shape.count"
+    # Six points each, twelve in all: the second keyframe brings the show beyond ten.
+    with pytest.raises(ScenarioError) as caught:
+        resolve(_show())
+    assert caught.value.field == "keyframes[1].shape" and "12" in caught.value.problem
+
+
+def test_text_beyond_its_point_limit_is_refused(monkeypatch):
+    monkeypatch.setattr(shapes, "TEXT_MAX_POINTS", 5)
+    text = {"kind": "text", "text": "MASCOT", "count": 6, "height": 2.0, "centre": [0, 0, 1.0]}
+    with pytest.raises(ScenarioError) as caught:
+        resolve(_show(keyframes=[SHOW["keyframes"][0], {"time": 2.0, "shape": text}],
+                      safety={**SHOW["safety"], "max_altitude": 3.0}))
+    assert caught.value.field == "keyframes[1].shape.count"
+
+
+def test_the_memory_estimate_counts_every_keyframe(monkeypatch):
+    def show(points: int) -> dict:
+        frames = [{"time": 0.5, "shape": {"kind": "ring", "radius": 2000.0, "count": points}},
+                  {"time": 1.0, "shape": {"kind": "ring", "radius": 100.0, "count": 2000}}]
+        # 2000 agents: the keyframes' (N, M) matrices then outweigh the interpreter's allowance.
+        return {**{k: v for k, v in copy.deepcopy(BASE).items() if k != "terminal"},
+                "agents": {"count": 2000, "start": {"layout": "grid", "rows": 40, "cols": 50}},
+                "keyframes": frames}
+    estimates = []
+    peak = memory.peak_bytes
+    monkeypatch.setattr(memory, "peak_bytes", lambda size: estimates.append(peak(size))
+                        or estimates[-1])
+    resolve(show(4))
+    small = estimates[-1]
+    resolve(show(50_000))
+    # At least one (N, M) float64 matrix more for the first keyframe's 50 000 points.
+    assert estimates[-1]["terminal"] - small["terminal"] >= 2000 * 49_996 * 8
+    monkeypatch.setattr(memory, "available_bytes", lambda device="cpu": small["total"] + 1000)
+    with pytest.raises(ScenarioError, match="needs about") as caught:
+        resolve(show(50_000))
+    assert caught.value.field == "keyframes"
+
+
+def test_the_keyframe_strip_draws_a_bounded_number_of_panels():
+    from mascot_mj.media import figures
+
+    frames = [{"time": 0.05 * (k + 1), "shape": {"kind": "ring", "centre": [0.1 * k, 0.0],
+                                                  "radius": 0.4, "count": 4}}
+              for k in range(3 * figures.KEYFRAME_PANELS)]
+    scenario = resolve({**{k: v for k, v in copy.deepcopy(BASE).items() if k != "terminal"},
+                        "horizon": {"duration": 0.05 * len(frames), "steps": len(frames)},
+                        "keyframes": frames})
+    positions = baseline.straight_line_baseline(scenario).positions
+    figure = figures.keyframe_strip_figure(scenario, positions, title="many")
+    panels = figure.get_axes()
+    assert len(panels) == figures.KEYFRAME_PANELS
+    assert panels[0].get_title().startswith("t = 0.05 s")
+    assert panels[-1].get_title().startswith(f"t = {frames[-1]['time']:g} s")
+    assert f"{figures.KEYFRAME_PANELS} of {len(frames)} keyframes" in figure.get_suptitle()

@@ -1,8 +1,12 @@
 """Real signals sent to a running ``mascot-mj``: the best plan kept on SIGINT/SIGTERM, Ctrl-C
-while a video is encoded, and what a killed writer leaves removed by the next stage."""
+while a video is encoded, and what a killed writer leaves removed by the next stage; a signal
+while torch imports, while handlers change, or swallowed by library code; and a sweep
+interrupted or killed, with its fork server and workers."""
 
 from __future__ import annotations
 
+import contextlib
+import csv
 import json
 import os
 import signal
@@ -15,6 +19,7 @@ from unittest import mock
 import numpy as np
 import pytest
 import tomli_w
+from conftest import BASE
 
 from mascot_mj import pipeline
 from mascot_mj.cli import main
@@ -154,3 +159,210 @@ def test_signal_to_the_process_group_while_a_video_is_encoded(signum, simulated_
         assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
         assert f"interrupted by {signal.Signals(signum).name}" in err
     assert not _hidden(simulated_run)  # ... the next stage removes
+
+
+# --- Handlers first, and no signal lost ------------------------------------------------------
+
+def _torch_loading(pid: int) -> bool:
+    """Whether process ``pid`` has begun loading torch's libraries (read from /proc)."""
+    try:
+        return "libtorch" in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+ENTRIES = {"python -m mascot_mj": [sys.executable, "-m", "mascot_mj"],
+           "mascot-mj": [str(Path(sys.executable).with_name("mascot-mj"))]}
+
+
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs /proc to pace itself")
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("entry", list(ENTRIES))
+def test_a_signal_while_torch_imports_ends_in_one_line(entry, signum, tmp_path):
+    """The handlers are in before the stages are imported (torch alone takes seconds)."""
+    command = ENTRIES[entry]
+    if not Path(command[0]).exists():
+        pytest.skip(f"{command[0]} is not installed")
+    out = tmp_path / "run"
+    process = subprocess.Popen([*command, "optimise", "split", "--out", str(out), "--quiet"],
+                               env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait(lambda: _torch_loading(process.pid), process, timeout=120)
+        process.send_signal(signum)
+        _, err = process.communicate(timeout=120)
+    finally:
+        process.kill()
+    assert process.returncode == 130, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert f"interrupted by {signal.Signals(signum).name}" in err
+    assert not out.exists()
+
+
+def test_an_interrupt_inside_a_finalizer_still_stops_the_command(monkeypatch, capsys):
+    """Python runs a signal's handler wherever the main thread is, also inside ``__del__``,
+    where a KeyboardInterrupt is only reported as ignored and the work goes on (a run then
+    finished with exit 0): it is raised again once the finalizer is over."""
+    from mascot_mj import cli
+
+    class Finalised:
+        def __del__(self):
+            signal.raise_signal(signal.SIGINT)  # its handler runs here, inside __del__
+
+    finished = []
+
+    def command(_args) -> int:
+        Finalised()  # dropped at once
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:  # work that the interrupt must stop
+            pass
+        finished.append(True)
+        return 0
+
+    monkeypatch.setattr(cli, "_cmd_list", command)
+    assert main(["list"]) == 130
+    assert finished == []
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "interrupted by SIGINT" in err
+
+
+def _handlers() -> tuple:
+    return tuple(signal.getsignal(signum) for signum in (signal.SIGINT, signal.SIGTERM))
+
+
+@pytest.mark.parametrize("inside", ["handled", "deferred"])
+@pytest.mark.parametrize("at", range(4))
+def test_a_signal_while_handlers_change_is_neither_lost_nor_leaves_them_changed(inside, at,
+                                                                                monkeypatch):
+    """SIGINT arriving just after the ``at``-th change of a handler (where Python runs a
+    signal's handler next) interrupts, now or once the block ends, and every handler is
+    restored. ``handled`` wraps a deferred block, as the CLI's stages do; ``deferred`` alone
+    is the Python API's case."""
+    from mascot_mj import signals
+
+    before = _handlers()
+    real = signal.signal
+    changes = []
+
+    def change_then_sigint(signum, handler):
+        previous = real(signum, handler)
+        changes.append(signum)
+        if len(changes) == at + 1:
+            signal.raise_signal(signal.SIGINT)  # runs the handler now in force
+        return previous
+
+    monkeypatch.setattr(signal, "signal", change_then_sigint)
+    interrupted = False
+    try:
+        if inside == "handled":
+            with signals.handled():
+                with signals.deferred():
+                    pass
+        else:
+            with signals.deferred():
+                pass
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        after = _handlers()
+        for signum, handler in zip((signal.SIGINT, signal.SIGTERM), before, strict=True):
+            real(signum, handler)
+    assert after == before
+    if len(changes) > at:  # the signal came
+        recorded = inside == "handled" and signals.received() == signal.SIGINT
+        assert interrupted or recorded
+
+
+# --- Sweeps: Ctrl-C, kill and kill -9 -----------------------------------------------------------
+
+def _group(leader: int) -> dict[int, tuple[int, float]]:
+    """Processes of ``leader``'s process group: pid -> (parent pid, CPU seconds)."""
+    found = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[2]) == leader:
+            found[int(stat.parent.name)] = (int(fields[1]), (int(fields[11]) + int(fields[12]))
+                                            / os.sysconf("SC_CLK_TCK"))
+    return found
+
+
+def _endless_sweep(folder: Path) -> Path:
+    """A sweep of two cases: one of two iterations, one that never ends by itself."""
+    folder.mkdir()
+    scenario = {**BASE, "optimiser": {"method": "adam", "iterations": 10 ** 9, "decay": 1.0,
+                                      "ftol": 0.0, "xtol": 0.0, "gtol": 1e-300}}
+    (folder / "endless.toml").write_text(tomli_w.dumps(scenario))
+    (folder / "sweep.toml").write_text(tomli_w.dumps({
+        "scenario": "endless.toml", "stages": ["optimise"],
+        "grid": {"optimiser.iterations": [2, 10 ** 9]}}))
+    return folder / "sweep.toml"
+
+
+@pytest.fixture
+def running_sweep(tmp_path):
+    """A local sweep of :func:`_endless_sweep` on two workers in its own session, once the short
+    case is written and the other computes: one worker idles, one is busy."""
+    temporary = tmp_path / "tmp"
+    temporary.mkdir()
+    out = tmp_path / "out"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "mascot_mj", "sweep", str(_endless_sweep(tmp_path / "in")),
+         "--out", str(out), "--workers", "2", "--quiet"],
+        env={**ENV, "TMPDIR": str(temporary)}, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, start_new_session=True)
+
+    def computing() -> bool:  # the workers are the fork server's children
+        group = _group(process.pid)
+        busy = [pid for pid, (parent, seconds) in group.items()
+                if parent != process.pid and parent in group and seconds > 1.0]
+        done = [p for p in (out / "cases").glob("*") if not p.name.startswith(".")]
+        return len(busy) >= 1 and len(done) == 1
+
+    try:
+        _wait(computing, process)
+        yield process, out, temporary
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(process.pid, signal.SIGKILL)
+        process.kill()
+
+
+def _gone(leader: int, *, timeout: float = 30) -> bool:
+    deadline = time.monotonic() + timeout
+    while _group(leader) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return not _group(leader)
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+@pytest.mark.parametrize("how", ["Ctrl-C to the group", "SIGTERM to the sweep"])
+def test_an_interrupted_sweep_prints_one_line_and_stops_its_workers(how, running_sweep):
+    process, out, temporary = running_sweep
+    if how == "Ctrl-C to the group":
+        os.killpg(process.pid, signal.SIGINT)
+    else:
+        process.send_signal(signal.SIGTERM)
+    _, err = process.communicate(timeout=120)
+    name = "SIGINT" if how.startswith("Ctrl-C") else "SIGTERM"
+    lines = err.strip().splitlines()
+    assert process.returncode == 130, err
+    assert "Traceback" not in err and len(lines) == 2, err  # "2 cases of ... on ...", then this
+    assert lines[1].startswith(f"mascot-mj: interrupted by {name}")
+    assert _gone(process.pid)  # the fork server and the workers too, with their cases' folders
+    assert not list(temporary.glob("mascot-case-*"))
+    with open(out / "results.csv", newline="") as handle:
+        assert sorted(row["status"] for row in csv.DictReader(handle)) == ["ok", "pending"]
+    assert len(list((out / "cases").iterdir())) == 1  # the short case, and nothing partial
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+def test_a_killed_sweep_leaves_no_process_running(running_sweep):
+    process, _, temporary = running_sweep
+    process.send_signal(signal.SIGKILL)
+    process.communicate(timeout=60)
+    assert process.returncode == -signal.SIGKILL
+    assert _gone(process.pid), _group(process.pid)
+    assert not list(temporary.glob("mascot-case-*"))

@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import fcntl
+import os
 import shutil
 import socket
 import sys
+import tempfile
 from pathlib import Path
+from unittest import mock
 
 import pytest
 import tomli_w
@@ -277,3 +281,144 @@ def test_shipped_study_validates_and_is_not_a_scenario():
     assert warnings == []  # its seeds change the start layout
     assert sweep.metric == "simulation.agent_contacts" and sweep.seeds == (0, 1, 2)
     assert sweep.stages == ("optimise", "simulate") and len(sweep.cases) == 60
+
+
+def _points_file(path: Path, points: list[list[float]]) -> None:
+    path.write_text("\n".join(f"{x}, {y}" for x, y in points) + "\n")
+
+
+def test_paths_are_relative_to_the_file_that_names_them(tmp_path, monkeypatch):
+    """The base scenario's points_file is found beside it, a points_file the sweep sets beside
+    the sweep file, whatever the working directory holds: cases carry the points themselves."""
+    ring = [[0.0, 0.5], [0.5, 0.0], [0.0, -0.5], [-0.5, 0.0]]
+    square = [[0.4, 0.4], [0.4, -0.4], [-0.4, -0.4], [-0.4, 0.4]]
+    (tmp_path / "base").mkdir()
+    _points_file(tmp_path / "base" / "pts.csv", ring)
+    base = {**TINY, "terminal": {"shape": {"kind": "points-file", "points_file": "pts.csv"}}}
+    (tmp_path / "base" / "scenario.toml").write_text(tomli_w.dumps(base))
+    (tmp_path / "study").mkdir()
+    _points_file(tmp_path / "study" / "square.csv", square)
+    sweep_file = tmp_path / "study" / "sweep.toml"
+    sweep_file.write_text(tomli_w.dumps({
+        "scenario": "../base/scenario.toml", "stages": ["optimise"],
+        "grid": {"terminal.shape.points_file": ["pts.csv", "square.csv"]},
+        "cases": [{"costs.congestion": 1.0}]}))
+    (tmp_path / "study" / "pts.csv").write_text("# the study's own pts.csv\n" + "\n".join(
+        f"{x}, {y}" for x, y in square) + "\n")
+    decoy = tmp_path / "elsewhere"
+    decoy.mkdir()
+    _points_file(decoy / "pts.csv", [[9.0, 9.0]] * 4)  # a file of the same name where we run
+    monkeypatch.chdir(decoy)
+    sweep, _ = load_sweep(sweep_file)
+    shapes = [case.config["terminal"]["shape"] for case in sweep.cases]
+    assert all(shape["kind"] == "points" for shape in shapes)  # no file needed where it runs
+    assert [shape["points"] for shape in shapes] == [square, square, ring]
+    assert sweep_run.run_case(sweep.cases[2], stages=("optimise",)).status == "ok"
+
+
+def _sweep_cli(path: Path, out: Path | str, *options: str) -> list[str]:
+    return ["sweep", str(path), "--out", str(out), "--workers", "1", "--quiet", *options]
+
+
+def _one_line(capsys) -> str:
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    return err
+
+
+def test_a_run_directory_is_not_a_sweep_folder(tmp_path, capsys):
+    run = tmp_path / "run"
+    (tmp_path / "tiny.toml").write_text(tomli_w.dumps(TINY))
+    assert main(["optimise", str(tmp_path / "tiny.toml"), "--out", str(run), "--quiet"]) == 0
+    before = sorted(p.name for p in run.iterdir())
+    capsys.readouterr()
+    assert main(_sweep_cli(_write_sweep(tmp_path / "in"), run)) == 2
+    assert "is a run directory (it holds plan.npz)" in _one_line(capsys)
+    assert sorted(p.name for p in run.iterdir()) == before
+
+
+def test_a_sweep_folder_another_process_holds_is_refused(tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    holder = os.open(out, os.O_RDONLY | os.O_DIRECTORY)  # as a running sweep holds it
+    try:
+        fcntl.flock(holder, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        assert main(_sweep_cli(_write_sweep(tmp_path / "in"), out)) == 2
+    finally:
+        os.close(holder)
+    assert "is in use by another mascot-mj process" in _one_line(capsys)
+    assert list(out.iterdir()) == []
+
+
+BAD_OPTIONS = {
+    "port out of range": (["--scheduler", "tcp://127.0.0.1:99999"], "--scheduler"),
+    "no port": (["--scheduler", "tcp://127.0.0.1"], "--scheduler"),
+    "port not a number": (["--scheduler", "tcp://127.0.0.1:x86"], "--scheduler"),
+    "negative timeout": (["--scheduler-timeout", "-1"], "--scheduler-timeout"),
+    "zero timeout": (["--scheduler-timeout", "0"], "--scheduler-timeout"),
+    "NaN timeout": (["--scheduler-timeout", "nan"], "--scheduler-timeout"),
+    "infinite timeout": (["--scheduler-timeout", "inf"], "--scheduler-timeout"),
+    "huge timeout": (["--scheduler-timeout", "1e9"], "--scheduler-timeout"),
+}
+
+
+@pytest.mark.parametrize("name", list(BAD_OPTIONS))
+def test_bad_scheduler_options_exit_2_with_one_line(tmp_path, capsys, name):
+    options, named = BAD_OPTIONS[name]
+    if "--scheduler" not in options:  # a reachable-looking scheduler: only the timeout is bad
+        options = [*options, "--scheduler", f"tcp://127.0.0.1:{_free_port()}"]
+    path, out = _write_sweep(tmp_path / "in"), tmp_path / "out"
+    arguments = [a for a in _sweep_cli(path, out, *options) if a not in ("--workers", "1")]
+    assert main(arguments) == 2
+    assert named in _one_line(capsys)
+    assert not out.exists()
+
+
+def _unreadable(path: Path):
+    """Reading ``path`` fails as for a file without read permission (the tests run as root)."""
+    read_text = Path.read_text
+
+    def read(self, *args, **kwargs):
+        if self == path:
+            raise PermissionError(13, "Permission denied")
+        return read_text(self, *args, **kwargs)
+    return mock.patch.object(Path, "read_text", read)
+
+
+@pytest.mark.parametrize("problem", ["sweep binary", "sweep unreadable", "sweep a folder",
+                                     "base binary", "base unreadable"])
+def test_an_unusable_sweep_or_base_file_exits_2_with_one_line(tmp_path, capsys, problem):
+    path, out = _write_sweep(tmp_path / "in"), tmp_path / "out"
+    target = path if problem.startswith("sweep") else tmp_path / "in" / "tiny.toml"
+    if problem.endswith("binary"):
+        target.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
+    if problem.endswith("folder"):
+        target.unlink()
+        target.mkdir()
+    with _unreadable(target if problem.endswith("unreadable") else None):
+        assert main(_sweep_cli(path, out)) == 2
+    err = _one_line(capsys)
+    assert str(target) in err and not out.exists()
+    assert {"binary": "not a text file", "unreadable": "cannot be read (Permission denied)",
+            "folder": "is a directory"}[problem.split()[-1]] in err
+
+
+@pytest.mark.parametrize("where", ["a file", "under a file", "empty", "unwritable"])
+def test_an_unusable_out_exits_2_with_one_line(tmp_path, capsys, where):
+    (tmp_path / "file").write_text("not a folder")
+    out = {"a file": tmp_path / "file", "under a file": tmp_path / "file" / "out",
+           "empty": "", "unwritable": tmp_path / "locked" / "out"}[where]
+    (tmp_path / "locked").mkdir()
+    mkstemp = tempfile.mkstemp
+
+    def refuse(*args, dir=None, **kwargs):
+        if dir is not None and Path(dir) == tmp_path / "locked":
+            raise PermissionError(13, "Permission denied")
+        return mkstemp(*args, dir=dir, **kwargs)
+
+    with mock.patch.object(tempfile, "mkstemp", refuse):
+        assert main(_sweep_cli(_write_sweep(tmp_path / "in"), out)) == 2
+    err = _one_line(capsys)
+    assert "--out" in err or "sweep folder" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "in", "locked"]
+    assert list((tmp_path / "locked").iterdir()) == []

@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 import json
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -586,11 +587,162 @@ def test_wall_latency_applies_late_resolves_with_their_start_adjusted(make_scena
         assert event.stop_reason == "time budget"
         wall = event.started + latency_steps(event.seconds, dt)
         expected = max(event.step, wall)
-        assert event.applied == (expected if expected < event.end else None)
+        assert event.arrived == expected
+        taken = expected < event.end and not event.rejected
+        assert event.applied == (expected if taken else None)
         if event.applied is not None:
             skip = event.applied - event.step
             np.testing.assert_array_equal(result.plan_positions[event.applied],
                                           event.positions[skip])
+
+
+def continued_by_hand(scenario: Scenario, x: np.ndarray, v: np.ndarray, controls: np.ndarray,
+                      plan_x: np.ndarray, plan_v: np.ndarray) -> np.ndarray:
+    """The commands (K, N, d) the loop sends following a plan (controls and states (K, N, d))
+    from state (x, v) when nothing disturbs it, written out: the feedback law, clipped, then
+    MuJoCo's semi-implicit Euler substeps."""
+    options, horizon, bound = scenario.tracking, scenario.horizon, scenario.agents.max_accel
+    h, commands = horizon.dt / horizon.substeps, []
+    for u, xp, vp in zip(controls, plan_x, plan_v, strict=True):
+        command = np.clip(u + options.position_gain * (xp - x) + options.velocity_gain * (vp - v),
+                          -bound, bound)
+        for _ in range(horizon.substeps):
+            v = v + h * command
+            x = x + h * v
+        commands.append(command)
+    return np.array(commands)
+
+
+@pytest.mark.parametrize("horizon", [None, 0.4])
+@pytest.mark.parametrize("budget", [1e-9, None])
+def test_a_resolve_takes_over_only_if_it_improves_on_the_plan_in_force(make_scenario, budget,
+                                                                        horizon):
+    tracking = {"threshold": 0.01, "max_resolves": 1}
+    tracking.update({} if budget is None else {"solve_budget": budget})
+    tracking.update({} if horizon is None else {"horizon": horizon})
+    # The terminal shape weighed as in the shipped scenarios, well above the effort.
+    changes = {**PUSHED, "costs": {"terminal_shape": 100.0}}
+    scenario = make_scenario({**changes, "tracking": tracking})
+    plan = solve(Problem(scenario), progress=False)
+    result = run_plan(scenario, plan)
+    (event,) = result.resolves
+    start, end, steps = event.step, event.end, scenario.horizon.steps
+    # The same objective from the same (measured) state: the re-solve's plan against the plan
+    # in force continued by the loop.
+    state = {"positions": result.positions[start], "velocities": result.velocities[start],
+             "steps": end - start}
+    problem = (Problem(scenario, **state) if end == steps else
+               RecedingProblem(scenario, tail=plan.controls[end:], **state))
+    continued = continued_by_hand(scenario, result.positions[start], result.velocities[start],
+                                  plan.controls[start:end], plan.positions[start:end],
+                                  plan.velocities[start:end])
+    kept = problem.evaluate(problem.tensor(continued))[0].item()
+    new = problem.evaluate(problem.tensor(event.controls))[0].item()
+    assert event.in_force_cost == pytest.approx(kept, rel=1e-9)
+    assert event.cost == pytest.approx(new, rel=1e-9)
+    assert event.rejected == (not new < kept)
+    report = tracking_report(scenario, result, open_loop_terminal_shape_emd=1.0)
+    assert report["rejected_resolves"] == int(event.rejected)
+    assert report["resolve_events"][0]["rejected"] == event.rejected
+    feedback_only = run_plan(make_scenario({**changes, "tracking": {"max_resolves": 0}}), plan)
+    if budget is None:
+        # A full solve of this convex one-agent problem beats any other controls.
+        assert not event.rejected and event.applied == start
+        np.testing.assert_array_equal(result.plan_positions[start:end + 1], event.positions)
+    else:
+        # Stopped after its first evaluation: the plan in force's raw controls from the pushed
+        # state, which keep the push's offset that the feedback removes, at a terminal cost
+        # far above the feedback's effort. Kept out.
+        assert event.iterations == 0 and event.rejected and event.applied is None
+        assert np.array_equal(result.plan_positions, plan.positions)
+        assert np.array_equal(result.positions, feedback_only.positions)
+
+
+def test_a_budget_that_buys_no_iteration_leaves_the_tracked_run_unharmed():
+    runs = disturbed_runs("split-push")
+    starved = load_scenario("split-push", overrides={"tracking.solve_budget": 1e-9})
+    feedback_only = load_scenario("split-push", overrides={"tracking.max_resolves": 0})
+    tracked = run_plan(starved, runs.plan)
+    assert tracked.resolves and all(r.iterations == 0 for r in tracked.resolves)
+    emd = metrics.terminal_shape_emd(starved, tracked.positions[-1])
+    alone = run_plan(feedback_only, runs.plan)
+    reference = metrics.terminal_shape_emd(starved, alone.positions[-1])
+    assert emd <= reference * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("mode", ["divergence", "receding"])
+def test_wall_latency_without_a_budget_allots_the_time_until_the_next_resolve(
+        make_scenario, monkeypatch, mode):
+    budgets, real_solve = [], track_module.solve
+
+    def recording(problem, **options):
+        budgets.append(options["time_budget"])
+        return real_solve(problem, **options)
+    monkeypatch.setattr(track_module, "solve", recording)
+    scenario = make_scenario({**PUSHED, "tracking": {
+        "mode": mode, "latency": "wall", "threshold": 0.01, "min_interval": 3, "every": 2}})
+    plan = solve(Problem(scenario), progress=False)
+    result = run_plan(scenario, plan)
+    assert result.resolves and len(budgets) == len(result.resolves)
+    dt, steps = scenario.horizon.dt, scenario.horizon.steps
+    interval = 2 if mode == "receding" else 3
+    previous = 0.0
+    for event, budget in zip(result.resolves, budgets, strict=True):
+        # The steps until the next re-solve may start, at most half of what remains.
+        allotted = max(1, min(interval, (steps - event.started) // 2))
+        assert event.budget == budget
+        assert budget == pytest.approx(track_module.WALL_BUDGET_SHARE * allotted * dt)
+        assert 0 < track_module.WALL_BUDGET_SHARE < 1
+        assert event.step == event.started + max(allotted, latency_steps(previous, dt))
+        previous = event.seconds
+
+
+def test_a_late_resolve_is_reported_and_takes_over_when_it_arrives(make_scenario, monkeypatch):
+    scenario = make_scenario({**PUSHED, "tracking": {
+        "latency": "wall", "threshold": 0.01, "min_interval": 1, "max_resolves": 2}})
+    plan = solve(Problem(scenario), progress=False)
+    # Every re-solve "takes" 0.25 s of the loop's clock (the optimiser keeps the real one):
+    # 2.5 control steps, against the 1-step allotment of the first re-solve.
+    ticks = iter(np.arange(1000) * 0.25)
+    monkeypatch.setattr(track_module, "time", SimpleNamespace(perf_counter=lambda: next(ticks)))
+    result = run_plan(scenario, plan)
+    first, second = result.resolves
+    assert first.seconds == second.seconds == 0.25
+    assert (first.step - first.started, first.arrived - first.started) == (1, 3)
+    # The next one plans for the wall time the last one took, and arrives on time.
+    assert second.step - second.started == second.arrived - second.started == 3
+    report = tracking_report(scenario, result, open_loop_terminal_shape_emd=1.0)
+    events = report["resolve_events"]
+    assert [e["late"] for e in events] == [True, False]
+    assert [e["late_steps"] for e in events] == [2, 0]
+    assert report["late_resolves"] == 1
+    if first.applied is not None:
+        assert first.applied == first.arrived
+        np.testing.assert_array_equal(result.plan_positions[first.applied], first.positions[2])
+
+
+def test_a_latency_below_one_physics_step_is_refused(make_scenario):
+    # BASE: dt = 0.1 s, 2 substeps, so a physics step of 0.05 s.
+    with pytest.raises(ScenarioError) as error:
+        make_scenario({"tracking": {"latency": 0.01}})
+    assert error.value.field == "tracking.latency"
+    assert "physics step" in str(error.value) and "0.05 s" in str(error.value)
+    assert len(str(error.value).splitlines()) == 1
+    for latency in (0.0, 0.05, 0.07, "none", "wall"):
+        assert make_scenario({"tracking": {"latency": latency}}).tracking.latency == latency
+
+
+@pytest.mark.slow
+def test_wall_latency_without_a_budget_keeps_up_on_the_hidden_disc():
+    runs = disturbed_runs("pincer-hidden-obstacle")
+    scenario = load_scenario("pincer-hidden-obstacle", overrides={"tracking.latency": "wall"})
+    assert scenario.tracking.solve_budget is None
+    result = run_plan(scenario, runs.plan)
+    report = tracking_report(scenario, result, open_loop_terminal_shape_emd=1.0)
+    assert report["resolves"] and all(e["budget"] for e in report["resolve_events"])
+    assert report["max_resolve_seconds_per_simulated_second"] <= 1.0
+    hidden = {k for k, o in enumerate(scenario.obstacles) if not o.modelled}
+    assert len({agent for agent, k in result.contacts.obstacle_pairs if k in hidden}) <= 1
 
 
 @pytest.mark.parametrize("placement", ["absolute", "mean"])
@@ -728,7 +880,7 @@ def test_gusts_are_seeded_and_their_impulses_exact(make_scenario):
 
 @pytest.mark.parametrize(("field", "value"), [
     ("latency", -0.1), ("latency", "fast"), ("solve_budget", 0.0), ("sensing_range", -0.5),
-    ("horizon", 0.0), ("sensing_rays", 0)])
+    ("horizon", 0.0), ("sensing_rays", 0), ("latency", 0.01)])
 def test_bad_realtime_fields_exit_two_naming_the_field(tmp_path, capsys, field, value):
     path = tmp_path / "bad.toml"
     path.write_text(tomli_w.dumps(merged(BASE, {"tracking": {field: value}})))

@@ -30,6 +30,7 @@ from mpl_toolkits.mplot3d import Axes3D
 
 from mascot_mj.io import atomic_path
 from mascot_mj.scenario import Obstacle, Scenario
+from mascot_mj.show.safety import places
 
 FIGURE_SIZE = (6.4, 4.8)
 DPI = 100
@@ -409,25 +410,37 @@ def deviation_png(times: np.ndarray, curves: Mapping[str, np.ndarray], path: str
 
 #: Width of one keyframe panel in a keyframe strip, inches.
 KEYFRAME_PANEL_WIDTH = 3.2
+#: Most panels of a keyframe strip: a show with more keyframes shows this many, evenly chosen
+#: from the first to the last (each 3D panel costs as much to draw as a small figure).
+KEYFRAME_PANELS = 8
 
 
 def keyframe_strip_figure(scenario: Scenario, positions: np.ndarray, *,
                           title: str | None = None) -> Figure:
-    """The formation at each keyframe, one panel per keyframe, in the scenario's dimension.
+    """The formation at each keyframe, one panel per keyframe (at most :data:`KEYFRAME_PANELS`),
+    in the scenario's dimension.
 
     Each panel shows the agents (dots) at the keyframe's state of ``positions`` (S + 1, N, d) and
     the keyframe's reference points placed as the agents must end there (crosses), captioned
-    with the keyframe's time, hold and worst miss (largest distance from an agent to
-    its nearest reference point). 3D panels are perspective views with equal axis scales and
-    labelled x, y, z axes in metres.
+    with the keyframe's time, hold and worst miss (largest distance from an agent to its place
+    in the formation, :func:`mascot_mj.show.safety.places`, as ``mascot-mj check`` measures it
+    at the keyframe). 3D panels are perspective views with equal axis scales and labelled x, y,
+    z axes in metres. Beyond :data:`KEYFRAME_PANELS` keyframes, that many are shown, evenly
+    chosen, and the title says so.
     """
-    keyframes = scenario.keyframes
+    chosen = np.unique(np.linspace(0, len(scenario.keyframes) - 1,
+                                   min(len(scenario.keyframes), KEYFRAME_PANELS)).round()
+                       ).astype(int)
+    keyframes = [scenario.keyframes[k] for k in chosen]
+    if len(keyframes) < len(scenario.keyframes):
+        title = (f"{title}: " if title else "") + (f"{len(keyframes)} of "
+                                                   f"{len(scenario.keyframes)} keyframes")
     count = len(keyframes)
     three_d = scenario.dimension == 3
     figure = Figure(figsize=(KEYFRAME_PANEL_WIDTH * count, KEYFRAME_PANEL_WIDTH + 0.8), dpi=DPI,
                     layout="constrained")
     FigureCanvasAgg(figure)
-    colours = [f"C{k % 10}" for k in range(count)]
+    colours = [f"C{k % 10}" for k in chosen]
     everything = np.concatenate([positions.reshape(-1, scenario.dimension),
                                  *(k.placed_shape.points for k in keyframes)])
     pad = 0.05 * (everything.max(axis=0) - everything.min(axis=0)).max() + scenario.agents.radius
@@ -436,7 +449,7 @@ def keyframe_strip_figure(scenario: Scenario, positions: np.ndarray, *,
         axes = figure.add_subplot(1, count, k + 1, projection="3d" if three_d else None)
         agents = positions[keyframe.step]
         references = keyframe.placed_shape.points
-        miss = np.sqrt(((agents[:, None] - references[None]) ** 2).sum(-1).min(axis=1)).max()
+        miss = np.linalg.norm(agents - places(keyframe.placed_shape, agents), axis=-1).max()
         axes.scatter(*references.T, marker="x", color=REFERENCE_COLOUR, s=14, linewidths=0.8)
         axes.scatter(*agents.T, color=colours[k], s=10)
         hold = f", hold {keyframe.hold:g} s" if keyframe.hold else ""

@@ -28,14 +28,20 @@ Time (``tracking.latency``), in the manner of MuJoCo MPC's asynchronous planner:
   from the state predicted for a: the measured state at s rolled forward through the plan in
   force, feedback and actuator clipping included, with the optimiser's dynamics
   (:func:`predict_state`); the plan in force runs, with feedback, until a. Reproducible.
-- ``"wall"``: the same with a predicted latency, the larger of ``solve_budget`` and the previous
-  re-solve's wall time (0 for a first re-solve without a budget). If the measured wall time w
-  overruns the prediction, the plan takes over late, at step s + ceil(w / dt), from the entry of
-  its plan for that step (its start adjusted: the part that elapsed is skipped, and the feedback
-  absorbs the difference between predicted and actual state).
+- ``"wall"``: the same with a predicted latency, the larger of the re-solve's allotment and the
+  previous re-solve's wall time. The allotment is ``solve_budget`` if set, else what the loop
+  leaves (:func:`wall_allotment`: the steps until the next re-solve may start, at most half of
+  what remains), of which the optimiser may spend :data:`WALL_BUDGET_SHARE`, so that the default
+  keeps up in real time. If the measured wall time w overruns the prediction, the plan takes
+  over late, at step s + ceil(w / dt), from the entry of its plan for that step (its start
+  adjusted: the part that elapsed is skipped, and the feedback absorbs the difference between
+  predicted and actual state).
 
-Only one re-solve runs at a time. A re-solve that would take over at or after the end of its own
-horizon is dropped (reported); one whose planned take-over is past T is not started.
+Only one re-solve runs at a time: none starts before the last one's result is ready. A re-solve
+that would take over at or after the end of its own horizon is dropped (reported); one whose
+planned take-over is past T is not started. A re-solve that does not improve on the plan in force
+(its objective is not below that of the plan in force continued, feedback included, from the
+same state) is rejected and the plan in force kept (reported).
 """
 
 from __future__ import annotations
@@ -63,6 +69,11 @@ MODES = ("divergence", "receding", "open-loop")
 #: Relative slack when converting a latency to control steps, so 0.06 s at dt = 0.02 s is 3 steps.
 STEP_ROUNDING = 1e-9
 
+#: With ``latency = "wall"`` and no ``solve_budget``, the share of a re-solve's allotted time
+#: (:func:`wall_allotment`) its optimiser may spend: the rest absorbs the evaluation that runs
+#: past the budget, the final one and the comparison with the plan in force.
+WALL_BUDGET_SHARE = 0.5
+
 
 @dataclass(frozen=True)
 class Resolve:
@@ -70,13 +81,16 @@ class Resolve:
 
     It was triggered at control step ``started`` and planned from the state predicted for
     ``step`` (``positions[0]``, ``velocities[0]``): a plan of ``controls`` (H, N, d) and
-    ``positions``, ``velocities`` (H + 1, N, d), H = S - step or the receding horizon. It took
-    over at step ``applied``
-    (its controls from index ``applied - step`` on), or never (``applied`` None: it arrived
-    after the horizon it was meant for and was dropped). ``seconds`` is its wall-clock time;
-    ``obstacles_known`` the discovered obstacles in its model, with ``obstacle_weight``;
-    ``reason`` what triggered it: ``"divergence"``, ``"schedule"`` (receding) or
-    ``"discovery"``.
+    ``positions``, ``velocities`` (H + 1, N, d), H = S - step or the receding horizon. Its
+    result was ready at step ``arrived`` (later than ``step`` when its wall time overran the
+    prediction) and took over there (``applied``; its controls from index ``applied - step``
+    on), or never (``applied`` None): it arrived at or after the end of the horizon it was
+    meant for (dropped), or it was ``rejected``: its ``cost`` was not below ``in_force_cost``,
+    that of the plan in force continued (with feedback) from the same state on the same
+    objective. ``seconds`` is its wall-clock time, ``budget`` the optimiser's wall-clock
+    budget (None: none); ``obstacles_known`` the discovered obstacles in its model, with
+    ``obstacle_weight``; ``reason`` what triggered it: ``"divergence"``, ``"schedule"``
+    (receding) or ``"discovery"``.
     """
 
     step: int
@@ -92,6 +106,22 @@ class Resolve:
     obstacles_known: int = 0
     obstacle_weight: float = 0.0
     reason: str = "divergence"
+    arrived: int | None = None
+    rejected: bool = False
+    cost: float = math.nan
+    in_force_cost: float = math.nan
+    budget: float | None = None
+
+    @property
+    def dropped(self) -> bool:
+        """Whether it arrived at or after the end of its own horizon."""
+        return self.arrived is not None and self.arrived >= self.end
+
+    @property
+    def late(self) -> bool:
+        """Whether it arrived after the take-over it planned from: the loop ran on the plan in
+        force past the step at which that plan was to be replaced."""
+        return self.arrived is not None and self.arrived > self.step
 
     @property
     def end(self) -> int:
@@ -100,7 +130,8 @@ class Resolve:
 
     @property
     def latency_steps(self) -> int | None:
-        """Control steps from trigger to take-over (run on the plan in force); None if dropped."""
+        """Control steps from trigger to take-over (run on the plan in force); None if it never
+        took over."""
         return None if self.applied is None else self.applied - self.started
 
 
@@ -210,7 +241,8 @@ def predict_state(positions: np.ndarray, velocities: np.ndarray, controls: np.nd
                   plan_positions: np.ndarray, plan_velocities: np.ndarray, *, gains: tuple,
                   bound: float, dt: float, substeps: int, integrator: str
                   ) -> tuple[np.ndarray, np.ndarray]:
-    """The state the loop expects after running the plan in force, feedback included.
+    """The state the loop expects after running the plan in force, feedback included: the end
+    state of :func:`continue_plan`.
 
     Parameters
     ----------
@@ -232,13 +264,38 @@ def predict_state(positions: np.ndarray, velocities: np.ndarray, controls: np.nd
     positions, velocities : np.ndarray
         (N, d) after the K steps.
     """
+    _, x, v = continue_plan(positions, velocities, controls, plan_positions, plan_velocities,
+                            gains=gains, bound=bound, dt=dt, substeps=substeps,
+                            integrator=integrator)
+    return x, v
+
+
+def continue_plan(positions: np.ndarray, velocities: np.ndarray, controls: np.ndarray,
+                  plan_positions: np.ndarray, plan_velocities: np.ndarray, *, gains: tuple,
+                  bound: float, dt: float, substeps: int, integrator: str
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The plan in force continued from a state by the loop: its controls plus the feedback,
+    clipped, rolled with the optimiser's dynamics.
+
+    Parameters as :func:`predict_state`: state (N, d), the plan's controls and states over K
+    steps (K, N, d).
+
+    Returns
+    -------
+    commands : np.ndarray
+        The commands the loop would send, (K, N, d).
+    positions, velocities : np.ndarray
+        (N, d) after the K steps.
+    """
     kp, kv = gains
     c = position_gain(dt=dt, substeps=substeps, integrator=integrator)
     x, v = positions.copy(), velocities.copy()
-    for u, xp, vp in zip(controls, plan_positions, plan_velocities, strict=True):
-        command = np.clip(u + kp * (xp - x) + kv * (vp - v), -bound, bound)
-        x, v = x + dt * v + c * command, v + dt * command
-    return x, v
+    commands = np.empty(np.shape(controls))
+    for k, (u, xp, vp) in enumerate(zip(controls, plan_positions, plan_velocities,
+                                        strict=True)):
+        commands[k] = np.clip(u + kp * (xp - x) + kv * (vp - v), -bound, bound)
+        x, v = x + dt * v + c * commands[k], v + dt * commands[k]
+    return commands, x, v
 
 
 def _resolve_reason(mode: str, options: TrackingOptions, step: int, deviation: float,
@@ -270,29 +327,41 @@ def planning_scenario(scenario: Scenario, discovered: tuple[Obstacle, ...]) -> S
 
 
 def _resolve(scenario: Scenario, *, started: int, step: int, steps: int, positions: np.ndarray,
-             velocities: np.ndarray, controls: np.ndarray, known: int) -> Resolve:
+             velocities: np.ndarray, plan: tuple[np.ndarray, np.ndarray, np.ndarray],
+             feedback: dict, known: int, budget: float | None) -> Resolve:
     """The MASCOT problem from state (N, d) at ``step`` over ``steps`` control steps,
-    warm-started from the plan in force ``controls[step:step + steps]`` ((S, N, d) absolute),
-    within ``tracking.solve_budget``; timed from building the problem to the solution.
+    warm-started from the plan in force (``plan``: its controls (S, N, d), positions and
+    velocities (S + 1, N, d), absolute steps), within ``budget`` s of wall clock; timed from
+    building the problem to the comparison with the plan in force.
 
     A horizon that stops before T is a :class:`~mascot_mj.plan.receding.RecedingProblem` whose
-    tail is the rest of ``controls``.
+    tail is the rest of the plan's controls. The comparison costs, on that same problem, the plan
+    in force continued from the same state by the loop (:func:`continue_plan` with
+    ``feedback``: gains, bound and dynamics); the re-solve is rejected unless it costs less.
     """
     clock = time.perf_counter()
+    controls, plan_x, plan_v = plan
     end = step + steps
     state = {"positions": positions, "velocities": velocities, "steps": steps}
     problem = (Problem(scenario, **state) if end == len(controls)
                else RecedingProblem(scenario, tail=controls[end:], **state))
     solution = solve(problem, initial_controls=controls[step:end],
                      iterations=scenario.tracking.iterations, progress=False,
-                     time_budget=scenario.tracking.solve_budget)
+                     time_budget=budget)
     if solution.interrupted:
         raise KeyboardInterrupt  # solve keeps Ctrl-C's best iterate; the tracking run stops
+    continued, _, _ = continue_plan(positions, velocities, controls[step:end],
+                                    plan_x[step:end], plan_v[step:end], **feedback)
+    with torch.no_grad():
+        in_force_cost = problem.evaluate(problem.tensor(continued))[0].item()
+    cost = solution.costs["total"]
     return Resolve(step=step, controls=solution.controls, positions=solution.positions,
                    velocities=solution.velocities, seconds=time.perf_counter() - clock,
                    iterations=solution.iterations, converged=solution.converged,
                    started=started, applied=None, stop_reason=solution.stop_reason,
-                   obstacles_known=known, obstacle_weight=scenario.costs.obstacle)
+                   obstacles_known=known, obstacle_weight=scenario.costs.obstacle,
+                   rejected=not cost < in_force_cost, cost=cost, in_force_cost=in_force_cost,
+                   budget=budget)
 
 
 def roll_out(positions: np.ndarray, velocities: np.ndarray, controls: np.ndarray, *,
@@ -316,22 +385,47 @@ def warm_up_optimiser(method: str) -> None:
         torch.optim.SGD([parameter], lr=0.0).step()
 
 
-def _predicted_seconds(options: TrackingOptions, resolves: list[Resolve]) -> float:
-    """Compute time a new re-solve is expected to take, by ``tracking.latency``."""
+def wall_allotment(options: TrackingOptions, mode: str, *, step: int, steps: int,
+                   dt: float) -> float:
+    """Wall-clock time (s) a re-solve started at control ``step`` may take with ``latency =
+    "wall"``: ``tracking.solve_budget`` if set, else what the loop leaves it, so that the
+    default keeps up in real time: the control steps until the next re-solve may start
+    (``every`` in receding mode, ``min_interval`` after a take-over in divergence mode), at most
+    half of the ``steps - step`` that remain (so that its plan is followed for at least as long
+    as it took), and at least one."""
+    if options.solve_budget is not None:
+        return options.solve_budget
+    interval = options.every if mode == "receding" else options.min_interval
+    return max(1, min(interval, (steps - step) // 2)) * dt
+
+
+def _solve_budget(options: TrackingOptions, allotment: float) -> float | None:
+    """The optimiser's wall-clock budget of a re-solve allotted ``allotment`` s (wall latency)."""
+    if options.solve_budget is not None or options.latency != "wall":
+        return options.solve_budget
+    return WALL_BUDGET_SHARE * allotment
+
+
+def _predicted_seconds(options: TrackingOptions, resolves: list[Resolve],
+                       allotment: float) -> float:
+    """Compute time a new re-solve is expected to take, by ``tracking.latency``: with
+    ``"wall"``, the larger of its ``allotment`` and the previous re-solve's wall time."""
     if options.latency == "none":
         return 0.0
     if options.latency == "wall":
         previous = resolves[-1].seconds if resolves else 0.0
-        return max(options.solve_budget or 0.0, previous)
+        return max(allotment, previous)
     return options.latency
 
 
-def _take_over_step(options: TrackingOptions, resolve: Resolve, dt: float) -> int:
-    """Step at which a finished re-solve takes over: its planned step, or, when its measured
-    wall time ran past it (``latency = "wall"``), the first step after that time."""
-    if options.latency != "wall":
-        return resolve.step
-    return max(resolve.step, resolve.started + latency_steps(resolve.seconds, dt))
+def _arrival(options: TrackingOptions, resolve: Resolve, dt: float, reason: str) -> Resolve:
+    """``resolve`` with the step its result is ready (its planned step, or, when its measured
+    wall time ran past it with ``latency = "wall"``, the first step after that time) and the
+    step it takes over (None when it arrives after its own horizon or is rejected)."""
+    arrived = resolve.step if options.latency != "wall" else max(
+        resolve.step, resolve.started + latency_steps(resolve.seconds, dt))
+    taken = arrived < resolve.end and not resolve.rejected
+    return replace(resolve, arrived=arrived, applied=arrived if taken else None, reason=reason)
 
 
 def track(scenario: Scenario, plan_controls: np.ndarray, plan_positions: np.ndarray,
@@ -384,8 +478,9 @@ def track(scenario: Scenario, plan_controls: np.ndarray, plan_positions: np.ndar
     commands = np.empty_like(controls)
     deviations = np.empty(steps + 1)
     resolves: list[Resolve] = []
-    pending: Resolve | None = None
+    pending: Resolve | None = None  # computing: no other re-solve starts before it arrives
     unplanned_discovery = False
+    feedback = {"gains": gains, "bound": bound, **dynamics}
 
     def take_over(resolve: Resolve, step: int) -> None:
         # From the take-over on, the new plan; after its horizon, the old plan's controls from
@@ -403,34 +498,35 @@ def track(scenario: Scenario, plan_controls: np.ndarray, plan_positions: np.ndar
     for step in bar:
         x, v = positions[-1], velocities[-1]
         deviations[step] = np.linalg.norm(x - plan_x[step], axis=-1).max()
-        if pending is not None and pending.applied == step:
-            take_over(pending, step)
+        if pending is not None and pending.arrived == step:
+            if pending.applied is not None:
+                take_over(pending, step)
             pending = None
         if sensor is not None and sensor.sense(simulator.data, x, step):
             unplanned_discovery = True
         reason = (None if pending is not None else _resolve_reason(
             mode, options, step, deviations[step], resolves, unplanned_discovery))
         if reason is not None:
-            first = step + latency_steps(_predicted_seconds(options, resolves), horizon.dt)
+            allotment = wall_allotment(options, mode, step=step, steps=steps, dt=horizon.dt)
+            first = step + latency_steps(_predicted_seconds(options, resolves, allotment),
+                                         horizon.dt)
             if first < steps:
                 predicted = predict_state(x, v, controls[step:first], plan_x[step:first],
-                                          plan_v[step:first], gains=gains, bound=bound,
-                                          **dynamics)
+                                          plan_v[step:first], **feedback)
                 known = sensor.obstacles if sensor is not None else ()
                 resolve = _resolve(planning_scenario(scenario, known), started=step,
                                    step=first, steps=min(receding, steps - first),
                                    positions=predicted[0], velocities=predicted[1],
-                                   controls=controls, known=len(known))
-                applied = _take_over_step(options, resolve, horizon.dt)
-                resolve = replace(resolve, applied=applied if applied < resolve.end else None,
-                                  reason=reason)
+                                   plan=(controls, plan_x, plan_v), feedback=feedback,
+                                   known=len(known), budget=_solve_budget(options, allotment))
+                resolve = _arrival(options, resolve, horizon.dt, reason)
                 resolves.append(resolve)
                 unplanned_discovery = False
                 bar.set_postfix(resolves=len(resolves))
-                if applied == step:
-                    take_over(resolve, step)
-                elif resolve.applied is not None:
+                if resolve.arrived > step:
                     pending = resolve
+                elif resolve.applied is not None:
+                    take_over(resolve, step)
         command = controls[step] + gains[0] * (plan_x[step] - x) + gains[1] * (plan_v[step] - v)
         commands[step] = np.clip(command, -bound, bound)
         simulator.step(commands[step] + disturbances.noise[step],
@@ -498,6 +594,14 @@ def tracking_report(scenario: Scenario, result: TrackResult, *,
         ``obstacles_known`` and ``obstacle_weight``; ``dropped_resolves``;
         ``all_applied_in_time`` (every re-solve took over before the plan it replaces ran out);
         ``discoveries`` (:func:`~mascot_mj.physics.sensing.discovery_report`).
+
+        Added with the acceptance test and the default wall budget: per event ``arrived_step``
+        (when its result was ready), ``late_steps`` (``arrived_step - planned_step``),
+        ``budget`` (the optimiser's wall-clock budget, s, None for none), ``cost`` and
+        ``in_force_cost`` (the re-solve's objective and that of the plan in force continued with
+        feedback from the same state) and ``rejected`` (not cheaper: the plan in force was
+        kept); ``rejected_resolves`` and ``late_resolves`` (arrived after the step they planned
+        to take over at, so the loop ran on the plan in force past its planned replacement).
     """
     final = result.positions[-1]
     horizon = scenario.horizon
@@ -507,7 +611,7 @@ def tracking_report(scenario: Scenario, result: TrackResult, *,
     latencies = [r.latency_steps for r in result.resolves if r.applied is not None]
     worst_latency = (int(math.ceil(seconds.max(initial=0.0) / horizon.dt))
                      if result.latency == "none" else max(latencies, default=0))
-    dropped = sum(r.applied is None for r in result.resolves)
+    dropped = sum(r.dropped for r in result.resolves)
     return {
         "mode": result.mode,
         "resolves": len(result.resolves),
@@ -536,6 +640,8 @@ def tracking_report(scenario: Scenario, result: TrackResult, *,
         "resolve_events": [_event(r, horizon.dt) for r in result.resolves],
         "dropped_resolves": dropped,
         "all_applied_in_time": dropped == 0,
+        "rejected_resolves": sum(r.rejected and not r.dropped for r in result.resolves),
+        "late_resolves": sum(r.late for r in result.resolves),
         "discoveries": discovery_report(scenario, list(result.discoveries), horizon.dt),
     }
 
@@ -547,12 +653,23 @@ def _event(resolve: Resolve, dt: float) -> dict:
         "planned_step": resolve.step,
         "applied_step": applied, "applied_time": None if applied is None else applied * dt,
         "latency_steps": resolve.latency_steps,
-        "late": applied is not None and applied > resolve.step, "dropped": applied is None,
+        "arrived_step": resolve.arrived,
+        "late": resolve.late, "dropped": resolve.dropped,
+        "late_steps": None if resolve.arrived is None else resolve.arrived - resolve.step,
+        "rejected": resolve.rejected and not resolve.dropped,
+        "cost": _finite_or_none(resolve.cost),
+        "in_force_cost": _finite_or_none(resolve.in_force_cost),
+        "budget": resolve.budget,
         "seconds": resolve.seconds, "iterations": resolve.iterations,
         "stop_reason": resolve.stop_reason, "reason": resolve.reason,
         "obstacles_known": resolve.obstacles_known,
         "obstacle_weight": resolve.obstacle_weight,
     }
+
+
+def _finite_or_none(value: float) -> float | None:
+    """``value`` for report.json, which holds no NaN or infinity."""
+    return float(value) if math.isfinite(value) else None
 
 
 def track_arrays(result: TrackResult) -> dict[str, np.ndarray]:

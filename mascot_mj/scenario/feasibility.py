@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.spatial.distance import cdist
 
 from mascot_mj.errors import ScenarioError
 
@@ -39,6 +40,9 @@ if TYPE_CHECKING:
 
 #: Shares within this of a whole agent count as one (weights are floats).
 SHARE_TOLERANCE = 1e-9
+#: Point pairs up to which nearest neighbours are found from all distances rather than a
+#: KD-tree (whose construction dominates for the small formations of a many-keyframe show).
+BRUTE_FORCE_PAIRS = 4096
 
 
 def _nearest(points: np.ndarray, among: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -46,6 +50,10 @@ def _nearest(points: np.ndarray, among: np.ndarray) -> tuple[np.ndarray, np.ndar
     point's index; inf and -1 when ``among`` has no other point."""
     if len(among) < 2:
         return np.full(len(points), np.inf), np.full(len(points), -1)
+    if len(points) * len(among) <= BRUTE_FORCE_PAIRS:
+        distances = cdist(points, among)
+        neighbours = np.argsort(distances, axis=1, kind="stable")[:, 1]
+        return distances[np.arange(len(points)), neighbours], neighbours
     distances, neighbours = cKDTree(among).query(points, k=2)
     return distances[:, 1], neighbours[:, 1]
 
@@ -156,18 +164,142 @@ def assess(points: np.ndarray, weights: np.ndarray, *, count: int, radius: float
     return {"status": status, **report, "warning": warning}
 
 
-def formations(scenario: Scenario) -> dict:
-    """:func:`assess` of the terminal shape and, when costed, the running shape (as matched:
-    scale-free with ``normalise = "box"``): ``{"terminal": {...}, "running": {...}}``.
+def reach(points: np.ndarray, weights: np.ndarray, start: np.ndarray | cKDTree, *,
+          max_accel: float, time: float, dt: float) -> dict:
+    """How far beyond the agents' reach a formation's points lie at ``time``.
+
+    Agents start at rest and accelerate at most ``max_accel`` per axis, so after ``time`` s an
+    agent is at most ``max_accel * time * (time + dt) / 2`` from its start along every axis
+    (the semi-implicit Euler bound over control steps of ``dt``; the exact motion travels
+    less). A point (M, d) with weight > 0 farther than that from every start (N, d), in the
+    largest-axis (Chebyshev) distance, cannot be reached: an agent sent to it misses it by at
+    least the difference. ``start`` may be given as a KD-tree of the starts, built once for
+    every keyframe.
+
+    Returns
+    -------
+    dict
+        ``reach`` (m), ``farthest_point`` (index of the point farthest from every start),
+        ``farthest_distance`` (m, along one axis) and ``shortfall`` (m, how far beyond the
+        reach it lies; 0 when every point is reachable).
+    """
+    limit = max_accel * time * (time + dt) / 2.0
+    present = np.flatnonzero(np.asarray(weights) > 0)
+    tree = start if isinstance(start, cKDTree) else cKDTree(start)
+    distances, _ = tree.query(np.asarray(points)[present], p=np.inf)
+    worst = int(np.argmax(distances))
+    return {"reach": limit, "farthest_point": int(present[worst]),
+            "farthest_distance": float(distances[worst]),
+            "shortfall": max(0.0, float(distances[worst]) - limit)}
+
+
+def _check_reach(entry: dict, *, max_accel: float, time: float, error_limit: float | None,
+                 assignment: bool, field: str) -> str | None:
+    """Refuse an unreachable formation whose guaranteed miss fails ``error_limit``
+    (``safety.max_formation_error``; with one point per agent, where an agent's place is its
+    point); otherwise one warning line when it is unreachable, else None."""
+    if entry["shortfall"] <= 1e-9 * max(1.0, entry["reach"]):
+        return None
+    problem = (f"point {entry['farthest_point']} is {entry['farthest_distance']:.4g} m (along "
+               f"one axis) from every agent's start, but agents with agents.max_accel = "
+               f"{max_accel:g} m/s^2 travel at most {entry['reach']:.4g} m by t = {time:g} s")
+    if assignment and error_limit is not None and entry["shortfall"] > error_limit:
+        raise ScenarioError(field, f"unreachable formation: {problem}, so it is missed by more "
+                                   f"than safety.max_formation_error = {error_limit:g} m; move "
+                                   "it closer, reach it later or raise agents.max_accel")
+    return f"{field}: unreachable formation: {problem}; the plan misses it"
+
+
+def spacing(report: dict, *, min_distance: float, allow: bool, field: str) -> str | None:
+    """Refuse a formation denser than ``safety.min_distance`` unless ``allow``.
+
+    Agents on two whole points closer than ``min_distance`` (``report`` from :func:`assess`:
+    ``closest_points``, ``closest_distance``), or two agents sent to one point
+    (``largest_share`` > 1), cannot take up the formation and keep their distance, so the plan
+    misses it.
+
+    Returns
+    -------
+    str or None
+        With ``allow``, one warning line (None when the formation is not dense).
 
     Raises
     ------
     ScenarioError
-        When either formation is infeasible.
+        Without ``allow``, naming ``field``, the points, their spacing and the limit.
+    """
+    fix = ("or set safety.allow_dense_formations = true to plan it anyway (the plan then "
+           "misses it; mascot-mj check reports by how much)")
+    slack = 1e-9 * max(1.0, min_distance)
+    if report["closest_distance"] is not None and (
+            report["closest_distance"] < min_distance - slack):
+        j, k = report["closest_points"]
+        problem = (f"points {j} and {k} are {report['closest_distance']:.3g} m apart, closer "
+                   f"than safety.min_distance = {min_distance:g} m, so agents cannot take up "
+                   "this formation and keep their distance")
+        remedy = ("; spread the points (a larger shape or fewer points) or lower "
+                  f"safety.min_distance, {fix}")
+    elif report["largest_share"] > 1.0 + SHARE_TOLERANCE and min_distance > 0:
+        problem = (f"point {report['busiest_point']} takes {report['largest_share']:.4g} "
+                   f"agents, which must stay safety.min_distance = {min_distance:g} m apart, so "
+                   "they cannot all reach it")
+        remedy = f"; give one point per agent, {fix}"
+    else:
+        return None
+    if not allow:
+        raise ScenarioError(field, problem + remedy)
+    return f"{field}: {problem} (safety.allow_dense_formations = true)"
+
+
+def _keyframe_fields(scenario: Scenario) -> list[str]:
+    """How errors name each keyframe's shape: ``keyframes[k].shape`` in a show, else the one
+    keyframe is the terminal shape."""
+    if "keyframes" in scenario.config:
+        return [f"keyframes[{k}].shape" for k in range(len(scenario.keyframes))]
+    return ["terminal.shape"]
+
+
+def formations(scenario: Scenario) -> dict:
+    """:func:`assess` of every keyframe formation (as placed; the last is the terminal shape) and,
+    when costed, the running shape (as matched: scale-free with ``normalise = "box"``):
+    ``{"terminal": {...}, "keyframes[k]": {...} for each earlier keyframe, "running": {...}}``.
+
+    Each keyframe's entry also records the agents' :func:`reach` by its time and, with
+    ``[safety]``, ``min_distance`` after passing :func:`spacing`; its ``warning`` joins the
+    warnings of each check (overlap, dense but allowed, unreachable).
+
+    Raises
+    ------
+    ScenarioError
+        When a formation is infeasible, (unless allowed) denser than ``safety.min_distance``,
+        or, in a show with one point per agent, so far out of reach that it must miss by more
+        than ``safety.max_formation_error``.
     """
     agents = {"count": scenario.agents.count, "radius": scenario.agents.radius}
-    shape = scenario.terminal.placed_shape
-    result = {"terminal": assess(shape.points, shape.weights, **agents, field="terminal.shape")}
+    safety = scenario.safety
+    result = {}
+    fields = _keyframe_fields(scenario)
+    starts = cKDTree(scenario.agents.start)
+    for k, (keyframe, field) in enumerate(zip(scenario.keyframes, fields, strict=True)):
+        shape = keyframe.placed_shape
+        entry = assess(shape.points, shape.weights, **agents, field=field)
+        warnings = [entry["warning"]]
+        if safety is not None:
+            warnings.append(spacing(entry, min_distance=safety.min_distance,
+                                    allow=safety.allow_dense_formations, field=field))
+            entry["min_distance"] = safety.min_distance
+        entry["reach"] = reach(shape.points, shape.weights, starts,
+                               max_accel=scenario.agents.max_accel, time=keyframe.time,
+                               dt=scenario.horizon.dt)
+        warnings.append(_check_reach(
+            entry["reach"], max_accel=scenario.agents.max_accel, time=keyframe.time,
+            error_limit=None if safety is None else safety.max_formation_error,
+            assignment=len(shape.weights) == scenario.agents.count
+            and bool(np.all(shape.weights == shape.weights[0])), field=field))
+        entry["warning"] = "; ".join(w for w in warnings if w) or None
+        last = k == len(scenario.keyframes) - 1
+        result["terminal" if last else f"keyframes[{k}]"] = entry
+    result = {"terminal": result.pop("terminal"), **result}
     if scenario.costs.running_shape > 0:
         shape = scenario.running.shape
         result["running"] = assess(shape.points, shape.weights, **agents,

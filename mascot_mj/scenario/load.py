@@ -48,6 +48,10 @@ WEIGHT_SUM_TOLERANCE = 1e-9
 #: such values stay below 1e37, finite in float32 (max 3.4e38) and float64 alike.
 MAX_MAGNITUDE = 1e9
 MIN_MAGNITUDE = 1e-9
+#: Most reference points of one shape, and of all a show's keyframes together: every point is
+#: matched to every agent at every evaluation, written into the run's scenario.toml (which each
+#: later stage parses again) and drawn as a marker in MuJoCo.
+MAX_POINTS = 100_000
 
 
 @dataclass(frozen=True)
@@ -149,7 +153,9 @@ class Safety:
     """Show limits: distances and altitudes in m, speeds in m/s, acceleration in m/s^2.
 
     ``min_altitude`` and ``max_altitude`` are None when unbounded; ``margin`` is the fraction
-    inside each limit where the optimiser's penalties begin.
+    inside each limit where the optimiser's penalties begin; ``max_formation_error`` (m) bounds
+    how far an agent may be from its place in a keyframe formation; ``allow_dense_formations``
+    lets keyframes denser than ``min_distance`` load.
     """
 
     min_distance: float
@@ -159,6 +165,8 @@ class Safety:
     min_altitude: float | None
     max_altitude: float | None
     margin: float
+    max_formation_error: float = math.inf
+    allow_dense_formations: bool = False
 
 
 @dataclass(frozen=True)
@@ -328,6 +336,20 @@ def _vector(value: Any, path: str, length: int | None) -> list[float]:
             for i, v in enumerate(value)]
 
 
+def _matrix(value: Any, path: str, dim: int) -> list[list[float]]:
+    """A list of points of ``dim`` numbers each, as floats. Checked as a whole array first (a
+    points-file holds up to :data:`MAX_POINTS` rows); row by row, to name the first bad value,
+    only when that fails."""
+    if not isinstance(value, list) or not value:
+        raise ScenarioError(path, "expected a non-empty list of points, e.g. [[0, 0], [1, 0]]")
+    if (all(type(row) is list and len(row) == dim for row in value)
+            and all(type(v) in (int, float) for row in value for v in row)):
+        array = np.array(value, dtype=float)
+        if np.isfinite(array).all() and (np.abs(array) <= MAX_MAGNITUDE).all():
+            return array.tolist()
+    return [_vector(row, f"{path}[{i}]", dim) for i, row in enumerate(value)]
+
+
 def _indices(value: Any, path: str) -> list[int]:
     if not isinstance(value, list) or not value:
         raise ScenarioError(path, f"expected a non-empty list of indices, got {value!r}")
@@ -383,9 +405,7 @@ def _check_field(field: Field, value: Any, path: str, dim: int) -> Any:
                                   strict_minimum=field.strict_minimum, maximum=field.maximum),
                             value, path, dim)
     elif field.kind == "matrix":
-        if not isinstance(value, list) or not value:
-            raise ScenarioError(path, "expected a non-empty list of points, e.g. [[0, 0], [1, 0]]")
-        value = [_vector(row, f"{path}[{i}]", dim) for i, row in enumerate(value)]
+        value = _matrix(value, path, dim)
     if field.choices and value not in field.choices:
         raise ScenarioError(path, f"must be one of {', '.join(map(str, field.choices))}; "
                                   f"got {value!r}")
@@ -413,10 +433,24 @@ def _resolve_fields(raw: Any, fields: dict[str, Field], path: str, dim: int,
         elif field.default is REQUIRED:
             raise ScenarioError(where, "required field is missing")
         elif callable(field.default):
-            resolved[key] = field.default({**(context or {}), **resolved}, dim)
+            resolved[key] = _derived(field, {**(context or {}), **resolved}, where, dim)
         elif field.default is not None:
             resolved[key] = field.default
     return resolved
+
+
+def _derived(field: Field, table: dict, path: str, dim: int) -> Any:
+    """The derived default of ``field`` at ``path`` from the partly resolved ``table``, checked
+    against the field's own range: the resolved scenario a run writes holds it explicitly and
+    must load again."""
+    value = field.default(table, dim)
+    try:
+        return _check_field(field, value, path, dim)
+    except ScenarioError as error:
+        shown = f"{value:g}" if isinstance(value, float) else repr(value)
+        raise ScenarioError(path, f"its default ({field.describe_default()}) is {shown} here, "
+                                  f"which the field refuses ({error.problem}); set {path} "
+                                  "explicitly") from None
 
 
 def _resolve_kind(raw: Any, kinds: dict[str, dict[str, Field]], path: str, dim: int,
@@ -504,6 +538,14 @@ def _build_start(table: dict, count: int, dim: int, seed: int, radius: float) ->
     low, high = np.asarray(table["low"]), np.asarray(table["high"])
     if np.any(high <= low):
         raise ScenarioError(f"{path}.high", "must exceed low on every axis")
+    # Agents lie wholly inside the box: their centres are drawn from it shrunk by a radius.
+    thin = np.flatnonzero(high - low < 2.0 * radius)
+    if thin.size:
+        axis = int(thin[0])
+        raise ScenarioError(f"{path}.high", f"the box is {high[axis] - low[axis]:g} m wide along "
+                                            f"{'xyz'[axis]}, narrower than an agent (2 x "
+                                            f"agents.radius = {2.0 * radius:g} m); widen low/high "
+                                            "on that axis")
     min_distance = table.get("min_distance", 3.0 * radius)
     points = shapes.random_box(low=low + radius, high=high - radius, count=count,
                                min_distance=max(min_distance, 2.0 * radius),
@@ -583,7 +625,12 @@ def resolve(raw: dict, *, name: str = "scenario", base_dir: str | Path | None = 
 
     transport = _resolve_transport(raw.get("transport", {}), dim)
     obstacle_tables = _resolve_list(raw, "obstacles", dim)
-    _check_memory(agents, horizon, terminal, running, costs, optimiser, obstacle_tables, dim)
+    _check_memory(agents, horizon, terminal, running, costs, optimiser, obstacle_tables, dim,
+                  keyframe_points=sum(_declared_points(table["shape"])
+                                      for table in keyframe_tables[:-1]))
+    for section, table in (("terminal", terminal), ("running", running)):
+        if "shape" in table:
+            _check_points(table["shape"], f"{section}.shape")
     reach = agents["max_accel"] * horizon["duration"] ** 2 / 2
     if reach > MAX_MAGNITUDE:
         raise ScenarioError("horizon.duration", f"agents could travel max_accel T^2 / 2 = "
@@ -609,9 +656,10 @@ def resolve(raw: dict, *, name: str = "scenario", base_dir: str | Path | None = 
     context = {"horizon.dt": horizon["duration"] / horizon["steps"],
                "agents.max_accel": agents["max_accel"], "agents.radius": agents["radius"],
                "obstacles.unmodelled": any(not o.modelled for o in obstacles),
-               "costs.obstacle": costs["obstacle"], "costs.terminal_shape": costs["terminal_shape"]}
+               **{f"costs.{key}": value for key, value in costs.items()}}
     tracking = _resolve_fields(raw.get("tracking", {}), SCHEMA["tracking"], "tracking", dim,
                                context=context)
+    _check_latency(tracking["latency"], horizon)
     disturbance_tables = _resolve_list(raw, "disturbances", dim)
     disturbances = tuple(_build_disturbance(table, f"disturbances[{i}]", agents["count"],
                                             horizon["duration"])
@@ -764,9 +812,32 @@ def _declared_points(table: dict) -> int:
     return sum(value for key, value in table.items() if key == "count" or key.endswith("_count"))
 
 
+def _check_points(table: dict, path: str, *, before: int = 0) -> int:
+    """Refuse a shape table that declares more than :data:`MAX_POINTS` points, or that brings
+    the ``before`` points of the shapes already read beyond it, before any is built; returns
+    the new total."""
+    count = _declared_points(table)
+    field = next((f"{path}.{key}" for key in ("points", "rows", "count") if key in table),
+                 path)
+    if count > MAX_POINTS:
+        raise ScenarioError(field, f"declares {count} points, more than the {MAX_POINTS} a shape "
+                                   "may have (each is matched to every agent at every step of "
+                                   "the solve); use fewer points")
+    if before + count > MAX_POINTS:
+        raise ScenarioError(path, f"brings the keyframes' points to {before + count}, more than "
+                                  f"the {MAX_POINTS} a show may have in all; use fewer points "
+                                  "or fewer keyframes")
+    return before + count
+
+
 def _check_memory(agents: dict, horizon: dict, terminal: dict, running: dict, costs: dict,
-                  optimiser: dict, obstacles: list[dict], dim: int) -> None:
-    """Refuse a problem whose estimated peak memory exceeds what the machine has."""
+                  optimiser: dict, obstacles: list[dict], dim: int, *,
+                  keyframe_points: int = 0) -> None:
+    """Refuse a problem whose estimated peak memory exceeds what the machine has.
+
+    ``keyframe_points`` counts the points of a show's keyframes before the last (the terminal
+    shape), whose matches are alive with the terminal one at the peak.
+    """
     terminal_points = _declared_points(terminal["shape"])
     size = memory.ProblemSize(
         agents=agents["count"], terminal_points=terminal_points,
@@ -779,7 +850,8 @@ def _check_memory(agents: dict, horizon: dict, terminal: dict, running: dict, co
         else 0,
         # L-BFGS stores at most one curvature pair per iteration.
         method=optimiser["method"],
-        history_size=min(optimiser["history_size"], optimiser["iterations"]))
+        history_size=min(optimiser["history_size"], optimiser["iterations"]),
+        keyframe_points=keyframe_points)
     parts = memory.peak_bytes(size)
     limit = memory.available_bytes(optimiser["device"])
     if limit is None or parts["total"] <= limit:
@@ -787,7 +859,8 @@ def _check_memory(agents: dict, horizon: dict, terminal: dict, running: dict, co
     largest = max((key for key in parts if key != "total"), key=parts.get)
     shape_field = "running.shape" if size.running_points else "terminal.shape"
     field = {"controls": "horizon.steps" if size.steps > size.agents else "agents.count",
-             "terminal": "terminal.shape", "running": "running.shape",
+             "terminal": "keyframes" if keyframe_points else "terminal.shape",
+             "running": "running.shape",
              "assignment": shape_field, "congestion": "costs.congestion",
              "obstacles": "obstacles",
              "replay": "horizon.substeps" if size.substeps > 1 else "horizon.steps",
@@ -799,6 +872,21 @@ def _check_memory(agents: dict, horizon: dict, terminal: dict, running: dict, co
                                f"{optimiser['device']} has {memory.describe(limit)}; reduce "
                                "agents.count, the number of points, horizon.steps or "
                                "horizon.substeps")
+
+
+def _check_latency(latency: str | float, horizon: dict) -> None:
+    """Refuse a modelled ``tracking.latency`` shorter than one physics step: a compute time no
+    simulator step can resolve is a slip of units (ms for s), and the loop would still delay each
+    re-solve by a whole control step."""
+    timestep = horizon["duration"] / (horizon["steps"] * horizon["substeps"])
+    if isinstance(latency, float) and 0 < latency < timestep:
+        control = horizon["duration"] / horizon["steps"]
+        raise ScenarioError("tracking.latency", f"{latency:g} s is shorter than one physics step "
+                                                f"(horizon.duration / (steps x substeps) = "
+                                                f"{timestep:g} s) and would still delay each "
+                                                f"re-solve by a control step ({control:g} s); "
+                                                "give it in seconds, or 0 or \"none\" for an "
+                                                "immediate take-over")
 
 
 def _check_line_search(method: str, line_search: str) -> None:
@@ -888,13 +976,19 @@ def _read_points_file(table: dict, path: str, dim: int, base_dir: str | Path | N
     resolved = _resolve_fields(table, kinds["points-file"], path, dim, extra=("kind",))
     where = f"{path}.points_file"
     file = Path(base_dir or ".") / resolved["points_file"]
+    if file.is_dir():
+        raise ScenarioError(where, f"{file} is a directory; give a CSV file of points")
     if not file.is_file():
         raise ScenarioError(where, f"{file} not found (paths are relative to the scenario file)")
-    try:
-        rows = np.loadtxt(file, delimiter=",", comments="#", ndmin=2)
-    except ValueError as error:
-        raise ScenarioError(where, f"{file}: not a CSV of numbers ({error})") from None
-    if rows.shape[0] == 0 or rows.shape[1] not in (dim, dim + 1):
+    rows = _load_points(file, where)
+    if rows.size == 0:
+        raise ScenarioError(where, f"{file} holds no points (only comments or blank lines); "
+                                   f"give one row of {dim} comma-separated numbers per point")
+    if len(rows) > MAX_POINTS:
+        raise ScenarioError(where, f"{file} holds more than {MAX_POINTS} points, the most a "
+                                   "shape may have (each is matched to every agent at every "
+                                   "step of the solve); thin the points out")
+    if rows.shape[1] not in (dim, dim + 1):
         raise ScenarioError(where, f"{file}: expected rows of {dim} coordinates (and optionally "
                                    f"a weight), got shape {rows.shape}")
     if not np.all(np.isfinite(rows)):
@@ -903,6 +997,25 @@ def _read_points_file(table: dict, path: str, dim: int, base_dir: str | Path | N
     if rows.shape[1] == dim + 1:
         shape["weights"] = rows[:, dim].tolist()
     return shape
+
+
+def _load_points(file: Path, where: str) -> np.ndarray:
+    """The numbers of a points CSV, (rows, columns); at most :data:`MAX_POINTS` + 1 rows are
+    read, so an oversized file is refused without reading it all."""
+    import warnings
+
+    try:
+        with warnings.catch_warnings():
+            # numpy warns of a file with no data; the caller refuses it in one line.
+            warnings.simplefilter("ignore", UserWarning)
+            return np.loadtxt(file, delimiter=",", comments="#", ndmin=2,
+                              max_rows=MAX_POINTS + 1, encoding="utf-8")
+    except OSError as error:
+        raise ScenarioError(where, f"{file} cannot be read ({error.strerror or error}); check "
+                                   "its permissions") from None
+    except ValueError as error:  # includes UnicodeDecodeError
+        reason = " ".join(str(error).split())
+        raise ScenarioError(where, f"{file}: not a CSV of numbers ({reason})") from None
 
 
 def _inline_point_files(raw: dict, dim: int, base_dir: str | Path | None) -> dict:
@@ -962,7 +1075,7 @@ def _show_keyframes(raw: dict, horizon: dict, dim: int
     duration = horizon["duration"]
     dt = duration / horizon["steps"]
     keyframes, tables = [], []
-    previous_end, previous = 0.0, "the start"
+    previous_end, previous, total = 0.0, "the start", 0
     for i, frame in enumerate(frames):
         path = f"keyframes[{i}]"
         table = _resolve_fields(frame, KEYFRAME_FIELDS, path, dim, extra=("shape",))
@@ -970,6 +1083,7 @@ def _show_keyframes(raw: dict, horizon: dict, dim: int
             raise ScenarioError(f"{path}.shape", "required table is missing (kind = points, "
                                                  "ring, text, sphere, ...)")
         table["shape"] = _resolve_kind(table["shape"], SHAPE_KINDS, f"{path}.shape", dim)
+        total = _check_points(table["shape"], f"{path}.shape", before=total)
         time, hold = table["time"], table["hold"]
         if time <= previous_end:
             raise ScenarioError(f"{path}.time", f"{time:g} s must come after {previous} "
@@ -1017,6 +1131,12 @@ def _show_limits(raw: dict, config: dict, start: np.ndarray, radius: float,
         raise ScenarioError("arena.ground", "only applies in 3D (dimension = 3)")
     if arena["ground"]:
         tolerance = 1e-9 * max(1.0, radius)
+        layout = config["agents"]["start"]
+        if layout["layout"] == "random" and layout["low"][2] < 0:
+            # Whether an agent is drawn below the floor would depend on the seed.
+            raise ScenarioError("agents.start.low", f"z = {layout['low'][2]:g} m is below the "
+                                                    "floor (arena.ground, z = 0): agents would "
+                                                    "start inside it; set low's z >= 0")
         below = np.flatnonzero(start[:, 2] < radius - tolerance)
         if below.size:
             raise ScenarioError("agents.start", f"agent {below[0]} starts below the floor (z = "

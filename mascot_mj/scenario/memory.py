@@ -12,7 +12,8 @@ with the temporaries of each step (as measured for the current implementation, r
 
 * controls, states and their gradients, ~16 arrays of (S, N, d), plus the optimiser's state
   (Adam 2, L-BFGS 2 x history_size + 4 arrays);
-* the terminal match: an (N, M) cost matrix and plan (float64 for the solver) and their tensors;
+* the terminal match: an (N, M) cost matrix and plan (float64 for the solver) and their tensors,
+  and the same for each earlier keyframe of a show (every keyframe is matched in one evaluation);
 * the running match when costed, and the per-step assignment the pipeline writes (the running
   or, without it, the terminal shape at every state): (S + 1, N, M) of the same;
 * congestion when costed: the (S, N, N) Gaussian kernel and the temporaries building it;
@@ -42,7 +43,8 @@ class ProblemSize:
     ``agents`` N; ``terminal_points`` and ``running_points`` M (running: 0 when not costed);
     ``steps`` S and ``substeps``; ``dimension`` d; ``dtype_bytes`` (8 for float64, 4 for
     float32); ``congestion`` (the term is costed); ``obstacles`` K modelled ones; ``method``
-    and ``history_size`` of the optimiser.
+    and ``history_size`` of the optimiser; ``keyframe_points`` the points of a show's keyframes
+    before the last (the terminal shape).
     """
 
     agents: int
@@ -56,6 +58,7 @@ class ProblemSize:
     obstacles: int
     method: str
     history_size: int
+    keyframe_points: int = 0
 
 
 def peak_bytes(size: ProblemSize) -> dict[str, int]:
@@ -79,7 +82,7 @@ def peak_bytes(size: ProblemSize) -> dict[str, int]:
     matched = size.running_points or size.terminal_points
     parts = {
         "controls": (16 + optimiser_state) * s * n * d * b,
-        "terminal": n * size.terminal_points * (match_bytes + 8),
+        "terminal": n * (size.terminal_points + size.keyframe_points) * (match_bytes + 8),
         "running": s * n * size.running_points * match_bytes,
         "assignment": (s + 1) * n * matched * match_bytes,
         "congestion": 5 * s * n * n * b if size.congestion else 0,

@@ -18,6 +18,9 @@ CAMERAS = ("top", "perspective")
 VIDEO_KINDS = ("plan", "open-loop", "physics", "side-by-side")
 #: Highest frame rate accepted: beyond it frames only cost time (displays show at most 240).
 MAX_FPS = 240.0
+#: Lowest frame rate accepted: below one frame a second a video shows no motion, and ffmpeg's
+#: MP4 muxer refuses rates far below it (at 1e-6 frames a second the duration overflows).
+MIN_FPS = 1.0
 #: Smallest frame side accepted, pixels (the caption needs about 10 pixels of height).
 MIN_FRAME_PIXELS = 16
 #: Most multisamples per pixel MuJoCo's offscreen buffer is asked for.
@@ -53,8 +56,8 @@ class Field:
             return "required"
         if self.default is None:
             return "unset"
-        if callable(self.default):
-            return getattr(self.default, "__doc__", None) or "derived"
+        if callable(self.default):  # its docstring, on one line
+            return " ".join((getattr(self.default, "__doc__", None) or "derived").split())
         default = list(self.default) if isinstance(self.default, tuple) else self.default
         return repr(default).replace("'", '"')
 
@@ -254,14 +257,32 @@ def _sense_obstacles(table: dict, _dim: int) -> bool:
     return table["obstacles.unmodelled"]
 
 
+def _max_formation_error(table: dict, _dim: int) -> float:
+    """half of safety.min_distance"""
+    # An agent further than that from its place is about as near a neighbour's place.
+    return table["min_distance"] / 2.0
+
+
 def _sensing_rays(_table: dict, dim: int) -> int:
     """64 in 2D, 256 in 3D"""
     return 64 if dim == 2 else 256
 
 
+#: Weights of the terms that pull the agents to their formation, whose largest sets the default
+#: weight of discovered obstacles.
+FORMATION_WEIGHTS = ("costs.terminal_shape", "costs.terminal_mean", "costs.running_shape")
+
+
 def _discovered_obstacle_weight(table: dict, _dim: int) -> float:
-    """costs.obstacle if > 0, else 10 x costs.terminal_shape"""
-    return table["costs.obstacle"] or 10.0 * table["costs.terminal_shape"]
+    """costs.obstacle if > 0, else 10 x the largest of costs.terminal_shape, terminal_mean and
+    running_shape (10 when all are 0; at most 1e9)"""
+    # The value is written into the run's resolved scenario and must pass the field's own range
+    # there: > 0 (a problem with no formation term gets 10 x the default terminal_shape weight,
+    # 1) and no larger than any number a scenario may hold.
+    from mascot_mj.scenario.load import MAX_MAGNITUDE  # load imports this module
+
+    formation = max(table[key] for key in FORMATION_WEIGHTS)
+    return table["costs.obstacle"] or min(10.0 * (formation or 1.0), MAX_MAGNITUDE)
 
 
 #: Top-level fields and tables. A dict value is a sub-table.
@@ -449,6 +470,14 @@ SCHEMA: dict[str, Any] = {
                               minimum=0, strict_minimum=True),
         "margin": Field("float", 0.1, doc="the optimiser's penalties start this fraction inside "
                         "each limit, so that the plan keeps a reserve", minimum=0, maximum=0.5),
+        "max_formation_error": Field("float", _max_formation_error, "m", "largest distance "
+                                     "from an agent to its place in a keyframe formation, at "
+                                     "the keyframe and over its hold (mascot-mj check)",
+                                     minimum=0),
+        "allow_dense_formations": Field("bool", False, doc="plan keyframes whose own points "
+                                        "are closer than min_distance (or send two agents to "
+                                        "one point), which the loader otherwise refuses: the "
+                                        "plan then misses them, as max_formation_error shows"),
     },
     "keyframes": "keyframe-list",
     "video": {
@@ -459,7 +488,7 @@ SCHEMA: dict[str, Any] = {
         "height": Field("int", 480, "px", "frame height: even, at most the offscreen buffer "
                         "(1080)", minimum=MIN_FRAME_PIXELS),
         "fps": Field("float", 30.0, "1/s", "frames per second; a video has round(T fps) + 1 "
-                     "frames", minimum=0, strict_minimum=True, maximum=MAX_FPS),
+                     "frames", minimum=MIN_FPS, maximum=MAX_FPS),
         "trail": Field("float", 0.5, "s", "length of each agent's fading trail (0: none)",
                        minimum=0),
         "samples": Field("int", 4, doc="multisample anti-aliasing samples per pixel "

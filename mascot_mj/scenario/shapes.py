@@ -113,20 +113,82 @@ TEXT_MAX_RESOLUTION = 400
 BISECTION_STEPS = 20
 #: Coarsest pitch, relative to the bisection's, scanned for a better fit.
 PITCH_SCAN = 1.3
+#: Most points of a text shape: the farthest-point sampling in :func:`glyph_grid` costs
+#: O(count^2) (a points-file takes more).
+TEXT_MAX_POINTS = 10_000
+
+
+#: The one font text shapes are drawn in (shipped with matplotlib, so always present).
+TEXT_FONT = "DejaVu Sans"
+
+
+def _code_points(characters) -> str:
+    """``'中', '文' (U+4E2D, U+6587)`` for an error message (repr escapes control characters)."""
+    unique = list(dict.fromkeys(characters))
+    return (", ".join(repr(c) for c in unique) + " ("
+            + ", ".join(f"U+{ord(c):04X}" for c in unique) + ")")
+
+
+def check_text(text: str, *, weight: str = "bold") -> None:
+    """Refuse ``text`` the font cannot draw as one line of glyphs.
+
+    Control and format characters (Unicode category C: newlines, tabs, zero-width and bidi
+    marks) are refused because matplotlib draws one line without shaping, so they come out as
+    boxes or nothing; characters :data:`TEXT_FONT` has no glyph for would be drawn as its
+    placeholder box.
+
+    Raises
+    ------
+    ValueError
+        Naming the characters and their code points (one line).
+    """
+    import unicodedata
+
+    from matplotlib.font_manager import FontProperties, findfont, get_font
+
+    control = [c for c in text if unicodedata.category(c).startswith("C")]
+    if control:
+        raise ValueError(f"has control or format characters {_code_points(control)}; a text "
+                         "shape is one line of printable characters (one keyframe per line)")
+    font = get_font(findfont(FontProperties(family=TEXT_FONT, weight=weight),
+                             fallback_to_default=False))
+    missing = [c for c in text if font.get_char_index(ord(c)) == 0]
+    if missing:
+        raise ValueError(f"the font ({TEXT_FONT}) has no glyph for {_code_points(missing)}, "
+                         "which would be drawn as placeholder boxes; use characters it has "
+                         "(Latin, Greek, Cyrillic, most symbols) or give the formation as a "
+                         "points-file")
 
 
 def glyph_outline(text: str, *, weight: str = "bold"):
     """Outline of ``text`` as a matplotlib Path scaled to unit height, centred on its bounding
-    box (x to the right, y up)."""
+    box (x to the right, y up).
+
+    The text is drawn literally: ``$`` does not start matplotlib's mathtext. Characters are
+    checked first (:func:`check_text`).
+
+    Raises
+    ------
+    ValueError
+        For characters the font cannot draw, or a text with no visible outline (spaces or
+        zero-width characters only).
+    """
     from matplotlib.font_manager import FontProperties
     from matplotlib.path import Path
-    from matplotlib.textpath import TextPath
+    from matplotlib.textpath import TextPath, text_to_path
 
-    outline = TextPath((0.0, 0.0), text, size=1.0,
-                       prop=FontProperties(family="DejaVu Sans", weight=weight))
+    check_text(text, weight=weight)
+    prop = FontProperties(family=TEXT_FONT, weight=weight)
+    # TextPath fails on a text without outline (a zero-width space), so that is tested first.
+    if len(text_to_path.get_text_path(prop, text)[0]) == 0:
+        raise ValueError(f"{text!r} has no visible glyphs (only spaces or zero-width "
+                         "characters); give at least one visible character")
+    # An escaped $ is drawn as itself; a pair of plain ones would start mathtext.
+    outline = TextPath((0.0, 0.0), text.replace("$", r"\$"), size=1.0, prop=prop)
     vertices = outline.vertices
-    if len(vertices) == 0 or np.ptp(vertices[:, 1]) == 0:
-        raise ValueError(f"text {text!r} has no visible glyphs")
+    if np.ptp(vertices[:, 0]) == 0 or np.ptp(vertices[:, 1]) == 0:
+        raise ValueError(f"{text!r} has no visible glyphs (only spaces or zero-width "
+                         "characters); give at least one visible character")
     low, high = vertices.min(axis=0), vertices.max(axis=0)
     scaled = (vertices - (low + high) / 2) / (high[1] - low[1])
     return Path(scaled, outline.codes)
@@ -155,6 +217,10 @@ def glyph_grid(outline, count: int) -> tuple[np.ndarray, float]:
     a grid inside the glyphs allows; when the grid holds more than ``count``, the extra points
     are dropped by farthest-point sampling from the centre, which keeps the rest evenly spread.
     """
+    if count > TEXT_MAX_POINTS:
+        raise ValueError(f"{count} points is more than a text shape places ({TEXT_MAX_POINTS}, "
+                         "its sampling grows with the square of the count); use fewer, or "
+                         "give the points in a points-file")
     low, high = outline.vertices.min(axis=0), outline.vertices.max(axis=0)
 
     def lattice(pitch: float) -> np.ndarray:

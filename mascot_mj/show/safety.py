@@ -6,14 +6,24 @@ bounds (``safety.min/max_altitude``; with ``arena.ground`` the floor, z >= agent
 Distances are between agent centres, checked at every sampled instant; accelerations are the
 velocity change over each control step divided by dt (the applied control on a plan; control
 plus contact impulses in MuJoCo).
+
+How far each keyframe formation was missed (``safety.max_formation_error``) is measured against
+each agent's place in it: the agents at the keyframe's instant are matched to its points (as
+placed) by the exact transport plan on squared distances, as the optimiser's shape cost matches
+them, and an agent's place is the plan's average of its points (the point itself when agents
+and points pair one to one). The miss is the largest distance from an agent to its place at
+the keyframe and at every instant of its hold, the places staying those of the keyframe's
+instant: holding a formation means keeping one's place in it.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.spatial.distance import cdist
 
-from mascot_mj.scenario import Scenario
+from mascot_mj.plan.transport import exact_plans
+from mascot_mj.scenario import Scenario, Shape
 from mascot_mj.show.baseline import Trajectory
 
 #: Relative slack of the pass/fail comparisons, against rounding only.
@@ -46,12 +56,53 @@ def _largest(values: np.ndarray, times: np.ndarray) -> tuple[float, int, float]:
     return float(values[instant, agent]), int(agent), float(times[instant])
 
 
+def _instant(times: np.ndarray, time: float) -> int:
+    """Index of the sampled instant at ``time`` s in increasing ``times`` (T,): the nearest,
+    found by bisection."""
+    index = int(np.searchsorted(times, time))
+    if index == len(times) or (index > 0 and time - times[index - 1] < times[index] - time):
+        index -= 1
+    return index
+
+
+def places(shape: Shape, reached: np.ndarray) -> np.ndarray:
+    """Each agent's place in ``shape`` (as placed) for agents at ``reached`` (N, d): the exact
+    plan's average of the points it sends the agent to, (N, d)."""
+    count = len(reached)
+    costs = cdist(reached, shape.points, "sqeuclidean")
+    plan = exact_plans(costs[None], np.full(count, 1.0 / count), shape.weights)[0]
+    return count * plan @ shape.points
+
+
+def formation_errors(scenario: Scenario, run: Trajectory) -> list[dict]:
+    """How far ``run`` missed each keyframe formation (module notes), one dict per keyframe:
+    ``keyframe`` (its name: ``keyframes[k]``, or ``terminal`` without [[keyframes]]), ``time``
+    (s, the keyframe's), ``worst`` (m), ``agent`` and ``at`` (s, the instant of the worst miss).
+    """
+    times, positions = run.times, run.positions
+    show = "keyframes" in scenario.config
+    errors = []
+    for k, keyframe in enumerate(scenario.keyframes):
+        first = _instant(times, keyframe.time)
+        last = _instant(times, keyframe.time + keyframe.hold)
+        misses = np.linalg.norm(positions[first:last + 1]
+                                - places(keyframe.placed_shape, positions[first]), axis=-1)
+        instant, agent = np.unravel_index(int(np.argmax(misses)), misses.shape)
+        errors.append({"keyframe": f"keyframes[{k}]" if show else "terminal",
+                       "time": float(keyframe.time), "worst": float(misses[instant, agent]),
+                       "agent": int(agent), "at": float(times[first + instant])})
+    return errors
+
+
 def check(scenario: Scenario, run: Trajectory) -> dict:
     """Every limit of ``scenario`` on ``run``: ``{limit name: {"limit", "worst", "agents",
     "time", "pass"}}``.
 
     ``min_distance`` names the closest pair; speed, acceleration and altitude entries name the
-    agent at its worst instant. ``max_speed_z`` and altitudes are checked in 3D only.
+    agent at its worst instant. ``max_speed_z`` and altitudes are checked in 3D only. Each
+    keyframe has an entry ``"<keyframe>.max_formation_error"`` (:func:`formation_errors`;
+    ``keyframes[k]``, or ``terminal`` without [[keyframes]]) whose ``time`` is the instant of its
+    worst miss.
     """
     safety = scenario.safety
     if safety is None:
@@ -76,6 +127,10 @@ def check(scenario: Scenario, run: Trajectory) -> dict:
     if scenario.dimension == 3 and high is not None:
         highest, agent, when = _largest(positions[..., 2], times)
         results["max_altitude"] = _entry(high, highest, [agent], when, upper=True)
+    for error in formation_errors(scenario, run):
+        results[f"{error['keyframe']}.max_formation_error"] = _entry(
+            safety.max_formation_error, error["worst"], [error["agent"]], error["at"],
+            upper=True)
     return results
 
 
@@ -124,7 +179,8 @@ def safety_report(scenario: Scenario, runs: dict[str, Trajectory], baseline: Tra
                          "max_speed_xy": safety.max_speed_xy,
                          "max_speed_z": safety.max_speed_z if scenario.dimension == 3 else None,
                          "max_accel": safety.max_accel, "min_altitude": low,
-                         "max_altitude": high}}
+                         "max_altitude": high,
+                         "max_formation_error": safety.max_formation_error}}
     for name, run in runs.items():
         report[name] = check(scenario, run)
     report["failures"] = [f"{name}.{limit}" for name in runs

@@ -12,24 +12,35 @@ variables before torch is first imported, and dask stays an optional extra.
 from __future__ import annotations
 
 import logging
+import math
 import multiprocessing
+import multiprocessing.connection
 import os
 import re
+import signal
+import threading
 import uuid
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from multiprocessing import forkserver
+from contextlib import contextmanager
+from multiprocessing import forkserver, resource_tracker
 from typing import Any
 
-from mascot_mj.errors import MascotError
+from mascot_mj import signals
+from mascot_mj.errors import MascotError, OptionError
 
 #: Thread pools of the numeric libraries, one thread each per worker: two processes spinning
 #: two OpenMP threads each on two cores were measured 10x slower.
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 EXECUTORS = ("local", "dask")
 CASE_MODULE = "mascot_mj.sweep.case"
-SCHEDULER_ADDRESS = re.compile(r"(tcp|tls|ws|wss|inproc|ucx)://[^\s/]+")
+#: ``PROTOCOL://HOST:PORT``, the host a name, an IPv4 address or a bracketed IPv6 address.
+SCHEDULER_ADDRESS = re.compile(r"(?:tcp|tls|ws|wss|ucx)://(?:[A-Za-z0-9._-]+|\[[0-9A-Fa-f:.]+\])"
+                               r":(?P<port>[0-9]{1,5})")
+#: Longest --scheduler-timeout, in seconds: a scheduler that has not answered in ten minutes is
+#: not starting; a larger value would only make a mistyped address hang for longer.
+MAX_SCHEDULER_TIMEOUT = 600.0
 #: Dask settings of LocalCluster workers. The statistical profiler walks the running case's stack
 #: every 10 ms under the GIL: off.
 LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
@@ -37,9 +48,59 @@ DASK_MISSING = ("the dask executor needs dask distributed, an optional extra: "
                 "pip install 'mascot-mj[dask]'")
 
 
-def _init_worker() -> None:
+def _single_threaded() -> None:
     for variable in THREAD_VARIABLES:
         os.environ[variable] = "1"
+
+
+def _stop_worker(signum: int, _frame=None) -> None:
+    """Exit now, removing the running case's temporary run directory first."""
+    from mascot_mj.sweep.case import discard_running  # loaded already: the fork server's preload
+
+    discard_running()
+    os._exit(128 + signum)
+
+
+def _exit_with_parent() -> None:
+    """Stop this worker when the process that started it dies, even by SIGKILL, which runs none
+    of its clean-up. A local worker is the fork server's child, so the kernel's parent-death
+    signal would wait for the fork server, which itself waits for its children; the sentinel of
+    :func:`multiprocessing.parent_process` (a pipe whose other end only that process holds) is
+    readable once it has gone."""
+    parent = multiprocessing.parent_process()
+    if parent is None or parent.sentinel is None:
+        return
+
+    def watch() -> None:
+        multiprocessing.connection.wait([parent.sentinel])
+        _stop_worker(signal.SIGTERM)
+
+    threading.Thread(target=watch, name="mascot-mj-parent-watch", daemon=True).start()
+
+
+def _init_worker() -> None:
+    """Set up a local worker process: one thread per numeric library; Ctrl-C, which a terminal
+    sends to every process of its group, left to the sweep process (which then stops its
+    workers); SIGTERM and the sweep process's death end it without a traceback."""
+    _single_threaded()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _stop_worker)
+    _exit_with_parent()
+
+
+@contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """SIGINT blocked in this thread: the processes it starts inherit the mask, so a fork
+    server started here, and every worker it forks, never see the terminal's Ctrl-C (not even
+    while the server imports torch). A signal that comes meanwhile is delivered on exit."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 def _start_context() -> multiprocessing.context.BaseContext:
@@ -57,8 +118,12 @@ def _start_context() -> multiprocessing.context.BaseContext:
     # (and so for every worker it forks) without changing this process's own environment.
     saved = {name: os.environ.get(name) for name in THREAD_VARIABLES}
     try:
-        _init_worker()
-        forkserver.ensure_running()
+        _single_threaded()
+        # Started first: starting it unblocks SIGINT in this thread (it blocks and unblocks
+        # SIGINT and SIGTERM around its own start).
+        resource_tracker.ensure_running()
+        with _sigint_blocked():
+            forkserver.ensure_running()
     finally:
         for name, value in saved.items():
             if value is None:
@@ -66,6 +131,24 @@ def _start_context() -> multiprocessing.context.BaseContext:
             else:
                 os.environ[name] = value
     return context
+
+
+def _ready() -> None:
+    """What the process that :func:`_await_server` starts runs: nothing."""
+
+
+def _await_server(context: multiprocessing.context.BaseContext) -> None:
+    """Wait until the fork server forks its first process, interruptibly.
+
+    It imports the case runner first (seconds). A worker asked for meanwhile holds the pool's
+    queues, and one born after an interrupted sweep has exited fails on them (a traceback on
+    the terminal); this process has nothing to fail on.
+    """
+    if context.get_start_method() != "forkserver":
+        return
+    probe = context.Process(target=_ready, name="mascot-mj-ready", daemon=True)
+    probe.start()
+    probe.join()
 
 
 class LocalExecutor:
@@ -92,6 +175,7 @@ class LocalExecutor:
                       ) -> Iterator[tuple[Any, Any]]:
         queue = list(items)[::-1]
         context = _start_context()
+        _await_server(context)
         while queue:
             pool = ProcessPoolExecutor(max_workers=min(self.workers, len(queue)),
                                        mp_context=context, initializer=_init_worker)
@@ -102,7 +186,10 @@ class LocalExecutor:
                 while queue or running:
                     while queue and not broken and len(running) < self.workers:
                         item = queue.pop()
-                        running[pool.submit(function, item)] = item
+                        # Submitting may start a worker: an interrupt waits until it has
+                        # started (milliseconds), so that it is in the pool, to be stopped.
+                        with signals.deferred():
+                            running[pool.submit(function, item)] = item
                     if not running:
                         break
                     done, _ = wait(running, return_when=FIRST_COMPLETED)
@@ -116,7 +203,22 @@ class LocalExecutor:
                                                      f"ran ({error})")
                 finished = True
             finally:
+                if not finished:  # interrupted, or the caller stopped reading: stop the cases
+                    _stop_workers(pool)
                 pool.shutdown(wait=finished, cancel_futures=True)
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Send SIGTERM to the pool's worker processes (each removes its running case's temporary
+    folder and exits): ``shutdown`` alone lets running cases finish, and the interpreter would
+    wait for them at exit."""
+    terminate = getattr(pool, "terminate_workers", None)  # Python 3.14
+    if terminate is not None:
+        terminate()
+        return
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
+        if process.is_alive():
+            process.terminate()
 
 
 class DaskExecutor:
@@ -128,9 +230,9 @@ class DaskExecutor:
 
     def __init__(self, *, workers: int | None = None, scheduler: str | None = None,
                  timeout: float = 10.0):
-        if scheduler is not None and not SCHEDULER_ADDRESS.fullmatch(scheduler):
-            raise MascotError(f"--scheduler {scheduler}: expected an address such as "
-                              "tcp://HOST:8786")
+        if scheduler is not None:
+            check_scheduler(scheduler)
+            check_timeout(timeout)
         # Local workers fork from the local executor's fork server, which starts with torch and
         # the case runner already imported, as the local executor's workers do. Started first,
         # it imports them on the other core while this process imports distributed.
@@ -204,6 +306,22 @@ class DaskExecutor:
             self.client.cancel(list(futures))
 
 
+def check_scheduler(address: str) -> None:
+    """A one-line error unless ``address`` is ``PROTOCOL://HOST:PORT`` with a port 1-65535."""
+    match = SCHEDULER_ADDRESS.fullmatch(address) if isinstance(address, str) else None
+    if match is None or not 1 <= int(match["port"]) <= 65535:
+        raise OptionError(f"--scheduler {address}: expected an address such as "
+                          "tcp://HOST:8786 (protocol tcp, tls, ws, wss or ucx; port 1-65535)")
+
+
+def check_timeout(timeout: float) -> None:
+    """A one-line error unless ``timeout`` is a number of seconds in (0, MAX_SCHEDULER_TIMEOUT]."""
+    number = isinstance(timeout, (int, float)) and not isinstance(timeout, bool)
+    if not number or not math.isfinite(timeout) or not 0 < timeout <= MAX_SCHEDULER_TIMEOUT:
+        raise OptionError(f"--scheduler-timeout must be seconds in (0, "
+                          f"{MAX_SCHEDULER_TIMEOUT:g}], got {timeout!r}")
+
+
 def available_cores() -> int:
     """Cores this process may run on (its affinity mask where the platform has one)."""
     if hasattr(os, "sched_getaffinity"):
@@ -215,9 +333,11 @@ def make_executor(kind: str = "local", *, workers: int | None = None,
                   scheduler: str | None = None, timeout: float = 10.0):
     """The executor for the CLI's ``--executor``/``--workers``/``--scheduler`` options.
 
-    ``workers`` defaults to the number of cores; ``scheduler`` implies Dask. Connecting to a
+    ``workers`` defaults to the number of cores; ``scheduler`` implies Dask; ``timeout``
+    bounds the wait for it, in seconds, at most :data:`MAX_SCHEDULER_TIMEOUT`. Connecting to a
     scheduler happens here, so an unreachable one fails before anything is written.
     """
+    check_timeout(timeout)
     if scheduler is not None:
         if workers is not None:
             raise MascotError("--workers does not apply with --scheduler: the cluster's own "

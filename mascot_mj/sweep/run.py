@@ -9,7 +9,9 @@ Layout of ``DIR``::
     summary.png           the sweep's metric against the swept fields
 
 A case is written into a hidden temporary folder beside its final place and renamed into place
-whole, so an interrupted sweep leaves only complete case directories; a rerun skips them.
+whole, so an interrupted sweep leaves only complete case directories; a rerun skips them. The
+sweep holds ``DIR``'s lock (:func:`mascot_mj.rundir.lock`) throughout, so two sweeps never write
+one folder, and refuses a run directory as ``DIR``.
 """
 
 from __future__ import annotations
@@ -22,15 +24,18 @@ import json
 import os
 import shutil
 import sys
+import tempfile
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from tqdm.auto import tqdm
 
-from mascot_mj import io
+from mascot_mj import io, rundir
+from mascot_mj.errors import MascotError
 from mascot_mj.sweep.case import CaseResult, one_line, run_case
 from mascot_mj.sweep.spec import Case, Sweep, get_field
 
@@ -41,6 +46,9 @@ RESULTS_FILE = "results.csv"
 SUMMARY_FILE = "summary.png"
 CASE_FILE = "case.json"
 REPORT_SECTIONS = ("plan", "simulation", "tracking")
+#: Files of a run directory (``mascot-mj optimise`` writes them): a folder holding one is not a
+#: sweep folder, and a sweep's files would mix with the run's.
+RUN_FILES = (rundir.PLAN_FILE, io.SCENARIO_FILE, io.REPORT_FILE)
 _PARTIAL = ".partial-"
 
 
@@ -57,6 +65,56 @@ class SweepOutcome:
     def ran(self) -> list[str]:
         """Cases computed in this run (successfully or not)."""
         return self.ok + self.failed
+
+
+def check_folder(out: str | os.PathLike) -> Path:
+    """Check, creating nothing, that ``out`` can be a sweep folder; one-line errors.
+
+    Refused: an empty path, an existing file, a run directory, a place where nothing can be
+    written (tried by creating and removing a temporary file in the nearest existing folder).
+    """
+    if os.fspath(out).strip() == "":
+        raise MascotError("--out is an empty path; give a sweep folder, e.g. --out runs/NAME")
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise MascotError(f"--out {path} exists and is not a folder; give a sweep folder (new, "
+                          "or one mascot-mj sweep wrote)")
+    held = [name for name in RUN_FILES if (path / name).exists()]
+    if held:
+        raise MascotError(f"--out {path} is a run directory (it holds {held[0]}), not a sweep "
+                          "folder; give a new folder or one mascot-mj sweep wrote")
+    existing = next(parent for parent in (path, *path.absolute().parents) if parent.exists())
+    if not existing.is_dir():
+        raise MascotError(f"cannot create sweep folder {path}: {existing} is a file")
+    try:
+        handle, probe = tempfile.mkstemp(prefix=".write-test.", suffix=".part", dir=existing)
+        os.close(handle)
+        os.unlink(probe)
+    except OSError as error:
+        raise MascotError(f"cannot write sweep folder {path}: {existing} is not writable "
+                          f"({error.strerror or error}); choose a writable place") from None
+    return path
+
+
+@contextmanager
+def locked(out: str | os.PathLike) -> Iterator[Path]:
+    """Hold the sweep folder's lock (:func:`mascot_mj.rundir.lock`; the folder is checked by
+    :func:`check_folder` and created) for the block; nested use in one thread is allowed.
+
+    Raises
+    ------
+    MascotError
+        When another process (or thread) holds it.
+    """
+    path = check_folder(out)
+    with ExitStack() as stack:
+        try:
+            path = stack.enter_context(rundir.lock(path))
+        except rundir.RunDirectoryBusy:
+            raise MascotError(f"sweep folder {path} is in use by another mascot-mj process "
+                              "(flock on the folder); wait for it to finish or give another "
+                              "--out") from None
+        yield path
 
 
 def exit_status(outcome: SweepOutcome, *, strict: bool) -> int:
@@ -188,7 +246,8 @@ def run_sweep(sweep: Sweep, out: str | Path, *, executor, force: bool = False,
     sweep : Sweep
         From :func:`mascot_mj.sweep.load_sweep`.
     out : path
-        Sweep folder; created if needed.
+        Sweep folder; created if needed, locked while the sweep runs (see
+        :func:`check_folder` for what is refused).
     executor : LocalExecutor or DaskExecutor
         From :func:`mascot_mj.sweep.executors.make_executor`.
     force : bool
@@ -197,10 +256,17 @@ def run_sweep(sweep: Sweep, out: str | Path, *, executor, force: bool = False,
         A tqdm bar over cases on a terminal; elsewhere one line per finished case (``echo``,
         default standard error).
     """
-    out = Path(out)
     echo = echo or (lambda line: print(line, file=sys.stderr))
+    with locked(out) as out:
+        return _run_locked(sweep, out, executor=executor, force=force, progress=progress,
+                           echo=echo)
+
+
+def _run_locked(sweep: Sweep, out: Path, *, executor, force: bool, progress: bool,
+                echo: Callable[[str], None]) -> SweepOutcome:
+    """:func:`run_sweep` in ``out``, whose lock is held."""
     cases_dir = out / CASES
-    cases_dir.mkdir(parents=True, exist_ok=True)
+    cases_dir.mkdir(exist_ok=True)
     _remove_leftovers(cases_dir)
     io.write_toml(out / SWEEP_FILE, sweep.document())
     outcome = SweepOutcome()

@@ -51,6 +51,8 @@ TOP_LEVEL = ("description", "scenario", "seeds", "stages", "videos", "metric", "
              "grid", "cases")
 _KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\[[0-9]+\])*")
 _SLUG = re.compile(r"[^A-Za-z0-9._+-]+")
+#: The scenario field that names a file (of a points-file shape), relative to the file naming it.
+POINTS_FILE = "points_file"
 #: Longest readable part of a case id; a hash of the parameters keeps ids unique beyond it.
 ID_TEXT_LENGTH = 64
 
@@ -194,11 +196,47 @@ def case_id(parameters: dict[str, Any]) -> str:
     return f"{readable}_{digest}" if readable else digest
 
 
-def _base_document(path: Path) -> dict:
+def _read_toml(path: Path, field: str) -> dict:
+    """The parsed TOML of a sweep file or base scenario; one-line errors naming ``field``."""
     try:
         return tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as error:
-        raise ScenarioError("scenario", f"{path}: not valid TOML ({error})") from None
+        raise ScenarioError(field, f"{path}: not valid TOML ({error})") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(field, f"{path}: not a text file; expected TOML") from None
+    except OSError as error:
+        raise ScenarioError(field, f"{path}: cannot be read ({error.strerror or error}); check "
+                            "its permissions") from None
+    except RecursionError:
+        raise ScenarioError(field, f"{path}: arrays or tables nested too deeply to parse; a "
+                            "sweep or scenario needs at most a few levels") from None
+
+
+def anchored(value: Any, folder: Path, *, path_field: bool = False) -> Any:
+    """``value`` with its relative points-file paths made absolute against ``folder``.
+
+    Those are the ``points_file`` of every ``kind = "points-file"`` table in ``value``, and
+    ``value`` itself (a string, or a list of them) when ``path_field`` says that it sets a
+    ``points_file`` field. Paths are relative to the file that names them: the base scenario's
+    to its folder, the sweep's overrides, grid and cases to the sweep file's, whatever the
+    working directory of the sweep or of its workers.
+    """
+    if path_field and isinstance(value, str) and value and not Path(value).is_absolute():
+        return str(folder / value)
+    if isinstance(value, list):
+        return [anchored(item, folder, path_field=path_field) for item in value]
+    if isinstance(value, dict):
+        files = value.get("kind") == "points-file"
+        return {key: anchored(item, folder, path_field=files and key == POINTS_FILE)
+                for key, item in value.items()}
+    return value
+
+
+def _anchored_fields(table: dict[str, Any], folder: Path) -> dict[str, Any]:
+    """:func:`anchored` for a table of dotted fields and their values."""
+    return {dotted: anchored(value, folder,
+                             path_field=dotted.rsplit(".", 1)[-1] == POINTS_FILE)
+            for dotted, value in table.items()}
 
 
 def _scenario_file(value: Any, folder: Path) -> tuple[str, Path]:
@@ -300,13 +338,14 @@ def _describe(parameters: dict[str, Any]) -> str:
 
 
 def _resolve_case(base: dict, overrides: dict, parameters: dict, label: str,
-                  name: str) -> Scenario:
+                  name: str, folder: Path) -> Scenario:
     document = copy.deepcopy(base)
     for dotted, value in overrides.items():
         set_field(document, dotted, copy.deepcopy(value), where="overrides")
     for dotted, value in parameters.items():
         set_field(document, dotted, copy.deepcopy(value), where=label)
-    return resolve(document, name=name)
+    # Every path is absolute by now (anchored); the sweep file's folder is the fallback.
+    return resolve(document, name=name, base_dir=folder)
 
 
 def _check_seeds_matter(scenarios: list[Scenario], seeds: tuple[int, ...] | None,
@@ -336,15 +375,15 @@ def load_sweep(source: str | Path) -> tuple[Sweep, list[str]]:
         Naming the sweep field (``grid.costs.congestion``) or the case and scenario field.
     """
     path = Path(source)
-    if not path.is_file() and str(source) in shipped_sweeps():
+    if not path.exists() and str(source) in shipped_sweeps():
         path = shipped_sweeps()[str(source)]
-    if not path.is_file():
+    if path.is_dir():
+        raise ScenarioError("", f"sweep file {path} is a directory; give a path to a .toml or "
+                                f"a shipped sweep ({', '.join(shipped_sweeps())})")
+    if not path.exists():
         raise ScenarioError("", f"sweep file {path} does not exist; give a path to a .toml or "
                                 f"a shipped sweep ({', '.join(shipped_sweeps())})")
-    try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
-        raise ScenarioError("", f"{path}: not valid TOML ({error})") from None
+    raw = _read_toml(path, "")
     return sweep_from_document(raw, folder=path.resolve().parent, source=path)
 
 
@@ -366,20 +405,20 @@ def sweep_from_document(raw: dict, *, folder: Path, source: Path | None = None
     if videos and "render" not in stages:
         raise ScenarioError("videos", "videos are made by the render stage; add it to stages")
     metric = _metric(raw.get("metric"), stages)
-    overrides = _flatten(raw.get("overrides", {}), "", "overrides")
-    grid = _grid(raw.get("grid"))
-    explicit = _explicit(raw.get("cases"))
+    overrides = _anchored_fields(_flatten(raw.get("overrides", {}), "", "overrides"), folder)
+    grid = _anchored_fields(_grid(raw.get("grid")), folder)
+    explicit = tuple(_anchored_fields(table, folder) for table in _explicit(raw.get("cases")))
     if seeds is not None and ("seed" in grid or any("seed" in t for t in explicit)):
         raise ScenarioError("seeds", "seed is also swept in grid or cases; keep one of them")
 
-    base = _base_document(scenario_file)
+    base = anchored(_read_toml(scenario_file, "scenario"), scenario_file.parent)
     name = base.get("name", scenario_file.stem) if isinstance(base.get("name"), str) \
         else scenario_file.stem
     cases, scenarios, seen = [], [], {}
     for index, (label, parameters) in enumerate(_combinations(grid, explicit, seeds)):
         identifier = case_id(parameters)
         try:
-            resolved = _resolve_case(base, overrides, parameters, label, name)
+            resolved = _resolve_case(base, overrides, parameters, label, name, folder)
         except ScenarioError as error:
             where = f"case {index}: {_describe(parameters)}" if parameters else "every case"
             raise ScenarioError(error.field, f"{error.problem} (in {where})") from None
