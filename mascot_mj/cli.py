@@ -71,11 +71,20 @@ def _compact(value) -> str:
     return str(value)
 
 
+#: Feasibility warnings printed at most; the rest are counted (report.json has them all).
+MAX_FEASIBILITY_WARNINGS = 10
+
+
 def _warn_feasibility(plan_report: dict) -> None:
-    """One warning line per formation whose agents must overlap at their targets."""
-    for check in plan_report.get("feasibility", {}).values():
-        if check.get("warning"):
-            print(f"mascot-mj: warning: {check['warning']}", file=sys.stderr)
+    """One warning line per formation whose agents must overlap at their targets or that they
+    cannot reach, at most :data:`MAX_FEASIBILITY_WARNINGS` of them."""
+    warnings = [check["warning"] for check in plan_report.get("feasibility", {}).values()
+                if check.get("warning")]
+    for warning in warnings[:MAX_FEASIBILITY_WARNINGS]:
+        print(f"mascot-mj: warning: {warning}", file=sys.stderr)
+    if len(warnings) > MAX_FEASIBILITY_WARNINGS:
+        print(f"mascot-mj: warning: {len(warnings) - MAX_FEASIBILITY_WARNINGS} more formation "
+              "warnings in report.json (plan.feasibility)", file=sys.stderr)
 
 
 def _cmd_optimise(args) -> int:
@@ -398,20 +407,22 @@ def _command(argv: list[str] | None) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """The ``mascot-mj`` command (and ``python -m mascot_mj``); returns the exit status."""
+    """The ``mascot-mj`` command; returns the exit status (see :func:`program`)."""
     # The handlers go in before anything heavy is imported (see _import_stages). SIGTERM stops
     # a command as Ctrl-C does.
     try:
         with signals.handled():
             status = _command(argv)
     except KeyboardInterrupt as error:  # came after the command's own handling
-        return _interrupted(error)
+        status = _interrupted(error)
     if signals.received() and status != EXIT_INTERRUPTED:
         # The signal came, but its KeyboardInterrupt never reached _command: library code
-        # swallowed it (one raised inside a finalizer is only printed as ignored), or it came
-        # as the handlers were being restored.
-        return _interrupted(None)
+        # caught it, or it came as the handlers were being restored.
+        status = _interrupted(None)
+    if status == EXIT_INTERRUPTED:
+        _forget_unhandled_interrupt()
     return status
+
 
 def program() -> NoReturn:
     """``mascot-mj`` as a program (``python -m mascot_mj``): :func:`main` on the command line,
@@ -426,6 +437,20 @@ def program() -> NoReturn:
     for signum in signals.TERMINATING:
         signal.signal(signum, signal.SIG_IGN)
     sys.exit(status)
+
+
+def _forget_unhandled_interrupt() -> None:
+    """Keep the exit status 130 that :func:`main` decides on for an interrupt.
+
+    A KeyboardInterrupt that leaves code which C code ran through ``PyRun_String`` (as some
+    extensions do while they are imported) marks it unhandled, even once this program has
+    handled it, and CPython then ends the process by SIGINT at exit (status -2) instead of
+    130. Each ``PyRun_String`` call clears that mark as it starts: an empty one clears it.
+    """
+    import ctypes  # only here: nothing else needs it
+
+    if hasattr(ctypes, "pythonapi"):
+        ctypes.pythonapi.PyRun_SimpleString(b"")
 
 
 if __name__ == "__main__":

@@ -91,29 +91,29 @@ def derived_stages(section: str) -> list[str]:
     return found
 
 
-def check_writable(directory: str | os.PathLike) -> Path:
-    """Check, creating nothing, that ``directory`` can be a run directory; one-line errors.
+def check_writable(directory: str | os.PathLike, *, kind: str = "run directory") -> Path:
+    """Check, creating nothing, that ``directory`` can be a ``kind`` (a run directory, a sweep
+    folder); one-line errors naming it.
 
     Refused: an empty path, an existing file, a parent that is a file, a place where nothing
     can be written (tried by creating and removing a temporary file in the directory, or in its
     nearest existing parent).
     """
     if os.fspath(directory).strip() == "":
-        raise MascotError("the run directory is an empty path; give one, e.g. --out runs/NAME")
+        raise MascotError(f"the {kind} is an empty path; give one, e.g. --out runs/NAME")
     path = Path(directory)
     if path.exists() and not path.is_dir():
-        raise MascotError(f"{path} exists and is not a directory; give a run directory (new, "
-                          "or one mascot-mj wrote)")
+        raise MascotError(f"{path} exists and is not a directory; give a {kind} (new, or one "
+                          "mascot-mj wrote)")
     existing = next(parent for parent in (path, *path.absolute().parents) if parent.exists())
     if not existing.is_dir():
-        raise MascotError(f"cannot create run directory {path}: {existing} is a file")
+        raise MascotError(f"cannot create {kind} {path}: {existing} is a file")
     try:
         _probe(existing)
     except OSError as error:
-        place = "run directory" if existing == path else "the parent directory"
-        raise MascotError(f"cannot write run directory {path}: {place} {existing} is not "
-                          f"writable ({error.strerror or error}); choose a writable place"
-                          ) from None
+        place = kind if existing == path else "the parent directory"
+        raise MascotError(f"cannot write {kind} {path}: {place} {existing} is not writable "
+                          f"({error.strerror or error}); choose a writable place") from None
     return path
 
 

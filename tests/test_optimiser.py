@@ -229,6 +229,7 @@ def test_controls_never_exceed_the_bound(make_scenario):
     assert np.abs(solution.controls).max() > 0.45  # the bound is active, not trivially met
 
 
+@pytest.mark.slow
 def test_flying_v_roles_are_exact_assignments_from_the_paper_tip(tmp_path):
     """The paper's observation where exact OT decides it: the exact assignment of the start grid
     to the V puts the middle agent of the right-most column at the tip (any other tip costs at

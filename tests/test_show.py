@@ -843,3 +843,18 @@ def test_the_keyframe_strip_draws_a_bounded_number_of_panels():
     assert panels[0].get_title().startswith("t = 0.05 s")
     assert panels[-1].get_title().startswith(f"t = {frames[-1]['time']:g} s")
     assert f"{figures.KEYFRAME_PANELS} of {len(frames)} keyframes" in figure.get_suptitle()
+
+
+def test_formation_warnings_are_capped_and_the_rest_counted(capsys):
+    """A show of thousands of crowded keyframes prints a bounded warning, not thousands of lines."""
+    from mascot_mj import cli
+    feasibility = {f"keyframes[{k}]": {"status": "overlap", "warning": f"keyframe {k} overlaps"}
+                   for k in range(cli.MAX_FEASIBILITY_WARNINGS + 5)}
+    feasibility["terminal"] = {"status": "clear"}
+    cli._warn_feasibility({"feasibility": feasibility})
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines[:2] == ["mascot-mj: warning: keyframe 0 overlaps",
+                         "mascot-mj: warning: keyframe 1 overlaps"]
+    assert len(lines) == cli.MAX_FEASIBILITY_WARNINGS + 1
+    assert lines[-1] == "mascot-mj: warning: 5 more formation warnings in report.json " \
+                        "(plan.feasibility)"

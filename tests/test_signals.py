@@ -41,6 +41,17 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def _interrupt(process: subprocess.Popen, signum: int) -> str:
+    """Send ``signum`` to ``process``; require exit 130 with one line naming the signal (no
+    traceback) and return that stderr."""
+    process.send_signal(signum)
+    _, err = process.communicate(timeout=120)
+    assert process.returncode == 130, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert f"interrupted by {signal.Signals(signum).name}" in err
+    return err
+
+
 def _wait(condition, process: subprocess.Popen, *, timeout: float = 300) -> None:
     deadline = time.monotonic() + timeout
     while not condition():
@@ -97,13 +108,10 @@ def test_interrupted_solve_writes_the_best_plan_and_exits_130(command, signum, o
         with mock.patch.object(pipeline, "solve", side_effect=AssertionError("solved")):
             assert main(["optimise", "split", "--out", str(out), "--quiet"]) == 2
         assert "locked by another mascot-mj process" in capsys.readouterr().err
-        process.send_signal(signum)
-        _, err = process.communicate(timeout=120)
+        err = _interrupt(process, signum)
     finally:
         process.kill()
-    assert process.returncode == 130, err
-    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
-    assert f"interrupted by {signal.Signals(signum).name}" in err and "best plan" in err
+    assert "best plan" in err
     assert not _hidden(out)
     assert {p.name for p in out.iterdir()} == {"plan.npz", "scenario.toml", "report.json"}
     scenario, plan = pipeline.load_run(out)  # every check of a run directory passes
@@ -188,13 +196,9 @@ def test_a_signal_while_torch_imports_ends_in_one_line(entry, signum, tmp_path):
                                env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         _wait(lambda: _torch_loading(process.pid), process, timeout=120)
-        process.send_signal(signum)
-        _, err = process.communicate(timeout=120)
+        _interrupt(process, signum)
     finally:
         process.kill()
-    assert process.returncode == 130, err
-    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
-    assert f"interrupted by {signal.Signals(signum).name}" in err
     assert not out.exists()
 
 

@@ -173,6 +173,7 @@ def test_outputs_do_not_depend_on_the_worker_count(tmp_path):
     assert float(rows[sweep.cases[0].id]["simulation.terminal_shape_emd"]) >= 0
 
 
+@pytest.mark.slow
 @needs_dask
 def test_dask_executor_returns_each_item_its_own_result():
     """Items without a case id (any picklable argument) get their own task each: more items than
@@ -243,6 +244,7 @@ def _sabotaged(sweep, index: int):
     return dataclasses.replace(sweep, cases=tuple(cases))
 
 
+@pytest.mark.slow
 def test_a_failing_case_is_recorded_and_the_others_go_on(tmp_path):
     sweep, _ = load_sweep(_write_sweep(tmp_path / "in"))
     broken = _sabotaged(sweep, 1)

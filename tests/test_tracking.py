@@ -170,6 +170,7 @@ def test_divergence_resolves_respect_threshold_interval_and_cap(runs):
         np.testing.assert_array_equal(event.velocities[0], tracked.velocities[event.step])
 
 
+@pytest.mark.slow
 def test_split_push_keeps_ten_up_and_fifteen_down():
     runs = disturbed_runs("split-push")
     scenario, tracked, open_loop = runs.scenario, runs.tracked, runs.open_loop
@@ -179,6 +180,7 @@ def test_split_push_keeps_ten_up_and_fifteen_down():
     assert fractions(scenario, open_loop.positions) != [0.4, 0.6]
 
 
+@pytest.mark.slow
 def test_resolves_keep_the_split_that_feedback_alone_loses():
     # A late push four times the actuator force: feedback drags every agent back to its own
     # planned point and one does not make it; a re-solve re-assigns the roles from where the
@@ -467,8 +469,8 @@ def reference_loop(scenario: Scenario, plan: Solution) -> tuple[np.ndarray, list
     return np.array(positions), starts
 
 
-@pytest.mark.parametrize("name", ["split-push", pytest.param("pincer-hidden-obstacle",
-                                                              marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["split-push", "pincer-hidden-obstacle"])
 def test_no_latency_and_no_sensing_is_the_loop_of_before(name):
     runs = disturbed_runs(name)
     scenario = load_scenario(name, overrides={"tracking.sense_obstacles": False,

@@ -264,6 +264,7 @@ def test_reused_plans_equal_fresh_solves_along_a_prescribed_path(kind, certify):
         assert statistics.certified > statistics.resolved  # the reuse is real
 
 
+@pytest.mark.slow
 def test_sinkhorn_emd_is_within_its_bound_of_the_exact_emd():
     rng = np.random.default_rng(2)
     positions = rng.normal(size=(3, 200, 2))

@@ -24,7 +24,6 @@ import json
 import os
 import shutil
 import sys
-import tempfile
 import uuid
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
@@ -70,29 +69,13 @@ class SweepOutcome:
 def check_folder(out: str | os.PathLike) -> Path:
     """Check, creating nothing, that ``out`` can be a sweep folder; one-line errors.
 
-    Refused: an empty path, an existing file, a run directory, a place where nothing can be
-    written (tried by creating and removing a temporary file in the nearest existing folder).
+    Refused: what :func:`rundir.check_writable` refuses, and a run directory.
     """
-    if os.fspath(out).strip() == "":
-        raise MascotError("--out is an empty path; give a sweep folder, e.g. --out runs/NAME")
-    path = Path(out)
-    if path.exists() and not path.is_dir():
-        raise MascotError(f"--out {path} exists and is not a folder; give a sweep folder (new, "
-                          "or one mascot-mj sweep wrote)")
+    path = rundir.check_writable(out, kind="sweep folder")
     held = [name for name in RUN_FILES if (path / name).exists()]
     if held:
         raise MascotError(f"--out {path} is a run directory (it holds {held[0]}), not a sweep "
                           "folder; give a new folder or one mascot-mj sweep wrote")
-    existing = next(parent for parent in (path, *path.absolute().parents) if parent.exists())
-    if not existing.is_dir():
-        raise MascotError(f"cannot create sweep folder {path}: {existing} is a file")
-    try:
-        handle, probe = tempfile.mkstemp(prefix=".write-test.", suffix=".part", dir=existing)
-        os.close(handle)
-        os.unlink(probe)
-    except OSError as error:
-        raise MascotError(f"cannot write sweep folder {path}: {existing} is not writable "
-                          f"({error.strerror or error}); choose a writable place") from None
     return path
 
 
