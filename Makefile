@@ -24,7 +24,7 @@ PIP_TORCH = $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX)) "$(TORCH_SPEC)"
 # spinning two OpenMP threads each on two cores were measured 10x slower.
 PYTEST = OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} $(1)/python -m pytest
 
-.PHONY: setup demo all test test-all test-latest lock bench lint clean
+.PHONY: setup demo all test test-all test-latest test-mujoco-oldest lock bench lint clean
 
 setup: $(STAMP)
 
@@ -62,6 +62,16 @@ test-latest:
 		--constraint $(LATEST_VENV)/torch.txt -e ".[test,dask]"
 	$(LATEST_VENV)/bin/pip list --format freeze > $(LATEST_VENV)/versions.txt
 	$(call PYTEST,$(LATEST_VENV)/bin) -m "not slow" -n $(WORKERS) -p no:cacheprovider
+
+# The fast tier on the oldest MuJoCo the range allows (pyproject: mujoco >= 4.0.1), put first on
+# PYTHONPATH over the locked release; the lock holds the newest.
+MUJOCO_OLDEST ?= 4.0.1
+test-mujoco-oldest: $(STAMP)
+	rm -rf .mujoco-$(MUJOCO_OLDEST)
+	$(BIN)/pip install --quiet --no-deps --target .mujoco-$(MUJOCO_OLDEST) \
+		mujoco==$(MUJOCO_OLDEST) mujoco-core==$(MUJOCO_OLDEST) mujoco-studio==$(MUJOCO_OLDEST)
+	PYTHONPATH=$(CURDIR)/.mujoco-$(MUJOCO_OLDEST) $(call PYTEST,$(BIN)) -m "not slow" \
+		-n $(WORKERS) -p no:cacheprovider
 
 # Re-resolve the lock from pyproject.toml's ranges (after changing a dependency, or to take
 # newer releases once `make test-latest` passes), against the torch of TORCH_SPEC.

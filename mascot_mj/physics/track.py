@@ -595,7 +595,7 @@ def tracking_report(scenario: Scenario, result: TrackResult, *,
         ``all_applied_in_time`` (every re-solve took over before the plan it replaces ran out);
         ``discoveries`` (:func:`~mascot_mj.physics.sensing.discovery_report`).
 
-        Added with the acceptance test and the default wall budget: per event ``arrived_step``
+        Per event also ``arrived_step``
         (when its result was ready), ``late_steps`` (``arrived_step - planned_step``),
         ``budget`` (the optimiser's wall-clock budget, s, None for none), ``cost`` and
         ``in_force_cost`` (the re-solve's objective and that of the plan in force continued with
