@@ -45,7 +45,8 @@ scenario = resolve(raw)
 size = memory.ProblemSize(agents=scenario.agents.count,
                           terminal_points=len(scenario.terminal.shape.points), running_points=0,
                           steps=case["steps"], substeps=case.get("substeps", 1), dimension=2,
-                          dtype_bytes=8, congestion=case["congestion"] > 0, obstacles=0,
+                          dtype_bytes=8, obstacles=0,
+                          costed=("congestion",) if case["congestion"] > 0 else (),
                           method=case["method"], history_size=20)
 estimate = memory.peak_bytes(size)["total"]
 out = tempfile.mkdtemp()

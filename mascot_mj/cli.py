@@ -38,6 +38,13 @@ def _cmd_list(_args) -> int:
 
 
 def _cmd_schema(args) -> int:
+    if args.json:
+        import json
+
+        from mascot_mj.scenario.json_schema import json_schema
+
+        print(json.dumps(json_schema(), indent=1))
+        return 0
     if args.markdown:
         print(schema_markdown(), end="")
         return 0
@@ -257,7 +264,10 @@ def _cmd_sweep(args) -> int:
 
 
 def _add_sweep_parser(commands) -> None:
-    from mascot_mj.sweep.executors import MAX_SCHEDULER_TIMEOUT  # light: no dask, no torch
+    from mascot_mj.sweep.executors import (  # light: no dask, no torch
+        EXECUTORS,
+        MAX_SCHEDULER_TIMEOUT,
+    )
 
     sweep = commands.add_parser("sweep", help="run a scenario over a grid of fields and seeds, "
                                 "locally or on a Dask cluster")
@@ -265,8 +275,9 @@ def _add_sweep_parser(commands) -> None:
     # A string, not a Path: Path("") is ".", and an empty --out must be refused.
     sweep.add_argument("--out", required=True, help="sweep folder to write: new, or one "
                        "mascot-mj sweep wrote (never a run directory)")
-    sweep.add_argument("--executor", choices=("local", "dask"), default="local",
-                       help="local worker processes (default) or a Dask LocalCluster")
+    sweep.add_argument("--executor", choices=EXECUTORS.names(), default="local",
+                       help="; ".join(f"{name}: {cls.help}" for name, cls in EXECUTORS.items())
+                       + " (default local)")
     sweep.add_argument("--workers", type=int, help="worker processes (default: number of cores)")
     sweep.add_argument("--scheduler", help="address of a running Dask scheduler, "
                        "tcp://HOST:PORT (implies the dask executor)")
@@ -336,7 +347,9 @@ def _parser() -> argparse.ArgumentParser:
     commands.add_parser("list", help="shipped scenarios, one line each").set_defaults(
         run=_cmd_list)
     schema = commands.add_parser("schema", help="every scenario field with unit and default")
-    schema.add_argument("--markdown", action="store_true", help="as the README's Markdown table")
+    form = schema.add_mutually_exclusive_group()
+    form.add_argument("--markdown", action="store_true", help="as the README's Markdown table")
+    form.add_argument("--json", action="store_true", help="as a JSON Schema, for editors")
     schema.set_defaults(run=_cmd_schema)
     optimise = commands.add_parser("optimise", help="solve a scenario into a run directory")
     optimise.add_argument("scenario", help="shipped name (mascot-mj list) or path to a .toml")

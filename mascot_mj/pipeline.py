@@ -13,15 +13,13 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from mascot_mj import io, metrics, runcheck, rundir, signals
 from mascot_mj.errors import MascotError, OptionError, ScenarioError
-from mascot_mj.plan.costs import TERMS, Problem
+from mascot_mj.plan.costs import Problem
 from mascot_mj.plan.optimise import Solution, solve
 from mascot_mj.scenario import Scenario, Video, check_video_fields, feasibility, load_scenario
 from mascot_mj.show import baseline, export, safety
-from mascot_mj.show.phases import formation_index
 
 PLAN_FILE = rundir.PLAN_FILE
 SIM_FILE = "sim.npz"
@@ -107,8 +105,9 @@ def _write_plan(scenario: Scenario, solution: Solution, assignment: np.ndarray, 
                 out: Path) -> None:
     rundir.clear_derived(out, "plan")
     (out / PLAN_FILE).unlink(missing_ok=True)
-    io.write_toml(out / io.SCENARIO_FILE, scenario.config)
-    history = np.stack([solution.history[name] for name in ("total", *TERMS)], axis=1)
+    io.write_toml(out / io.SCENARIO_FILE, scenario.document())
+    names = list(solution.history)  # "total", then every term of the problem
+    history = np.stack([solution.history[name] for name in names], axis=1)
     io.write_npz(
         out / PLAN_FILE,
         controls=solution.controls,
@@ -122,7 +121,7 @@ def _write_plan(scenario: Scenario, solution: Solution, assignment: np.ndarray, 
         running_weights=scenario.running.shape.weights,
         assignment=assignment,
         cost_history=history,
-        cost_terms=np.array(("total", *TERMS)),
+        cost_terms=np.array(names),
         **{runcheck.SCENARIO_STAMP_KEY: rundir.file_sha256(out / io.SCENARIO_FILE)},
     )
     # Sections of the previous run carry its plan's stamp, so this drops them all.
@@ -364,76 +363,12 @@ def _render(directory: Path, scenario: Scenario, plan: dict, sim: dict | None,
             progress: bool) -> None:
     from mascot_mj.media import figures, render  # matplotlib and GL only when rendering
 
-    times = plan["times"]
-    plan_positions = positions_of(plan["states"])
-    physics = tracked if tracked is not None else sim
-    files = outcome.files
-    files.append(figures.trajectories_png(scenario, plan_positions, directory /
-                                          "trajectories.png", title=f"{scenario.name}: plan"))
-    open_loop = (("open loop", tracked["open_loop_states"]) if tracked is not None else
-                 ("open loop, nominal world", sim["states"]) if sim is not None else None)
-    if physics is not None:
-        label = "tracked" if tracked is not None else "open-loop replay"
-        files.append(figures.trajectories_png(
-            scenario, positions_of(physics["states"]), directory / "trajectories_physics.png",
-            title=f"{scenario.name}: MuJoCo, {label}"))
-    if len(scenario.keyframes) > 1:
-        files.append(figures.keyframe_strip_png(scenario, plan_positions,
-                                                directory / "keyframes.png",
-                                                title=f"{scenario.name}: keyframes (plan)"))
-    files.append(figures.cost_history_png(plan["cost_history"], list(plan["cost_terms"]),
-                                          directory / "cost_history.png",
-                                          title=f"{scenario.name}: cost history"))
-    curves = {}
-    if sim is not None:
-        curves["open loop, nominal world"] = sim["deviation"].max(axis=1)
-    if tracked is not None:
-        curves["open loop, disturbed"] = np.linalg.norm(
-            positions_of(tracked["open_loop_states"]) - plan_positions, axis=-1).max(axis=1)
-        curves["tracked"] = tracked["deviations"]
-    if curves:
-        files.append(figures.deviation_png(times, curves, directory / "deviation.png",
-                                           title=f"{scenario.name}: distance from the plan"))
-    if video is None:
-        return
-
-    settings = video.settings(scenario.video)
-    problem = Problem(scenario)
-    options = dict(fps=settings.fps, width=settings.width, height=settings.height,
-                   camera=settings.camera, trail=settings.trail, samples=settings.samples)
-    physics_stage = "tracking" if tracked is not None else "open loop"
-    jobs = {"plan": ("plan.mp4", plan_positions, "plan", plan["assignment"], ())}
-    if open_loop is not None:
-        jobs["open-loop"] = ("open_loop.mp4", positions_of(open_loop[1]), open_loop[0], None, ())
-    if physics is not None:
-        resolves = tuple(tracked["resolve_times"]) if tracked is not None else ()
-        jobs["physics"] = ("video.mp4", positions_of(physics["states"]), physics_stage, None,
-                           resolves)
-    chosen = [jobs[kind] for kind in settings.videos if kind in jobs]
-    side_by_side = "side-by-side" in settings.videos and physics is not None
-    if not chosen and not side_by_side:
-        return
-    try:
-        render.check_gl()
-        for name, positions, stage, assignment, resolves in tqdm(
-                chosen, desc=f"render {scenario.name}", disable=None if progress else True,
-                leave=False):
-            if len(scenario.keyframes) > 1:
-                # A show's agents glow like LEDs in one colour per keyframe formation.
-                assignment = np.repeat(formation_index(scenario.keyframes, times)[:, None],
-                                       scenario.agents.count, axis=1)
-            elif assignment is None:
-                assignment = problem.assignment(problem.tensor(positions))
-            files.append(render.render_trajectory(
-                scenario, positions, times, path=directory / name, stage=stage,
-                assignment=assignment, resolve_times=resolves, **options))
-        if side_by_side:
-            files.append(render.render_side_by_side(
-                scenario, plan_positions, positions_of(physics["states"]), times,
-                path=directory / "plan_vs_physics.mp4", labels=("plan", physics_stage),
-                assignments=(plan["assignment"], None), **options))
-    except render.RenderUnavailable as error:
-        outcome.video_error = str(error)
+    figures.write_run_figures(scenario, plan, sim, tracked, directory=directory,
+                              files=outcome.files)
+    if video is not None:
+        outcome.video_error = render.write_run_videos(
+            scenario, plan, sim, tracked, directory=directory,
+            settings=video.settings(scenario.video), files=outcome.files, progress=progress)
 
 
 SUMMARY_COLUMNS = ("scenario", "formation", "converged", "plan EMD", "replay EMD", "tracked EMD",

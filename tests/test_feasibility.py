@@ -133,3 +133,76 @@ def test_run_summary_shows_each_stage_separation_and_convergence():
     assert (row["plan sep (m)"], row["replay sep (m)"], row["tracked sep (m)"]) == (
         "-0.021", "-0.004", "0.002")
     assert row["contacts"] == "2" and row["seconds"] == "1.2"
+
+
+def _many_keyframes(*, refused: dict[int, int] | None = None) -> dict:
+    """A show of 30 keyframes of 8 agents: random points, 3, 8 or 70 of them (70 is beyond
+    the all-pairs search), random weights, some coincident or of weight 0; keyframe k of
+    ``refused`` has ``refused[k]`` points of equal weight, two of them 0.01 m apart (less than
+    an agent radius)."""
+    rng = np.random.default_rng(4)
+    refused = refused or {}
+    frames = []
+    for k in range(30):
+        count = refused.get(k, (3, 8, 70)[k % 3])
+        points = rng.uniform(-3.0, 3.0, size=(count, 2))
+        weights = (rng.dirichlet(np.ones(count)) if k % 2 and k not in refused
+                   else np.full(count, 1 / count))
+        if k % 5 == 4 and k not in refused:
+            points[-1] = points[0]
+            weights[1] = 0.0
+            weights /= weights.sum()
+        if k in refused:
+            points[1] = points[0] + [0.01, 0.0]
+        frames.append({"time": 0.5 * (k + 1), "shape": {"kind": "points",
+                                                         "points": points.tolist(),
+                                                         "weights": weights.tolist()}})
+    return {"agents": {"count": 8, "radius": 0.02, "max_accel": 2.0,
+                       "start": {"layout": "grid", "rows": 2, "cols": 4, "spacing": 0.5}},
+            "horizon": {"duration": 15.0, "steps": 30}, "keyframes": frames}
+
+
+def test_keyframes_assessed_together_match_each_assessed_alone_by_brute_force():
+    """Formations of one point count are assessed in one batch; each report equals the figures
+    found for that formation alone by comparing every pair of merged points and every start."""
+    from mascot_mj.scenario import resolve
+
+    scenario = resolve(_many_keyframes())
+    report = feasibility.formations(scenario)
+    start = scenario.agents.start
+    for k, keyframe in enumerate(scenario.keyframes):
+        entry = report["terminal" if k == len(scenario.keyframes) - 1 else f"keyframes[{k}]"]
+        points, weights = keyframe.shape.points, keyframe.shape.weights
+        merged = {}
+        for j in np.flatnonzero(weights > 0):
+            first, mass = merged.get(tuple(points[j]), (j, 0.0))
+            merged[tuple(points[j])] = (first, mass + weights[j])
+        shares = {first: mass * 8 for first, mass in merged.values()}
+        whole = [j for j, share in shares.items() if share >= 1 - 1e-9]
+        pairs = [(np.linalg.norm(points[i] - points[j]), sorted([i, j]))
+                 for i in whole for j in whole if i < j]
+        distance, closest = min(pairs) if pairs else (None, None)
+        largest = max(shares.values())
+        farthest = max(np.abs(start - points[j]).max(axis=1).min()
+                       for j in np.flatnonzero(weights > 0))
+        busiest = entry["busiest_point"]
+        others = [np.linalg.norm(points[busiest] - points[j]) for j in shares if j != busiest]
+        assert entry["closest_points"] == closest, k
+        assert entry["closest_distance"] == (
+            None if distance is None else pytest.approx(distance, rel=1e-12)), k
+        assert entry["largest_share"] == pytest.approx(largest, rel=1e-12), k
+        assert shares[busiest] == entry["largest_share"], k  # one of the busiest points
+        assert entry["catchment"] == (
+            pytest.approx(min(others) / 2, rel=1e-12) if others else None), k
+        assert entry["reach"]["farthest_distance"] == pytest.approx(farthest, rel=1e-12), k
+
+
+def test_the_first_infeasible_keyframe_is_refused_whatever_its_batch():
+    """Keyframes 5 (8 points) and 7 (3 points, assessed in the batch of 3-point formations,
+    before the 8-point one) are infeasible: the error names the one that comes first."""
+    from mascot_mj.scenario import resolve
+
+    for refused, named in (({5: 8, 7: 3}, 5), ({7: 3}, 7), ({5: 8}, 5)):
+        with pytest.raises(ScenarioError, match="infeasible formation") as error:
+            resolve(_many_keyframes(refused=refused))
+        assert error.value.field == f"keyframes[{named}].shape"

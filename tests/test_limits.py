@@ -112,11 +112,10 @@ def test_memory_refusal_is_one_line_on_the_command_line(tmp_path, capsys):
 
 def test_estimate_grows_with_each_term():
     base = dict(agents=100, terminal_points=100, running_points=0, steps=50, substeps=1,
-                dimension=2, dtype_bytes=8, congestion=False, obstacles=0, method="adam",
-                history_size=20)
+                dimension=2, dtype_bytes=8, obstacles=0, method="adam", history_size=20)
     plain = memory.peak_bytes(memory.ProblemSize(**base))
-    crowded = memory.peak_bytes(memory.ProblemSize(**{**base, "congestion": True}))
-    assert crowded["congestion"] == 5 * 50 * 100 * 100 * 8 and plain["congestion"] == 0
+    crowded = memory.peak_bytes(memory.ProblemSize(**{**base, "costed": ("congestion",)}))
+    assert crowded["congestion"] == 5 * 50 * 100 * 100 * 8 and "congestion" not in plain
     half = memory.peak_bytes(memory.ProblemSize(**{**base, "dtype_bytes": 4}))
     assert half["controls"] * 2 == plain["controls"]
     assert plain["total"] == sum(value for key, value in plain.items() if key != "total")

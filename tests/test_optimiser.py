@@ -16,9 +16,11 @@ from scipy.optimize import linear_sum_assignment, minimize
 
 from mascot_mj import pipeline
 from mascot_mj.plan import optimise
-from mascot_mj.plan.costs import TERMS, Problem
+from mascot_mj.plan.costs import Problem
 from mascot_mj.plan.dynamics import rollout
 from mascot_mj.plan.optimise import solve
+from mascot_mj.plan.terms import COST_TERMS
+from mascot_mj.scenario import resolve
 
 
 @pytest.mark.parametrize("substeps", [1, 3])
@@ -69,7 +71,7 @@ def test_gradient_matches_central_differences(make_scenario, placement):
     rng = np.random.default_rng(1)
     controls = torch.tensor(rng.normal(scale=0.8, size=problem.shape), requires_grad=True)
     total, terms, plans = problem.evaluate(controls)
-    assert all(terms[name].item() > 0 for name in TERMS if name in changes["costs"])
+    assert all(terms[name].item() > 0 for name in COST_TERMS.names() if name in changes["costs"])
     (gradient,) = torch.autograd.grad(total, controls)
     eps = 1e-6
     with torch.no_grad():
@@ -103,6 +105,90 @@ def test_terminal_cost_equals_pot_emd2(make_scenario, count, weights):
     expected = ot.emd2(np.full(5, 0.2), scenario.terminal.shape.weights,
                        ot.dist(positions, np.array(targets)))
     assert cost == pytest.approx(expected, rel=1e-12)
+
+
+def _keyframe_show() -> dict:
+    """20 keyframes of 6 agents, every 2 control steps, some held: uniform rings of 6 points
+    (assignments, placed absolutely or by the mean), weighted pairs, weighted triples, 6 weighted
+    points and 4 uniform points (network-simplex or closed-form problems)."""
+    shapes = [
+        lambda c: {"kind": "ring", "centre": c, "radius": 0.5, "count": 6},
+        lambda c: {"kind": "points", "points": [c, [c[0] + 0.8, c[1]]], "weights": [0.3, 0.7]},
+        lambda c: {"kind": "points", "points": [c, [c[0] + 0.7, c[1]], [c[0], c[1] + 0.6]],
+                   "weights": [0.2, 0.5, 0.3]},
+        lambda c: {"kind": "points", "points": [[c[0] + 0.6 * np.cos(a), c[1] + 0.6 * np.sin(a)]
+                                                for a in np.arange(6) * np.pi / 3],
+                   "weights": [0.1, 0.1, 0.2, 0.2, 0.2, 0.2]},
+        lambda c: {"kind": "ring", "centre": c, "radius": 0.4, "count": 4},
+    ]
+    frames = []
+    for k in range(20):
+        centre = [0.3 * np.cos(k), 0.3 * np.sin(k)]
+        frame = {"time": 0.2 * (k + 1), "hold": 0.1 if k % 3 == 0 and k < 19 else 0.0,
+                 "shape": shapes[k % len(shapes)](centre)}
+        if k % 4 == 1:
+            frame.update(placement="mean", mean_target=[0.1 * k, -0.05 * k])
+        frames.append(frame)
+    return {"agents": {"count": 6, "radius": 0.02, "max_accel": 50.0,
+                       "start": {"layout": "grid", "rows": 2, "cols": 3, "spacing": 0.3}},
+            "horizon": {"duration": 4.0, "steps": 40, "substeps": 2},
+            "costs": {"terminal_shape": 3.0, "terminal_mean": 2.0, "keyframe_hold": 1.5,
+                      "effort": 0.5, "terminal_velocity": 0.7},
+            "keyframes": frames}
+
+
+def _keyframe_loop(scenario, problem, controls, plans=None):
+    """The keyframe show's objective summed one keyframe at a time, each plan an ``ot.emd`` of
+    its own (or ``plans[k]`` held fixed); returns the total and the plans used."""
+    costs, dt = scenario.costs, scenario.horizon.dt
+    positions, velocities = problem.rollout(controls)
+    total = costs.effort * dt * 0.5 * (controls ** 2).sum() + costs.terminal_velocity * 0.5 * (
+        velocities[-1] ** 2).sum(dim=-1).mean()
+    used = []
+    for k, keyframe in enumerate(scenario.keyframes):
+        state = positions[keyframe.step]
+        points, weights = torch.tensor(keyframe.shape.points), keyframe.shape.weights
+        placed = state
+        if keyframe.placement == "mean":
+            placed = state - state.mean(dim=0)
+            points = points - torch.tensor(weights @ keyframe.shape.points)
+        matrix = ((placed[:, None, :] - points[None]) ** 2).sum(dim=-1)
+        plan = plans[k] if plans is not None else ot.emd(
+            np.full(len(state), 1 / len(state)), weights, matrix.detach().numpy(),
+            numItermax=10 ** 7)
+        used.append(plan)
+        total = total + costs.terminal_shape * (torch.tensor(plan) * matrix).sum()
+        total = total + costs.terminal_mean * (
+            (state.mean(dim=0) - torch.tensor(keyframe.mean_target)) ** 2).sum()
+        for step in range(keyframe.step, keyframe.step + keyframe.hold_steps + 1):
+            if keyframe.hold_steps:
+                total = total + costs.keyframe_hold * 0.5 * (
+                    velocities[step] ** 2).sum(dim=-1).mean()
+    return total, used
+
+
+def test_batched_keyframes_equal_a_loop_of_pot_emds():
+    """Keyframes matched in batches (one transport call per point count, weights kind and
+    placement) cost and pull as the keyframes one at a time, each by POT, and plans returned for
+    the batches hold them fixed as a loop holds each keyframe's plan."""
+    scenario = resolve(_keyframe_show())
+    problem = Problem(scenario)
+    rng = np.random.default_rng(7)
+    controls = torch.tensor(rng.normal(scale=0.5, size=problem.shape), requires_grad=True)
+    total, _, plans = problem.evaluate(controls)
+    expected, reference_plans = _keyframe_loop(scenario, problem, controls)
+    assert len(plans) < len(scenario.keyframes)  # keyframes batched into fewer plans
+    (gradient,) = torch.autograd.grad(total, controls)
+    (expected_gradient,) = torch.autograd.grad(expected, controls)
+    np.testing.assert_allclose(total.item(), expected.item(), rtol=1e-12)
+    np.testing.assert_allclose(gradient.numpy(), expected_gradient.numpy(), rtol=1e-12,
+                               atol=1e-12 * expected_gradient.abs().max().item())
+    moved = controls.detach() + torch.tensor(rng.normal(scale=0.5, size=problem.shape))
+    held, _, _ = problem.evaluate(moved, plans=plans)
+    fresh, _ = _keyframe_loop(scenario, problem, moved)
+    expected_held, _ = _keyframe_loop(scenario, problem, moved, plans=reference_plans)
+    assert abs(fresh.item() - expected_held.item()) > 1e-6  # the held plans are not optimal
+    np.testing.assert_allclose(held.item(), expected_held.item(), rtol=1e-12)
 
 
 def _terminal_reference(scenario) -> float:
@@ -198,7 +284,7 @@ def test_shipped_scenario_converges(name, tmp_path):
     assert plan["states"].shape == (steps + 1, count, 2 * dim)
     assert plan["times"].shape == (steps + 1,)
     assert plan["assignment"].shape == (steps + 1, count)
-    assert plan["cost_history"].shape == (len(history), len(TERMS) + 1)
+    assert plan["cost_history"].shape == (len(history), len(COST_TERMS) + 1)
     reloaded = pipeline.load(tmp_path / "scenario.toml")
     assert reloaded.config == scenario.config
     report = pipeline.io.read_report(tmp_path)["plan"]

@@ -7,6 +7,7 @@ explicitly there, so each must satisfy its own field's range.
 
 from __future__ import annotations
 
+import dataclasses
 import tempfile
 from pathlib import Path
 
@@ -126,15 +127,34 @@ def test_random_resolved_scenarios_load_again(raw):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("name", "options"), [("split-push", []),
-                                               ("show-100", ["--iterations", "5"])])
-def test_run_completes_without_a_terminal_shape_weight(tmp_path, capsys, name, options):
-    assert name in small_shipped_scenarios()
-    scenario = load_scenario(name, overrides={"costs.terminal_shape": 0.0})
+@pytest.mark.parametrize("name", small_shipped_scenarios())
+def test_run_completes_without_a_terminal_shape_weight(tmp_path, capsys, name):
+    # Few iterations: the stages must accept each other's resolved files, whatever the plan.
+    scenario = load_scenario(name, overrides={"costs.terminal_shape": 0.0,
+                                              "tracking.iterations": 3,
+                                              "tracking.max_resolves": 1})
     path = tmp_path / f"{name}.toml"
     path.write_text(tomli_w.dumps(scenario.config), encoding="utf-8")
     out = tmp_path / "run"
-    assert main(["run", str(path), "--out", str(out), "--no-video", "--quiet", *options]) == 0
+    assert main(["run", str(path), "--out", str(out), "--no-video", "--quiet",
+                 "--iterations", "3"]) == 0
     for stage_file in ("plan.npz", "sim.npz", "track.npz", "report.json"):
         assert (out / stage_file).is_file()
     assert_round_trips(load_scenario(out / "scenario.toml"), tmp_path)
+
+
+def test_a_scenario_changed_with_replace_writes_what_it_plans(tmp_path):
+    """The run's scenario.toml is the typed scenario's own document: a change made with
+    ``dataclasses.replace`` (not through the loader) is what the next stage reads."""
+    from mascot_mj import pipeline
+
+    scenario = load_scenario("split")
+    changed = dataclasses.replace(
+        scenario, costs=scenario.costs.replace(effort=7.0),
+        optimiser=dataclasses.replace(scenario.optimiser, iterations=3),
+        tracking=dataclasses.replace(scenario.tracking, solve_budget=0.5))
+    pipeline.optimise(changed, tmp_path / "run", progress=False)
+    again, _ = pipeline.load_run(tmp_path / "run")
+    assert (again.costs, again.optimiser, again.tracking) == (
+        changed.costs, changed.optimiser, changed.tracking)
+    assert again.costs.effort == 7.0 and again.tracking.solve_budget == 0.5

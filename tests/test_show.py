@@ -11,6 +11,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import ot
 import pytest
 import tomli_w
 import torch
@@ -23,6 +24,7 @@ from mascot_mj.errors import ScenarioError
 from mascot_mj.physics import simulate
 from mascot_mj.plan.costs import Problem
 from mascot_mj.plan.limits import close_pairs
+from mascot_mj.plan.receding import RecedingProblem
 from mascot_mj.scenario import feasibility, load, memory, resolve, shapes
 from mascot_mj.show import baseline, export, safety
 
@@ -31,7 +33,7 @@ from mascot_mj.show import baseline, export, safety
 SHOW = {
     "dimension": 3,
     "agents": {"count": 6, "radius": 0.1, "max_accel": 20.0,
-               "start": {"layout": "grid", "rows": 2, "cols": 3, "spacing": 0.5,
+               "start": {"layout": "grid", "rows": 2, "cols": 3, "spacing": 0.6,
                          "centre": [0.0, 0.0, 0.1]}},
     "arena": {"ground": True},
     "horizon": {"duration": 2.0, "steps": 10},
@@ -280,6 +282,8 @@ BAD_SHOWS = {
         "keyframes[0].shape"),
     "formation denser than min_distance": (lambda d: d["safety"].update(min_distance=0.8),
                                            "keyframes[0].shape"),
+    "take-off grid denser than min_distance": (lambda d: d["agents"]["start"].update(
+        spacing=0.55), "agents.start"),
     "formation out of reach": (lambda d: d["keyframes"][0]["shape"].update(radius=1e6),
                                "keyframes[0].shape"),
     "random start thinner than an agent": (lambda d: d["agents"].update(start={
@@ -858,3 +862,43 @@ def test_formation_warnings_are_capped_and_the_rest_counted(capsys):
     assert len(lines) == cli.MAX_FEASIBILITY_WARNINGS + 1
     assert lines[-1] == "mascot-mj: warning: 5 more formation warnings in report.json " \
                         "(plan.feasibility)"
+
+
+def test_a_take_off_grid_denser_than_min_distance_loads_only_when_allowed():
+    """The start is the show's first formation: agents 0.55 m apart break min_distance = 0.6 m
+    before anything moves, so the loader names the start and the limit, unless allowed."""
+    document = _show()
+    document["agents"]["start"]["spacing"] = 0.55
+    with pytest.raises(ScenarioError) as error:
+        resolve(document)
+    assert error.value.field == "agents.start"
+    assert "0.55 m apart" in str(error.value) and "safety.min_distance = 0.6 m" in str(error.value)
+    document["safety"]["allow_dense_formations"] = True
+    scenario = resolve(document)
+    start = scenario.agents.start
+    gaps = np.linalg.norm(start[:, None] - start[None], axis=-1)[np.triu_indices(len(start), 1)]
+    assert gaps.min() == pytest.approx(0.55)
+
+
+def test_a_keyframe_at_the_end_of_a_receding_horizon_is_costed_at_that_state():
+    """The ring keyframe (step 4) ends a 4-step receding horizon followed by a 6-step fixed
+    tail: it is matched at the horizon's last state, the sphere (the last keyframe) at T.
+    Reference: ``ot.emd2`` of each state to its shape."""
+    scenario = resolve(_show())
+    rng = np.random.default_rng(7)
+    controls = rng.normal(scale=0.5, size=(10, 6, 3))
+    problem = RecedingProblem(scenario, tail=controls[4:], positions=scenario.agents.start,
+                              velocities=np.zeros((6, 3)), steps=4)
+    head = problem.tensor(controls[:4])
+    _, terms, _ = problem.evaluate(head)
+    positions, velocities = problem.rollout(head)
+    final, _ = problem.final_state(positions[-1], velocities[-1])
+
+    def emd(state, keyframe):
+        points = keyframe.shape.points
+        return ot.emd2(np.full(6, 1 / 6), keyframe.shape.weights,
+                       ot.dist(state.numpy(), points))
+
+    ring, sphere = scenario.keyframes
+    expected = scenario.costs.terminal_shape * (emd(positions[4], ring) + emd(final, sphere))
+    assert terms["terminal_shape"].item() == pytest.approx(expected, rel=1e-10)

@@ -1,17 +1,20 @@
 """Real signals sent to a running ``mascot-mj``: the best plan kept on SIGINT/SIGTERM, Ctrl-C
 while a video is encoded, and what a killed writer leaves removed by the next stage; a signal
 while torch imports, while handlers change, or swallowed by library code; and a sweep
-interrupted or killed, with its fork server and workers."""
+interrupted or killed, with its fork server and workers, or one of its workers killed."""
 
 from __future__ import annotations
 
 import contextlib
 import csv
+import importlib.util
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from unittest import mock
@@ -21,14 +24,18 @@ import pytest
 import tomli_w
 from conftest import BASE
 
-from mascot_mj import pipeline
+from mascot_mj import pipeline, rundir
 from mascot_mj.cli import main
+from mascot_mj.sweep.case import run_case
+from mascot_mj.sweep.spec import load_sweep
 
 #: Real processes, interrupted while they work: the slow tier (in-process signal handling has
 #: fast tests in test_rundir.py and test_optimiser.py).
 pytestmark = pytest.mark.slow
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
+needs_dask = pytest.mark.skipif(importlib.util.find_spec("distributed") is None,
+                                reason="dask distributed is not installed")
 
 
 def _cli(*args: str, **kwargs) -> subprocess.Popen:
@@ -169,6 +176,65 @@ def test_signal_to_the_process_group_while_a_video_is_encoded(signum, simulated_
     assert not _hidden(simulated_run)  # ... the next stage removes
 
 
+
+# --- A CSV export stopped or killed, into a subfolder of the run or outside it ----------------
+
+#: Runs ``mascot-mj export RUN --out OUT`` and sends itself ``SIGNAL`` while the CSV is written
+#: aside: SIGKILL as the file is renamed into place, SIGINT or SIGTERM before it is written.
+STOPPED_EXPORT = """
+import os, signal, sys
+from mascot_mj.cli import main
+from mascot_mj.show import export
+run, out, signum = sys.argv[1], sys.argv[2], getattr(signal, sys.argv[3])
+replace, text = os.replace, export.csv_text
+def killed(source, *arguments):
+    if ".part" in os.fspath(source):
+        os.kill(os.getpid(), signum)
+    return replace(source, *arguments)
+def stopped(*arguments):
+    os.kill(os.getpid(), signum)
+    return text(*arguments)
+if signum == signal.SIGKILL:
+    os.replace = killed
+else:
+    export.csv_text = stopped
+sys.exit(main(["export", run, "--out", out]))
+"""
+
+
+def _parts(*folders: Path) -> list[Path]:
+    """Temporary files and staging folders (``rundir.PART_PATTERN``) anywhere in ``folders``."""
+    return sorted({path for folder in folders for path in folder.rglob("*")
+                   if rundir.PART_PATTERN.match(path.name)})
+
+
+@pytest.mark.parametrize("where", ["a subfolder of the run", "outside the run"])
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL],
+                         ids=["SIGINT", "SIGTERM", "SIGKILL"])
+def test_a_stopped_or_killed_csv_export_leaves_no_part_file(signum, where, simulated_run,
+                                                             tmp_path, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(simulated_run, run)
+    shows = run / "sub" if where.startswith("a subfolder") else tmp_path / "shows"
+    out = shows / "x.csv"
+    stopped = subprocess.run([sys.executable, "-c", STOPPED_EXPORT, str(run), str(out),
+                              signal.Signals(signum).name], env=ENV, capture_output=True,
+                             text=True, timeout=300)
+    if signum == signal.SIGKILL:
+        assert stopped.returncode == -signal.SIGKILL, stopped.stderr
+        assert not out.exists()
+        assert _parts(run, shows)  # what a killed export leaves ...
+        assert main(["export", str(run), "--source", "plan"]) == 0  # ... the next stage removes
+        capsys.readouterr()
+    else:  # held back until the file and its record are written: then the interrupt
+        assert stopped.returncode == 130, stopped.stderr
+        assert f"interrupted by {signal.Signals(signum).name}" in stopped.stderr
+        assert main(["export", str(run), "--out", str(tmp_path / "whole.csv")]) == 0
+        assert out.read_bytes() == (tmp_path / "whole.csv").read_bytes()
+        capsys.readouterr()
+    assert not _parts(run, shows)
+
+
 # --- Handlers first, and no signal lost ------------------------------------------------------
 
 def _torch_loading(pid: int) -> bool:
@@ -306,17 +372,20 @@ def _endless_sweep(folder: Path) -> Path:
 
 
 @pytest.fixture
-def running_sweep(tmp_path):
-    """A local sweep of :func:`_endless_sweep` on two workers in its own session, once the short
-    case is written and the other computes: one worker idles, one is busy."""
-    temporary = tmp_path / "tmp"
-    temporary.mkdir()
+def running_sweep(tmp_path, request):
+    """A sweep of :func:`_endless_sweep` on two workers in its own session, once the short case
+    is written and the other computes: one worker idles, one is busy. The executor is local,
+    or the fixture's parameter; Dask gives up a case at the first worker killed under it."""
+    # Short: the fork server's socket lives in TMPDIR, and AF_UNIX paths hold ~100 bytes.
+    temporary = Path(tempfile.mkdtemp(prefix="mj-"))
+    request.addfinalizer(lambda: shutil.rmtree(temporary, ignore_errors=True))
     out = tmp_path / "out"
     process = subprocess.Popen(
         [sys.executable, "-m", "mascot_mj", "sweep", str(_endless_sweep(tmp_path / "in")),
-         "--out", str(out), "--workers", "2", "--quiet"],
-        env={**ENV, "TMPDIR": str(temporary)}, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True, start_new_session=True)
+         "--out", str(out), "--workers", "2", "--quiet",
+         "--executor", getattr(request, "param", "local")],
+        env={**ENV, "TMPDIR": str(temporary), "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "0"},
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
 
     def computing() -> bool:  # the workers are the fork server's children
         group = _group(process.pid)
@@ -370,3 +439,41 @@ def test_a_killed_sweep_leaves_no_process_running(running_sweep):
     assert process.returncode == -signal.SIGKILL
     assert _gone(process.pid), _group(process.pid)
     assert not list(temporary.glob("mascot-case-*"))
+
+
+def _busiest(pids: list[int]) -> int:
+    """The process of ``pids`` that spends the most CPU time over half a second."""
+    before = {pid: _cpu_seconds(pid) for pid in pids}
+    time.sleep(0.5)
+    return max(pids, key=lambda pid: _cpu_seconds(pid) - before[pid])
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+@pytest.mark.parametrize("running_sweep", ["local", pytest.param("dask", marks=needs_dask)],
+                         indirect=True)
+def test_a_worker_killed_mid_case_leaves_no_case_folder(running_sweep, tmp_path, monkeypatch,
+                                                        request):
+    """SIGKILL runs none of the worker's clean-up: its case fails, the sweep finishes, and the
+    case's temporary run directory is removed all the same."""
+    process, out, temporary = running_sweep
+    _wait(lambda: list(temporary.glob("mascot-case-*")), process)  # the endless case runs
+    group = _group(process.pid)
+    workers = [pid for pid, (parent, _) in group.items()
+               if parent != process.pid and parent in group]  # the fork server's children
+    os.kill(_busiest(workers), signal.SIGKILL)
+    _, err = process.communicate(timeout=120)
+    assert process.returncode == 0, err  # a case ran well: failures alone do not fail it
+    assert not list(temporary.glob("mascot-case-*"))
+    assert not _hidden(out) and not _hidden(out / "cases")
+    sweep, _ = load_sweep(tmp_path / "in" / "sweep.toml")
+    short, endless = sorted(sweep.cases, key=lambda case: case.config["optimiser"]["iterations"])
+    with open(out / "results.csv", newline="") as handle:
+        rows = {row["case"]: row for row in csv.DictReader(handle)}
+    assert rows[short.id]["status"] == "ok" and rows[endless.id]["status"] == "failed"
+    lost = {"local": "a worker process died", "dask": "KilledWorker"}
+    assert lost[request.node.callspec.params["running_sweep"]] in rows[endless.id]["error"]
+    assert [p.name for p in (out / "cases").iterdir()] == [short.id]
+    # The case that finished is what it is computed alone, here.
+    monkeypatch.setattr(tempfile, "tempdir", str(temporary))
+    alone = run_case(short, stages=sweep.stages)
+    assert (out / "cases" / short.id / "plan.npz").read_bytes() == alone.files["plan.npz"]

@@ -8,6 +8,7 @@ import fcntl
 import os
 import shutil
 import socket
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -21,6 +22,7 @@ from mascot_mj.cli import main
 from mascot_mj.errors import ScenarioError
 from mascot_mj.resources import shipped_scenarios, shipped_sweeps
 from mascot_mj.scenario import resolve
+from mascot_mj.sweep import case as case_module
 from mascot_mj.sweep import run as sweep_run
 from mascot_mj.sweep.executors import LocalExecutor, make_executor
 from mascot_mj.sweep.spec import case_id, get_field, load_sweep, set_field
@@ -424,3 +426,47 @@ def test_an_unusable_out_exits_2_with_one_line(tmp_path, capsys, where):
     assert "--out" in err or "sweep folder" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "in", "locked"]
     assert list((tmp_path / "locked").iterdir()) == []
+
+
+def test_only_abandoned_case_folders_are_removed(tmp_path, monkeypatch):
+    """A case folder whose lock no process holds is a killed worker's: removed, with what it
+    holds, before the next case runs. A locked one (a live case), one of another name, a
+    file, and a link (and what it points to) are kept."""
+    tmp = tmp_path / "tmp"
+    (tmp / "mascot-case-dead0001" / "sub").mkdir(parents=True)
+    (tmp / "mascot-case-dead0001" / "sub" / "plan.npz").write_bytes(b"partial")
+    for name in ("mascot-case-live0001", "mascot-case-mine", "elsewhere"):
+        (tmp / name).mkdir()
+    (tmp / "elsewhere" / "keep.txt").write_text("mine")
+    (tmp / "mascot-case-link0001").symlink_to(tmp / "elsewhere")
+    (tmp / "mascot-case-file0001").write_text("a file")
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import fcntl, os, sys, time; fd = os.open(sys.argv[1], "
+         "os.O_RDONLY); fcntl.flock(fd, fcntl.LOCK_EX); print('locked', flush=True); "
+         "time.sleep(60)", str(tmp / "mascot-case-live0001")], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        kept = sorted(p.name for p in tmp.iterdir() if p.name != "mascot-case-dead0001")
+        assert case_module.remove_abandoned(tmp) == [tmp / "mascot-case-dead0001"]
+        assert sorted(p.name for p in tmp.iterdir()) == kept
+        assert (tmp / "elsewhere" / "keep.txt").read_text() == "mine"
+        # A case removes what an earlier one left, and its own folder (a case that fails at
+        # once, with its folder made: a solve would only take longer).
+        (tmp / "mascot-case-dead0002").mkdir()
+        monkeypatch.setattr(tempfile, "tempdir", str(tmp))
+        sweep, _ = load_sweep(_write_sweep(tmp_path / "in", grid={"costs.congestion": [0.0]}))
+        seen = []
+
+        def resolve_seeing(*args, **kwargs):
+            seen.extend(p.name for p in tmp.glob("mascot-case-*"))
+            return resolve(*args, **kwargs)
+
+        with mock.patch.object(case_module, "resolve", resolve_seeing):
+            result = sweep_run.run_case(_sabotaged(sweep, 0).cases[0], stages=("optimise",))
+        assert result.status == "failed" and "congestion" in result.error
+        assert "mascot-case-dead0002" not in seen  # removed before the case began
+        assert len(set(seen) - set(kept)) == 1  # its own folder, while it ran
+        assert sorted(p.name for p in tmp.iterdir()) == kept
+    finally:
+        holder.kill()
+        holder.wait()

@@ -106,6 +106,39 @@ def test_a_non_finite_position_gives_a_nan_value_and_leaves_the_batch_exact(coun
                                    rtol=1e-12, atol=0)
 
 
+ENGINES = {"reused": ExactTransport, "fresh": lambda: ExactTransport(reuse=False),
+           "certified": lambda: ExactTransport(certify_assignments=True),
+           "warm simplex": lambda: ExactTransport(warm_assignment_agents=2),
+           "small chunks": lambda: ExactTransport(chunk_bytes=1)}
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("count, uniform", [(9, True), (2, False), (4, False), (9, False),
+                                            (5, True)])
+def test_stacked_references_match_each_problem_to_its_own_shape(engine, count, uniform):
+    """K shapes stacked (as a show's keyframes are batched) give each problem the exact EMD to
+    its own shape, solved from scratch here one problem at a time, on every solver path
+    (assignments, closed form for two points, network simplex; reused across calls)."""
+    rng = np.random.default_rng(count + 10 * uniform)
+    batch, agents = 6, 9
+    shapes = [_references(rng.normal(size=(count, 2)), np.full(count, 1 / count) if uniform
+                          else rng.dirichlet(np.ones(count))) for _ in range(batch)]
+    stacked = References(torch.stack([shape.points for shape in shapes]),
+                         np.stack([shape.weights for shape in shapes]), centre=False,
+                         normalise=False, spread=np.array([shape.spread for shape in shapes]))
+    solver = ENGINES[engine]()
+    for shift in (0.0, 0.05):  # the second call reuses the first's plans and duals
+        positions = rng.normal(size=(batch, agents, 2)) + shift
+        plan = solver.plan(torch.tensor(positions), stacked, key="keyframes")
+        expected = [_reference_values(positions[k], shape.points.numpy(), shape.weights)
+                    for k, shape in enumerate(shapes)]
+        np.testing.assert_allclose(plan.value, expected, rtol=1e-12, atol=0)
+        np.testing.assert_allclose(plan.cost(torch.tensor(positions)).numpy(), expected,
+                                   rtol=1e-12, atol=0)
+    with pytest.raises(ValueError, match="one shape per problem"):
+        solver.plan(torch.tensor(positions[:-1]), stacked, key="other")
+
+
 def test_assignment_threads_follow_torch(monkeypatch):
     """The sweep's workers run one torch thread each; the native assignment batch follows."""
     calls = []

@@ -8,7 +8,8 @@ the matching ``*_figure`` function and writes it atomically.
 
 Building blocks for further figures: :func:`new_figure` (2D or 3D axes), :func:`draw_agents`
 (a formation at one instant, sized for its agent count), :func:`draw_references`,
-:func:`draw_obstacles`, :func:`legend_outside` and :func:`save_png`.
+:func:`draw_obstacles`, :func:`legend_outside` and :func:`save_png`. :func:`write_run_figures`
+writes those of a run directory's stages.
 """
 
 from __future__ import annotations
@@ -473,3 +474,60 @@ def keyframe_strip_png(scenario: Scenario, positions: np.ndarray, path: str | Pa
                        title: str | None = None) -> Path:
     """:func:`keyframe_strip_figure` written to ``path``."""
     return save_png(keyframe_strip_figure(scenario, positions, title=title), path)
+
+
+# ---------------------------------------------------------------------------------------------
+# The figures of a run directory
+
+
+def state_positions(states: np.ndarray) -> np.ndarray:
+    """Positions (T, N, d) of states (T, N, 2d) in a run's layout (positions, then velocities)."""
+    return states[..., : states.shape[-1] // 2]
+
+
+def write_run_figures(scenario: Scenario, plan: Mapping[str, np.ndarray],
+                      sim: Mapping[str, np.ndarray] | None,
+                      tracked: Mapping[str, np.ndarray] | None, *, directory: Path,
+                      files: list[Path]) -> None:
+    """Write into ``directory`` the figures of the stages a run holds, appending each path to
+    ``files`` as soon as it is written (so an interrupt leaves the list of those written).
+
+    ``plan``, ``sim`` and ``tracked`` are the arrays of plan.npz, sim.npz and track.npz (None
+    where the stage has not run). Figures: ``trajectories.png`` (the plan),
+    ``trajectories_physics.png`` (the tracked run, else the replay), ``keyframes.png`` (a show's
+    keyframes), ``cost_history.png`` and ``deviation.png`` (distance from the plan over time,
+    when a MuJoCo stage ran).
+    """
+    plan_positions = state_positions(plan["states"])
+    files.append(trajectories_png(scenario, plan_positions, directory / "trajectories.png",
+                                  title=f"{scenario.name}: plan"))
+    physics = tracked if tracked is not None else sim
+    if physics is not None:
+        label = "tracked" if tracked is not None else "open-loop replay"
+        files.append(trajectories_png(
+            scenario, state_positions(physics["states"]), directory / "trajectories_physics.png",
+            title=f"{scenario.name}: MuJoCo, {label}"))
+    if len(scenario.keyframes) > 1:
+        files.append(keyframe_strip_png(scenario, plan_positions, directory / "keyframes.png",
+                                        title=f"{scenario.name}: keyframes (plan)"))
+    files.append(cost_history_png(plan["cost_history"], list(plan["cost_terms"]),
+                                  directory / "cost_history.png",
+                                  title=f"{scenario.name}: cost history"))
+    curves = _deviation_curves(plan_positions, sim, tracked)
+    if curves:
+        files.append(deviation_png(plan["times"], curves, directory / "deviation.png",
+                                   title=f"{scenario.name}: distance from the plan"))
+
+
+def _deviation_curves(plan_positions: np.ndarray, sim: Mapping[str, np.ndarray] | None,
+                      tracked: Mapping[str, np.ndarray] | None) -> dict[str, np.ndarray]:
+    """Largest distance (T,) over agents from the plan (T, N, d) of each MuJoCo run held: open
+    loop in the nominal world, open loop among the disturbances, tracked."""
+    curves = {}
+    if sim is not None:
+        curves["open loop, nominal world"] = sim["deviation"].max(axis=1)
+    if tracked is not None:
+        curves["open loop, disturbed"] = np.linalg.norm(
+            state_positions(tracked["open_loop_states"]) - plan_positions, axis=-1).max(axis=1)
+        curves["tracked"] = tracked["deviations"]
+    return curves

@@ -16,6 +16,8 @@ The OpenGL backend is chosen when a render starts, from ``MUJOCO_GL`` as the use
 (:class:`~mascot_mj.media.offscreen.Offscreen`). ``MUJOCO_GL`` itself is never changed. When no
 context can be created, :class:`RenderUnavailable` says why in one line.
 
+:func:`write_run_videos` chooses and writes the videos of a run directory's stages.
+
 Examples
 --------
 >>> from mascot_mj.scenario import load_scenario
@@ -29,20 +31,23 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import NamedTuple
 
 import imageio_ffmpeg
 import matplotlib
 import mediapy
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
+from tqdm.auto import tqdm
 
 from mascot_mj.errors import MascotError
 from mascot_mj.io import atomic_path
 from mascot_mj.media import glbackend
+from mascot_mj.media.figures import state_positions
 from mascot_mj.media.offscreen import Offscreen
 from mascot_mj.physics.scene import (
     HIDDEN_RGBA,
@@ -54,7 +59,9 @@ from mascot_mj.physics.scene import (
     scene_bounds,
     to_world,
 )
-from mascot_mj.scenario import Scenario
+from mascot_mj.plan.costs import Problem
+from mascot_mj.scenario import Scenario, Video
+from mascot_mj.show.phases import formation_index
 
 # Not `import mujoco`: a MUJOCO_GL that mujoco refuses must not stop this import (physics too).
 mujoco = glbackend.import_mujoco()
@@ -513,3 +520,101 @@ def render_side_by_side(scenario: Scenario, left_positions: np.ndarray,
     frames = _frames(scenario, panels, fps=fps, width=width, height=height, camera=camera,
                      samples=samples)
     return write_video(path, frames, fps=fps)
+
+
+# ---------------------------------------------------------------------------------------------
+# The videos of a run directory
+
+
+class _StageVideo(NamedTuple):
+    """One single-panel video of a run: its file, what it plays and how it is captioned."""
+
+    file: str
+    #: (T, N, d) at the plan's times.
+    positions: np.ndarray
+    stage: str
+    #: (T, N) reference index of each agent, or None for the one the problem makes.
+    assignment: np.ndarray | None
+    resolve_times: tuple[float, ...]
+
+
+def _stage_videos(plan: Mapping[str, np.ndarray], sim: Mapping[str, np.ndarray] | None,
+                  tracked: Mapping[str, np.ndarray] | None) -> dict[str, _StageVideo]:
+    """The videos the stages a run holds allow, by their ``video.videos`` kind (side by side
+    apart): the plan; the open loop among the disturbances when the tracking stage ran, else in
+    the nominal world; the tracked run, else the replay."""
+    videos = {"plan": _StageVideo("plan.mp4", state_positions(plan["states"]), "plan",
+                                  plan["assignment"], ())}
+    if tracked is not None:
+        videos["open-loop"] = _StageVideo("open_loop.mp4",
+                                          state_positions(tracked["open_loop_states"]),
+                                          "open loop", None, ())
+        videos["physics"] = _StageVideo("video.mp4", state_positions(tracked["states"]),
+                                        "tracking", None, tuple(tracked["resolve_times"]))
+    elif sim is not None:
+        videos["open-loop"] = _StageVideo("open_loop.mp4", state_positions(sim["states"]),
+                                          "open loop, nominal world", None, ())
+        videos["physics"] = _StageVideo("video.mp4", state_positions(sim["states"]),
+                                        "open loop", None, ())
+    return videos
+
+
+def _video_assignment(scenario: Scenario, problem: Problem, video: _StageVideo,
+                      times: np.ndarray) -> np.ndarray:
+    """Reference index (T, N) that colours each agent of ``video`` at each of ``times`` (T,)."""
+    if len(scenario.keyframes) > 1:
+        # A show's agents glow like LEDs in one colour per keyframe formation.
+        return np.repeat(formation_index(scenario.keyframes, times)[:, None],
+                         scenario.agents.count, axis=1)
+    if video.assignment is None:
+        return problem.assignment(problem.tensor(video.positions))
+    return video.assignment
+
+
+def write_run_videos(scenario: Scenario, plan: Mapping[str, np.ndarray],
+                     sim: Mapping[str, np.ndarray] | None,
+                     tracked: Mapping[str, np.ndarray] | None, *, directory: Path,
+                     settings: Video, files: list[Path], progress: bool) -> str | None:
+    """Write into ``directory`` the videos of a run that ``settings.videos`` names, appending
+    each path to ``files`` as soon as it is written (so an interrupt leaves the list of those
+    written).
+
+    ``plan``, ``sim`` and ``tracked`` are the arrays of plan.npz, sim.npz and track.npz (None
+    where the stage has not run); a video whose stage has not run is skipped. Videos:
+    ``plan.mp4`` (kinematic playback of the plan), ``open_loop.mp4`` (the plan's controls in
+    MuJoCo, among the disturbances when the tracking stage ran), ``video.mp4`` (the tracked
+    run, else the replay) and ``plan_vs_physics.mp4`` (the plan beside ``video.mp4``'s run).
+    ``progress`` shows a tqdm bar on a terminal.
+
+    Returns
+    -------
+    str or None
+        Why the videos (or the rest of them) are not written when no OpenGL context can be
+        created (:class:`RenderUnavailable`); None otherwise.
+    """
+    problem = Problem(scenario)
+    options = dict(fps=settings.fps, width=settings.width, height=settings.height,
+                   camera=settings.camera, trail=settings.trail, samples=settings.samples)
+    available = _stage_videos(plan, sim, tracked)
+    chosen = [available[kind] for kind in settings.videos if kind in available]
+    physics = available.get("physics")
+    side_by_side = "side-by-side" in settings.videos and physics is not None
+    if not chosen and not side_by_side:
+        return None
+    times = plan["times"]
+    try:
+        check_gl()
+        for video in tqdm(chosen, desc=f"render {scenario.name}",
+                          disable=None if progress else True, leave=False):
+            files.append(render_trajectory(
+                scenario, video.positions, times, path=directory / video.file, stage=video.stage,
+                assignment=_video_assignment(scenario, problem, video, times),
+                resolve_times=video.resolve_times, **options))
+        if side_by_side:
+            files.append(render_side_by_side(
+                scenario, available["plan"].positions, physics.positions, times,
+                path=directory / "plan_vs_physics.mp4", labels=("plan", physics.stage),
+                assignments=(plan["assignment"], None), **options))
+    except RenderUnavailable as error:
+        return str(error)
+    return None

@@ -1,9 +1,10 @@
 """Simulation-only disturbances of a scenario, resolved into per-step arrays.
 
-A scenario's ``[[disturbances]]`` (push, wind, mass, actuator_noise, gusts) act on the MuJoCo
-scene and never on the optimiser's :class:`~mascot_mj.plan.costs.Problem`, so they are exactly what
-plan does not know about. Unmodelled obstacles (``[[obstacles]] modelled = false``) are the fifth
-kind: the scene always contains them and the problem never does.
+A scenario's ``[[disturbances]]`` (the kinds of :mod:`mascot_mj.scenario.disturbance_kinds`:
+push, wind, mass, actuator_noise, gusts) act on the MuJoCo scene and never on the optimiser's
+:class:`~mascot_mj.plan.costs.Problem`, so they are exactly what plan does not know about.
+Unmodelled obstacles (``[[obstacles]] modelled = false``) are the fifth kind: the scene always
+contains them and the problem never does.
 
 Everything is fixed before the first step, the actuator noise included (drawn from the
 scenario's seed), so two runs of the same scenario, open-loop or tracked, meet the very same
@@ -26,51 +27,12 @@ import numpy as np
 
 from mascot_mj.physics.scene import compile_scene
 from mascot_mj.scenario import Scenario
+from mascot_mj.scenario.disturbance_kinds import DISTURBANCES, Effects, Gust
 
 #: Mixed with the scenario's seed so the noise stream is not the random start layout's stream.
 NOISE_STREAM = 0x6E6F697365
-#: Mixed with the seed and the disturbance's index for the gusts' draws.
-GUST_STREAM = 0x67757374
 
-
-@dataclass(frozen=True)
-class Gust:
-    """One drawn gust: ``force`` (d,), N, on ``agents`` (K,) from ``start`` for ``duration`` s."""
-
-    agents: np.ndarray
-    force: np.ndarray
-    start: float
-    duration: float
-
-
-def draw_gusts(disturbance, *, index: int, seed: int, duration: float, dimension: int
-               ) -> tuple[Gust, ...]:
-    """The gusts of a ``kind = "gusts"`` disturbance, drawn from ``(seed, index)``.
-
-    Each gust starts uniformly in [0, T), lasts uniformly in [duration / 2, duration] (cut at
-    T), blows in a uniform direction with a magnitude uniform in [strength / 2, strength], on a
-    uniformly drawn subset of the disturbance's agents of uniform size in 1 .. ceil(K / 2).
-    """
-    rng = np.random.default_rng([GUST_STREAM, seed, index])
-    agents = disturbance.agents
-    gusts = []
-    for _ in range(disturbance.count):
-        size = int(rng.integers(1, -(-len(agents) // 2) + 1))
-        subset = np.sort(rng.choice(agents, size=size, replace=False))
-        direction = rng.standard_normal(dimension)
-        direction /= np.linalg.norm(direction)
-        magnitude = rng.uniform(disturbance.strength / 2, disturbance.strength)
-        start = rng.uniform(0.0, duration)
-        length = min(rng.uniform(disturbance.duration / 2, disturbance.duration),
-                     duration - start)
-        gusts.append(Gust(subset, magnitude * direction, float(start), float(length)))
-    return tuple(gusts)
-
-
-def _covered(starts: np.ndarray, dt: float, start: float, duration: float) -> np.ndarray:
-    """Fraction of each control step [t, t + dt) inside [start, start + duration), (S,)."""
-    end = start + duration
-    return (np.minimum(starts + dt, end) - np.maximum(starts, start)).clip(min=0.0) / dt
+__all__ = ["NOISE_STREAM", "Disturbances", "Gust"]
 
 
 @dataclass(frozen=True)
@@ -102,32 +64,16 @@ class Disturbances:
         """Resolve ``scenario.disturbances`` over its horizon."""
         horizon = scenario.horizon
         count, d = scenario.agents.count, scenario.dimension
-        forces = np.zeros((horizon.steps, count, d))
-        variance = np.zeros(count)
-        mass_scale = np.ones(count)
-        starts = horizon.times[:-1]
-        gusts: list[Gust] = []
+        effects = Effects(forces=np.zeros((horizon.steps, count, d)), variance=np.zeros(count),
+                          mass_scale=np.ones(count), starts=horizon.times[:-1], dt=horizon.dt)
         for index, disturbance in enumerate(scenario.disturbances):
-            agents = disturbance.agents
-            if disturbance.kind == "wind":
-                forces[:, agents] += disturbance.force
-            elif disturbance.kind == "push":
-                covered = _covered(starts, horizon.dt, disturbance.start, disturbance.duration)
-                forces[:, agents] += covered[:, None, None] * disturbance.force
-            elif disturbance.kind == "gusts":
-                drawn = draw_gusts(disturbance, index=index, seed=scenario.seed,
-                                   duration=horizon.duration, dimension=d)
-                for gust in drawn:
-                    covered = _covered(starts, horizon.dt, gust.start, gust.duration)
-                    forces[:, gust.agents] += covered[:, None, None] * gust.force
-                gusts.extend(drawn)
-            elif disturbance.kind == "mass":
-                mass_scale[agents] *= disturbance.factor
-            else:
-                variance[agents] += disturbance.std ** 2
+            DISTURBANCES[disturbance.kind].apply(
+                disturbance.params, disturbance.agents, effects, seed=scenario.seed,
+                index=index, duration=horizon.duration)
         rng = np.random.default_rng([NOISE_STREAM, scenario.seed])
-        noise = np.sqrt(variance)[:, None] * rng.standard_normal((horizon.steps, count, d))
-        return cls(forces=forces, noise=noise, mass_scale=mass_scale, gusts=tuple(gusts))
+        noise = np.sqrt(effects.variance)[:, None] * rng.standard_normal((horizon.steps, count, d))
+        return cls(forces=effects.forces, noise=noise, mass_scale=effects.mass_scale,
+                   gusts=tuple(effects.gusts))
 
     def model(self, scenario: Scenario) -> mujoco.MjModel:
         """The scene with the true masses (unmodelled obstacles included)."""

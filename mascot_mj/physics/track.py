@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -62,7 +62,7 @@ from mascot_mj.plan.costs import Problem
 from mascot_mj.plan.dynamics import position_gain, rollout
 from mascot_mj.plan.optimise import solve
 from mascot_mj.plan.receding import RecedingProblem
-from mascot_mj.scenario import Obstacle, Scenario, TrackingOptions
+from mascot_mj.scenario import Horizon, Obstacle, Scenario, TrackingOptions
 
 MODES = ("divergence", "receding", "open-loop")
 
@@ -322,8 +322,8 @@ def planning_scenario(scenario: Scenario, discovered: tuple[Obstacle, ...]) -> S
     if not discovered:
         return scenario
     return replace(scenario, obstacles=scenario.modelled_obstacles + discovered,
-                   costs=replace(scenario.costs,
-                                 obstacle=scenario.tracking.discovered_obstacle_weight))
+                   costs=scenario.costs.replace(
+                       obstacle=scenario.tracking.discovered_obstacle_weight))
 
 
 def _resolve(scenario: Scenario, *, started: int, step: int, steps: int, positions: np.ndarray,
@@ -428,6 +428,177 @@ def _arrival(options: TrackingOptions, resolve: Resolve, dt: float, reason: str)
     return replace(resolve, arrived=arrived, applied=arrived if taken else None, reason=reason)
 
 
+@dataclass
+class _Loop:
+    """A tracking run in progress, between control steps.
+
+    Attributes
+    ----------
+    scenario : Scenario
+    mode : str
+        One of :data:`MODES`.
+    controls : np.ndarray
+        The plan in force's controls (S, N, d), absolute steps; edited in place by take-overs.
+    plan_x, plan_v : np.ndarray
+        Its positions and velocities (S + 1, N, d), edited likewise.
+    gains : tuple
+        ``(kp, kv)`` of the feedback, zero open loop.
+    disturbances : Disturbances
+    simulator : Simulator
+    sensor : ObstacleSensor or None
+        None open loop or without ``tracking.sense_obstacles``.
+    positions, velocities : list of np.ndarray
+        Simulated states so far, each (N, d).
+    commands : np.ndarray
+        Commanded accelerations (S, N, d), filled step by step.
+    deviations : np.ndarray
+        Largest distance of an agent from the plan in force (S + 1,), m, filled step by step.
+    resolves : list of Resolve
+        Started so far, in order.
+    pending : Resolve or None
+        The re-solve computing: no other starts before it arrives.
+    unplanned_discovery : bool
+        Sensing discovered an obstacle that no re-solve has planned with yet.
+    """
+
+    scenario: Scenario
+    mode: str
+    controls: np.ndarray
+    plan_x: np.ndarray
+    plan_v: np.ndarray
+    gains: tuple[float, float]
+    disturbances: Disturbances
+    simulator: Simulator
+    sensor: ObstacleSensor | None
+    positions: list[np.ndarray]
+    velocities: list[np.ndarray]
+    commands: np.ndarray
+    deviations: np.ndarray
+    resolves: list[Resolve] = field(default_factory=list)
+    pending: Resolve | None = None
+    unplanned_discovery: bool = False
+
+    @classmethod
+    def start(cls, scenario: Scenario, mode: str, plan_controls: np.ndarray,
+              plan_positions: np.ndarray, plan_velocities: np.ndarray) -> _Loop:
+        """The run at step 0 on a plan of controls (S, N, d) and states (S + 1, N, d), checked
+        and copied, since take-overs edit the plan in force in place."""
+        options = scenario.tracking
+        steps, count, d = scenario.horizon.steps, scenario.agents.count, scenario.dimension
+        controls = check_array("plan_controls", plan_controls, (steps, count, d)).copy()
+        plan_x = check_array("plan_positions", plan_positions, (steps + 1, count, d)).copy()
+        plan_v = check_array("plan_velocities", plan_velocities, (steps + 1, count, d)).copy()
+        gains = ((0.0, 0.0) if mode == "open-loop"
+                 else (options.position_gain, options.velocity_gain))
+        disturbances = Disturbances.of(scenario)
+        simulator = Simulator(scenario, model=disturbances.model(scenario))
+        sensor = (ObstacleSensor(scenario, simulator.model, simulator.index)
+                  if options.sense_obstacles and mode != "open-loop" else None)
+        return cls(scenario=scenario, mode=mode, controls=controls, plan_x=plan_x,
+                   plan_v=plan_v, gains=gains, disturbances=disturbances, simulator=simulator,
+                   sensor=sensor, positions=[simulator.positions.copy()],
+                   velocities=[simulator.velocities.copy()], commands=np.empty_like(controls),
+                   deviations=np.empty(steps + 1))
+
+    @property
+    def steps(self) -> int:
+        """Control steps S of the horizon."""
+        return self.scenario.horizon.steps
+
+    @property
+    def dynamics(self) -> dict:
+        """The optimiser's dynamics (:mod:`mascot_mj.plan.dynamics`) as keyword arguments."""
+        horizon = self.scenario.horizon
+        return {"dt": horizon.dt, "substeps": horizon.substeps, "integrator": horizon.integrator}
+
+    @property
+    def feedback(self) -> dict:
+        """Gains, actuator bound and dynamics: the keywords of :func:`continue_plan`."""
+        return {"gains": self.gains, "bound": self.scenario.agents.max_accel, **self.dynamics}
+
+    def advance(self, step: int, bar: tqdm) -> None:
+        """Run control ``step``: take over a re-solve that arrives there, sense, start a
+        re-solve if one is due (counted on ``bar``), and step the simulation."""
+        x, v = self.positions[-1], self.velocities[-1]
+        self.deviations[step] = np.linalg.norm(x - self.plan_x[step], axis=-1).max()
+        if self.pending is not None and self.pending.arrived == step:
+            if self.pending.applied is not None:
+                self.take_over(self.pending, step)
+            self.pending = None
+        if self.sensor is not None and self.sensor.sense(self.simulator.data, x, step):
+            self.unplanned_discovery = True
+        reason = (None if self.pending is not None else _resolve_reason(
+            self.mode, self.scenario.tracking, step, self.deviations[step], self.resolves,
+            self.unplanned_discovery))
+        if reason is not None:
+            self.start_resolve(step, reason, bar)
+        kp, kv = self.gains
+        command = self.controls[step] + kp * (self.plan_x[step] - x) + kv * (self.plan_v[step] - v)
+        bound = self.scenario.agents.max_accel
+        self.commands[step] = np.clip(command, -bound, bound)
+        self.simulator.step(self.commands[step] + self.disturbances.noise[step],
+                            forces=self.disturbances.forces[step])
+        self.positions.append(self.simulator.positions.copy())
+        self.velocities.append(self.simulator.velocities.copy())
+
+    def start_resolve(self, step: int, reason: str, bar: tqdm) -> None:
+        """Start a re-solve at control ``step`` from the measured state, unless its planned
+        take-over is past T; it takes over now, later (``pending``) or never."""
+        options, dt = self.scenario.tracking, self.scenario.horizon.dt
+        allotment = wall_allotment(options, self.mode, step=step, steps=self.steps, dt=dt)
+        first = step + latency_steps(_predicted_seconds(options, self.resolves, allotment), dt)
+        if first >= self.steps:
+            return
+        receding = (self.steps if options.horizon is None
+                    else max(1, latency_steps(options.horizon, dt)))
+        predicted = predict_state(self.positions[-1], self.velocities[-1],
+                                  self.controls[step:first], self.plan_x[step:first],
+                                  self.plan_v[step:first], **self.feedback)
+        known = self.sensor.obstacles if self.sensor is not None else ()
+        resolve = _resolve(planning_scenario(self.scenario, known), started=step, step=first,
+                           steps=min(receding, self.steps - first), positions=predicted[0],
+                           velocities=predicted[1], plan=(self.controls, self.plan_x, self.plan_v),
+                           feedback=self.feedback, known=len(known),
+                           budget=_solve_budget(options, allotment))
+        resolve = _arrival(options, resolve, dt, reason)
+        self.resolves.append(resolve)
+        self.unplanned_discovery = False
+        bar.set_postfix(resolves=len(self.resolves))
+        if resolve.arrived > step:
+            self.pending = resolve
+        elif resolve.applied is not None:
+            self.take_over(resolve, step)
+
+    def take_over(self, resolve: Resolve, step: int) -> None:
+        """Follow ``resolve``'s plan from control ``step`` on."""
+        # After its horizon, the old plan's controls from the new plan's end state, so the plan
+        # in force is always one trajectory.
+        skip, end = step - resolve.step, resolve.end
+        self.controls[step:end] = resolve.controls[skip:]
+        self.plan_x[step:end + 1] = resolve.positions[skip:]
+        self.plan_v[step:end + 1] = resolve.velocities[skip:]
+        if end < self.steps:
+            self.plan_x[end:], self.plan_v[end:] = roll_out(
+                self.plan_x[end], self.plan_v[end], self.controls[end:], **self.dynamics)
+
+    def finish(self, started: float) -> TrackResult:
+        """The run after its last control step, timed from ``started`` (``time.perf_counter``)."""
+        steps = self.steps
+        self.deviations[steps] = np.linalg.norm(self.positions[-1] - self.plan_x[steps],
+                                                axis=-1).max()
+        sensor, simulator = self.sensor, self.simulator
+        return TrackResult(
+            mode=self.mode, positions=np.array(self.positions),
+            velocities=np.array(self.velocities), controls=self.commands,
+            plan_positions=self.plan_x, plan_velocities=self.plan_v,
+            deviations=self.deviations, resolves=tuple(self.resolves),
+            contacts=simulator.contacts, saturated_steps=simulator.saturated_steps,
+            warnings=simulator.warnings, disturbances=self.disturbances,
+            wall_seconds=time.perf_counter() - started, dt=self.scenario.horizon.dt,
+            latency=self.scenario.tracking.latency,
+            discoveries=tuple(sensor.discoveries.values()) if sensor is not None else ())
+
+
 def track(scenario: Scenario, plan_controls: np.ndarray, plan_positions: np.ndarray,
           plan_velocities: np.ndarray, *, mode: str | None = None,
           progress: bool = True) -> TrackResult:
@@ -454,95 +625,15 @@ def track(scenario: Scenario, plan_controls: np.ndarray, plan_positions: np.ndar
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     started = time.perf_counter()
-    options = scenario.tracking
-    horizon = scenario.horizon
-    steps, count, d = horizon.steps, scenario.agents.count, scenario.dimension
-    controls = check_array("plan_controls", plan_controls, (steps, count, d)).copy()
-    plan_x = check_array("plan_positions", plan_positions, (steps + 1, count, d)).copy()
-    plan_v = check_array("plan_velocities", plan_velocities, (steps + 1, count, d)).copy()
-    gains = ((0.0, 0.0) if mode == "open-loop"
-             else (options.position_gain, options.velocity_gain))
-    bound = scenario.agents.max_accel
-    dynamics = {"dt": horizon.dt, "substeps": horizon.substeps,
-                "integrator": horizon.integrator}
-    receding = (steps if options.horizon is None
-                else max(1, latency_steps(options.horizon, horizon.dt)))
-
-    disturbances = Disturbances.of(scenario)
-    simulator = Simulator(scenario, model=disturbances.model(scenario))
-    sensor = (ObstacleSensor(scenario, simulator.model, simulator.index)
-              if options.sense_obstacles and mode != "open-loop" else None)
-    if mode != "open-loop" and options.max_resolves > 0:
+    loop = _Loop.start(scenario, mode, plan_controls, plan_positions, plan_velocities)
+    if mode != "open-loop" and scenario.tracking.max_resolves > 0:
         warm_up_optimiser(scenario.optimiser.method)
-    positions, velocities = [simulator.positions.copy()], [simulator.velocities.copy()]
-    commands = np.empty_like(controls)
-    deviations = np.empty(steps + 1)
-    resolves: list[Resolve] = []
-    pending: Resolve | None = None  # computing: no other re-solve starts before it arrives
-    unplanned_discovery = False
-    feedback = {"gains": gains, "bound": bound, **dynamics}
-
-    def take_over(resolve: Resolve, step: int) -> None:
-        # From the take-over on, the new plan; after its horizon, the old plan's controls from
-        # the new plan's end state, so the plan in force is always one trajectory.
-        skip, end = step - resolve.step, resolve.end
-        controls[step:end] = resolve.controls[skip:]
-        plan_x[step:end + 1] = resolve.positions[skip:]
-        plan_v[step:end + 1] = resolve.velocities[skip:]
-        if end < steps:
-            plan_x[end:], plan_v[end:] = roll_out(plan_x[end], plan_v[end], controls[end:],
-                                                  **dynamics)
-
-    bar = tqdm(range(steps), desc=f"track {scenario.name} ({mode})",
+    bar = tqdm(range(loop.steps), desc=f"track {scenario.name} ({mode})",
                disable=None if progress else True, leave=False)
     for step in bar:
-        x, v = positions[-1], velocities[-1]
-        deviations[step] = np.linalg.norm(x - plan_x[step], axis=-1).max()
-        if pending is not None and pending.arrived == step:
-            if pending.applied is not None:
-                take_over(pending, step)
-            pending = None
-        if sensor is not None and sensor.sense(simulator.data, x, step):
-            unplanned_discovery = True
-        reason = (None if pending is not None else _resolve_reason(
-            mode, options, step, deviations[step], resolves, unplanned_discovery))
-        if reason is not None:
-            allotment = wall_allotment(options, mode, step=step, steps=steps, dt=horizon.dt)
-            first = step + latency_steps(_predicted_seconds(options, resolves, allotment),
-                                         horizon.dt)
-            if first < steps:
-                predicted = predict_state(x, v, controls[step:first], plan_x[step:first],
-                                          plan_v[step:first], **feedback)
-                known = sensor.obstacles if sensor is not None else ()
-                resolve = _resolve(planning_scenario(scenario, known), started=step,
-                                   step=first, steps=min(receding, steps - first),
-                                   positions=predicted[0], velocities=predicted[1],
-                                   plan=(controls, plan_x, plan_v), feedback=feedback,
-                                   known=len(known), budget=_solve_budget(options, allotment))
-                resolve = _arrival(options, resolve, horizon.dt, reason)
-                resolves.append(resolve)
-                unplanned_discovery = False
-                bar.set_postfix(resolves=len(resolves))
-                if resolve.arrived > step:
-                    pending = resolve
-                elif resolve.applied is not None:
-                    take_over(resolve, step)
-        command = controls[step] + gains[0] * (plan_x[step] - x) + gains[1] * (plan_v[step] - v)
-        commands[step] = np.clip(command, -bound, bound)
-        simulator.step(commands[step] + disturbances.noise[step],
-                       forces=disturbances.forces[step])
-        positions.append(simulator.positions.copy())
-        velocities.append(simulator.velocities.copy())
+        loop.advance(step, bar)
     bar.close()
-    deviations[steps] = np.linalg.norm(positions[-1] - plan_x[steps], axis=-1).max()
-    return TrackResult(
-        mode=mode, positions=np.array(positions), velocities=np.array(velocities),
-        controls=commands, plan_positions=plan_x, plan_velocities=plan_v,
-        deviations=deviations, resolves=tuple(resolves), contacts=simulator.contacts,
-        saturated_steps=simulator.saturated_steps, warnings=simulator.warnings,
-        disturbances=disturbances, wall_seconds=time.perf_counter() - started,
-        dt=horizon.dt, latency=options.latency,
-        discoveries=tuple(sensor.discoveries.values()) if sensor is not None else ())
+    return loop.finish(started)
 
 
 def tracking_report(scenario: Scenario, result: TrackResult, *,
@@ -572,46 +663,14 @@ def tracking_report(scenario: Scenario, result: TrackResult, *,
         ``obstacle_contacts``, ``obstacle_contact_pairs`` (hidden obstacles included),
         ``max_penetration`` (m); ``min_separation`` (m, None for one agent);
         ``obstacle_clearance`` over the run and ``final_obstacle_clearance`` at T (smallest
-        surface gap to any obstacle, m, None without obstacles); ``saturated_steps``;
-        ``solve_seconds`` (``total`` and ``per_resolve``, wall-clock s);
-        ``resolve_horizon_seconds`` (the horizon each re-solve planned over) and
-        ``resolve_in_force_seconds`` (simulated time its plan was followed);
-        ``max_resolve_seconds_per_simulated_second`` (the largest ratio of a re-solve's wall time
-        to its plan's time in force, over the re-solves that took over: above 1 a real-time loop
-        could not have had that plan ready before the next one was due; 0 without re-solves);
-        ``real_time_ratio`` (total solve seconds per simulated second of the horizon);
-        ``max_latency_steps`` (control steps run on the stale plan: with ``latency = "none"``
-        those of the longest re-solve's wall time, which the simulation waited for; otherwise
-        the largest take-over minus start step in the loop); ``simulated_seconds``,
-        ``wall_seconds``, ``mujoco_warnings``.
-
-        Added with latency and sensing: ``latency`` (``tracking.latency``); ``resolve_events``,
-        one entry per re-solve: ``started_step``/``started_time``, ``planned_step`` (the
-        take-over it planned from), ``applied_step``/``applied_time`` (None when dropped),
-        ``latency_steps``, ``late`` (took over after its planned step), ``dropped`` (arrived
-        after the horizon it was meant for), ``seconds``, ``iterations``, ``stop_reason``,
-        ``reason`` (divergence, schedule or discovery),
-        ``obstacles_known`` and ``obstacle_weight``; ``dropped_resolves``;
-        ``all_applied_in_time`` (every re-solve took over before the plan it replaces ran out);
-        ``discoveries`` (:func:`~mascot_mj.physics.sensing.discovery_report`).
-
-        Per event also ``arrived_step``
-        (when its result was ready), ``late_steps`` (``arrived_step - planned_step``),
-        ``budget`` (the optimiser's wall-clock budget, s, None for none), ``cost`` and
-        ``in_force_cost`` (the re-solve's objective and that of the plan in force continued with
-        feedback from the same state) and ``rejected`` (not cheaper: the plan in force was
-        kept); ``rejected_resolves`` and ``late_resolves`` (arrived after the step they planned
-        to take over at, so the loop ran on the plan in force past its planned replacement).
+        surface gap to any obstacle, m, None without obstacles); ``saturated_steps``; the
+        re-solves' compute time against simulated time (:func:`_solve_timing`);
+        ``simulated_seconds``, ``wall_seconds``, ``mujoco_warnings``; ``latency``
+        (``tracking.latency``); the re-solves one by one and their outcomes
+        (:func:`_resolve_outcomes`); ``discoveries``
+        (:func:`~mascot_mj.physics.sensing.discovery_report`).
     """
-    final = result.positions[-1]
     horizon = scenario.horizon
-    seconds = result.resolve_seconds
-    in_force = result.in_force_seconds
-    taken = in_force > 0
-    latencies = [r.latency_steps for r in result.resolves if r.applied is not None]
-    worst_latency = (int(math.ceil(seconds.max(initial=0.0) / horizon.dt))
-                     if result.latency == "none" else max(latencies, default=0))
-    dropped = sum(r.dropped for r in result.resolves)
     return {
         "mode": result.mode,
         "resolves": len(result.resolves),
@@ -623,9 +682,43 @@ def tracking_report(scenario: Scenario, result: TrackResult, *,
         **metrics.outcome(scenario, result.positions),
         "open_loop_terminal_shape_emd": float(open_loop_terminal_shape_emd),
         **result.contacts.summary(),
-        "final_obstacle_clearance": metrics.obstacle_clearance(final[None], scenario.obstacles,
-                                                               scenario.agents.radius),
+        "final_obstacle_clearance": metrics.obstacle_clearance(
+            result.positions[-1][None], scenario.obstacles, scenario.agents.radius),
         "saturated_steps": result.saturated_steps,
+        **_solve_timing(result, horizon),
+        "simulated_seconds": horizon.duration,
+        "wall_seconds": result.wall_seconds,
+        "mujoco_warnings": result.warnings,
+        "latency": result.latency,
+        **_resolve_outcomes(result, horizon.dt),
+        "discoveries": discovery_report(scenario, list(result.discoveries), horizon.dt),
+    }
+
+
+def _solve_timing(result: TrackResult, horizon: Horizon) -> dict:
+    """The re-solves' compute time in the tracking report, against the simulated time.
+
+    Returns
+    -------
+    dict
+        ``solve_seconds`` (``total`` and ``per_resolve``, wall-clock s);
+        ``resolve_horizon_seconds`` (the horizon each re-solve planned over) and
+        ``resolve_in_force_seconds`` (simulated time its plan was followed);
+        ``max_resolve_seconds_per_simulated_second`` (the largest ratio of a re-solve's wall time
+        to its plan's time in force, over the re-solves that took over: above 1 a real-time loop
+        could not have had that plan ready before the next one was due; 0 without re-solves);
+        ``real_time_ratio`` (total solve seconds per simulated second of the horizon);
+        ``max_latency_steps`` (control steps run on the stale plan: with ``latency = "none"``
+        those of the longest re-solve's wall time, which the simulation waited for; otherwise
+        the largest take-over minus start step in the loop).
+    """
+    seconds = result.resolve_seconds
+    in_force = result.in_force_seconds
+    taken = in_force > 0
+    latencies = [r.latency_steps for r in result.resolves if r.applied is not None]
+    worst_latency = (int(math.ceil(seconds.max(initial=0.0) / horizon.dt))
+                     if result.latency == "none" else max(latencies, default=0))
+    return {
         "solve_seconds": {"total": float(seconds.sum()), "per_resolve": seconds.tolist()},
         "resolve_horizon_seconds": [len(r.controls) * horizon.dt for r in result.resolves],
         "resolve_in_force_seconds": in_force.tolist(),
@@ -633,20 +726,43 @@ def tracking_report(scenario: Scenario, result: TrackResult, *,
             (seconds[taken] / in_force[taken]).max(initial=0.0)),
         "real_time_ratio": float(seconds.sum() / horizon.duration),
         "max_latency_steps": worst_latency,
-        "simulated_seconds": horizon.duration,
-        "wall_seconds": result.wall_seconds,
-        "mujoco_warnings": result.warnings,
-        "latency": result.latency,
-        "resolve_events": [_event(r, horizon.dt) for r in result.resolves],
+    }
+
+
+def _resolve_outcomes(result: TrackResult, dt: float) -> dict:
+    """The re-solves one by one in the tracking report, and how many were dropped, rejected
+    or late.
+
+    Returns
+    -------
+    dict
+        ``resolve_events``, one :func:`_event` per re-solve; ``dropped_resolves``;
+        ``all_applied_in_time`` (every re-solve took over before the plan it replaces ran out);
+        ``rejected_resolves`` (not cheaper: the plan in force was kept) and ``late_resolves``
+        (arrived after the step they planned to take over at, so the loop ran on the plan in
+        force past its planned replacement).
+    """
+    dropped = sum(r.dropped for r in result.resolves)
+    return {
+        "resolve_events": [_event(r, dt) for r in result.resolves],
         "dropped_resolves": dropped,
         "all_applied_in_time": dropped == 0,
         "rejected_resolves": sum(r.rejected and not r.dropped for r in result.resolves),
         "late_resolves": sum(r.late for r in result.resolves),
-        "discoveries": discovery_report(scenario, list(result.discoveries), horizon.dt),
     }
 
 
 def _event(resolve: Resolve, dt: float) -> dict:
+    """One entry of ``resolve_events``: ``started_step``/``started_time`` (s), ``planned_step``
+    (the take-over it planned from), ``applied_step``/``applied_time`` (None when it never took
+    over: dropped or rejected), ``latency_steps``, ``arrived_step`` (when its result was
+    ready), ``late`` (took over after its planned step), ``dropped`` (arrived after the horizon
+    it was meant for), ``late_steps`` (``arrived_step - planned_step``), ``rejected`` (not
+    cheaper: the plan in force was kept), ``cost`` and ``in_force_cost`` (the re-solve's
+    objective and that of the plan in force continued with feedback from the same state),
+    ``budget`` (the optimiser's wall-clock budget, s, None for none), ``seconds``,
+    ``iterations``, ``stop_reason``, ``reason`` (divergence, schedule or discovery),
+    ``obstacles_known`` and ``obstacle_weight``."""
     applied = resolve.applied
     return {
         "started_step": resolve.started, "started_time": resolve.started * dt,

@@ -3,7 +3,8 @@
 >>> from mascot_mj.plan import Problem, solve
 """
 
-from mascot_mj.plan.costs import TERMS, Problem
+from mascot_mj.plan.costs import Problem
 from mascot_mj.plan.optimise import Solution, solve
+from mascot_mj.plan.terms import COST_TERMS
 
-__all__ = ["TERMS", "Problem", "Solution", "solve"]
+__all__ = ["COST_TERMS", "Problem", "Solution", "solve"]

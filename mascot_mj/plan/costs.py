@@ -17,8 +17,8 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from mascot_mj.plan import limits
 from mascot_mj.plan.dynamics import rollout
+from mascot_mj.plan.terms import COST_TERMS, Trajectory
 from mascot_mj.plan.transport import (
     ExactTransport,
     References,
@@ -30,14 +30,12 @@ from mascot_mj.plan.transport import (
 from mascot_mj.scenario import Keyframe, Scenario, Shape
 from mascot_mj.scenario.geometry import surface_distances
 
-TERMS = ("terminal_shape", "terminal_velocity", "terminal_mean", "effort", "running_shape",
-         "congestion", "obstacle", "keyframe_hold", "separation", "speed_limit", "accel_limit",
-         "altitude")
-
 #: Sharpness of the obstacle penalty, in units of 1 / obstacle_margin.
 OBSTACLE_SHARPNESS = 8.0
-#: Largest N x M for which a Sinkhorn run's report re-solves every running plan exactly.
-EXACT_REPORT_PAIRS = 1000 * 1000
+#: Largest block of keyframe cost matrices the terminal engine builds at once (bytes): below
+#: glibc's 32 MiB mmap ceiling, so the blocks of a many-keyframe show reuse heap memory instead
+#: of page-faulting fresh maps (1000 keyframes of 64 agents: 180 ms at 32 MiB, 40 ms at 4 MiB).
+KEYFRAME_CHUNK_BYTES = 4 * 2 ** 20
 #: Largest block of congestion kernels built at once (bytes); below it the kernel is dense.
 CONGESTION_CHUNK_BYTES = 64 * 2 ** 20
 #: From this many agents congestion sums over KD-tree neighbours instead of all pairs.
@@ -119,15 +117,32 @@ def _neighbour_kernel(flat, sigma, values, gradient) -> None:
 @dataclass(frozen=True)
 class KeyframeTerm:
     """A keyframe as the objective sees it: the rollout state ``index`` where its shape and
-    mean are costed (None when a re-solve starts after it, its hold still running), its
-    ``references``, ``mean_target`` (d,), the ``hold`` states whose velocities are costed, and
-    ``key``, its name in the plans dict (``"terminal"`` for the last keyframe, ``"keyframe<k>"``
-    before it)."""
+    mean are costed (None when a re-solve starts after it, its hold still running), the
+    scenario's ``keyframe``, the ``hold`` states whose velocities are costed, and ``key``, its
+    name (``"terminal"`` for the last keyframe, ``"keyframe<k>"`` before it)."""
 
     index: int | None
+    keyframe: Keyframe
+    hold: slice
+    key: str
+
+
+@dataclass(frozen=True)
+class KeyframeGroup:
+    """Keyframes whose shapes are matched in one transport call, ``key`` their entry in the
+    plans dict.
+
+    One keyframe (the last one always; its ``key`` is the keyframe's): ``states`` is its rollout
+    state index (the last keyframe, ``"terminal"``, is costed at the state at T),
+    ``references`` its shape and ``mean_target`` (d,), the arithmetic of a scenario with a
+    terminal shape only. K > 1 keyframes of one point count, uniform or not, and placement
+    (``key`` ``"keyframes/<M> points/<weights>/<placement>"``): ``states`` (K,) indices in
+    keyframe order, stacked ``references`` (K, M, d) and ``mean_target`` (K, d).
+    """
+
+    states: int | torch.Tensor
     references: References
     mean_target: torch.Tensor
-    hold: slice
     key: str
 
 
@@ -157,7 +172,8 @@ class Problem:
     ----------
     terminal_transport, running_transport
         The transport solvers (an exact :class:`~mascot_mj.plan.transport.ExactTransport`
-        for the terminal shape, the scenario's ``transport.solver`` for the running shape);
+        for the terminal and keyframe shapes, the scenario's ``transport.solver`` for the
+        running shape);
         they carry plans between evaluations, so replace them (not mutate the scenario) to
         compare solvers.
     """
@@ -184,14 +200,21 @@ class Problem:
         self.costs = scenario.costs
         self.obstacles = scenario.modelled_obstacles
         self._keyframes = self._keyframe_terms(scenario.keyframes)
+        self.keyframe_groups = self._grouped(self._keyframes)
+        #: Every hold's states (H,), for one gather of their velocities.
+        self.hold_states = torch.as_tensor(np.concatenate(
+            [np.arange(term.hold.start, term.hold.stop) for term in self._keyframes]
+            + [np.zeros(0, dtype=np.int64)]), device=self.device)
         self._terminal = self._references(scenario.terminal.shape,
                                           centre=scenario.terminal.placement == "mean")
         self._running = self._references(scenario.running.shape, centre=True,
                                          normalise=scenario.running.normalise == "box")
-        self.terminal_transport = ExactTransport()
+        self.terminal_transport = ExactTransport(chunk_bytes=KEYFRAME_CHUNK_BYTES)
         self.running_transport = make_transport(scenario.transport)
         self.congestion_budget = CONGESTION_CHUNK_BYTES
         self.congestion_neighbours = scenario.agents.count >= CONGESTION_NEIGHBOUR_AGENTS
+        #: One object per registered cost term, in the order they are summed.
+        self.terms = [term(self) for _, term in COST_TERMS.items()]
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -229,12 +252,61 @@ class Problem:
                 continue
             hold = (slice(max(index, 1), end + 1) if keyframe.hold_steps and end >= index
                     else slice(0, 0))
-            terms.append(KeyframeTerm(
-                index=index if index >= 1 else None,
-                references=self._references(keyframe.shape, centre=keyframe.placement == "mean"),
-                mean_target=self.tensor(keyframe.mean_target), hold=hold,
-                key="terminal" if last else f"keyframe{k}"))
+            terms.append(KeyframeTerm(index=index if index >= 1 else None, keyframe=keyframe,
+                                      hold=hold, key="terminal" if last else f"keyframe{k}"))
         return terms
+
+    def _grouped(self, terms: list[KeyframeTerm]) -> list[KeyframeGroup]:
+        """The keyframes with a state to cost, grouped for batched matching: earlier keyframes
+        by point count, uniform weights or not, and placement (the transport path they take),
+        a group of one as that keyframe alone; the last keyframe alone, so that a scenario
+        without keyframes keeps the arithmetic of its one terminal shape."""
+        groups: dict[tuple, list[KeyframeTerm]] = {}
+        for term in terms:
+            if term.index is None:
+                continue
+            weights = term.keyframe.shape.weights
+            # The last keyframe comes last: its group is the dict's last.
+            signature = ((term.key,) if term.key == "terminal" else (
+                len(weights), bool(np.all(weights == weights[0])), term.keyframe.placement))
+            groups.setdefault(signature, []).append(term)
+        return [self._group(members, signature) for signature, members in groups.items()]
+
+    def _group(self, members: list[KeyframeTerm], signature: tuple) -> KeyframeGroup:
+        """One :class:`KeyframeGroup` of ``members`` (keyframe order) of one ``signature``
+        (point count, uniform weights, placement)."""
+        centre = members[0].keyframe.placement == "mean"
+        if len(members) == 1:
+            (term,) = members
+            return KeyframeGroup(term.index, self._references(term.keyframe.shape, centre=centre),
+                                 self.tensor(term.keyframe.mean_target), term.key)
+        count, uniform, placement = signature
+        points = self.tensor(np.stack([term.keyframe.shape.points for term in members]))
+        weights = np.stack([term.keyframe.shape.weights for term in members])
+        if centre:
+            points = centred(points, self.tensor(weights))
+        spread = (weights * (points ** 2).sum(dim=-1).cpu().numpy()).sum(axis=-1)
+        index = np.array([term.index for term in members])
+        return KeyframeGroup(
+            states=torch.as_tensor(index, device=self.device),
+            references=References(points, weights, centre, False, spread=spread),
+            mean_target=self.tensor(np.stack([term.keyframe.mean_target for term in members])),
+            key=f"keyframes/{count} points/{'uniform' if uniform else 'weighted'}/{placement}")
+
+    def keyframe_states(self, group: KeyframeGroup, positions: torch.Tensor,
+                         final_positions: torch.Tensor) -> torch.Tensor:
+        """States of a group's keyframes, (K, N, d) ((N, d) for one keyframe), from the
+        rollout's positions (S + 1, N, d) and the state at T (N, d).
+
+        Only the last keyframe, at or beyond the horizon's end, is costed at T; an earlier one
+        at the end of a receding horizon (:class:`~mascot_mj.plan.receding.RecedingProblem`)
+        is costed at that state, not at T, which the fixed tail reaches later.
+        """
+        if isinstance(group.states, int):
+            at_end = group.key == "terminal" and group.states >= self.steps
+            return final_positions if at_end else positions[group.states]
+        # One gather (not K selections, whose backward passes each fill an (S + 1, N, d) zero).
+        return positions[group.states]
 
     def final_state(self, positions: torch.Tensor, velocities: torch.Tensor
                     ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -304,36 +376,20 @@ class Problem:
             return self.match(positions, references, key="assignment",
                               transport=transport).plans.assigned
 
-    def transport_report(self, positions: torch.Tensor) -> dict:
-        """The ``transport`` part of the plan report for a path (S + 1, N, d).
+    @property
+    def terminal_references(self) -> References:
+        """The terminal shape as matched (centred with placement = mean)."""
+        return self._terminal
 
-        The solver's name; for the exact solver, how the engine obtained its plans; for Sinkhorn,
-        ``reg``, ``blur`` and, for the terminal positions and the running path, the approximate
-        EMD (the cost of the entropic plan rounded onto the marginals), a bound on its error
-        (that upper bound minus a dual lower bound), and the exact EMD where affordable (every
-        terminal one; the running ones up to :data:`EXACT_REPORT_PAIRS` agent-reference pairs).
-        """
-        solver = self.running_transport
-        report: dict = {"solver": solver.name}
-        if isinstance(solver, ExactTransport):
-            statistics = solver.statistics
-            report.update(certified=statistics.certified, resolved=statistics.resolved,
-                          closed_form=statistics.closed_form)
-            return report
-        report.update(reg=solver.reg, blur=solver.blur, scaling=solver.scaling)
-        with torch.no_grad():
-            final = self.placed(positions[-1], self._terminal)
-            upper, lower = solver.bounds(final[None], self._terminal)
-            exact = ExactTransport(reuse=False).plan(final[None], self._terminal, key="report")
-            report["terminal"] = _gap(upper, lower, exact.value)
-            if self.costs.running_shape > 0:
-                path = self.placed(positions[1:], self._running)
-                upper, lower = solver.bounds(path, self._running)
-                affordable = path.shape[-2] * len(self._running.weights) <= EXACT_REPORT_PAIRS
-                exact = (ExactTransport(reuse=False).plan(path, self._running, key="report").value
-                         if affordable else None)
-                report["running"] = _gap(upper, lower, exact)
-        return report
+    @property
+    def running_references(self) -> References:
+        """The running shape as matched (mean-centred, box-normalised if asked)."""
+        return self._running
+
+    def transport_report(self, positions: torch.Tensor) -> dict:
+        """The ``transport`` part of the plan report for a path (S + 1, N, d), by the running
+        shape's solver (its ``report``)."""
+        return self.running_transport.report(self, positions)
 
     def congestion(self, positions: torch.Tensor) -> torch.Tensor:
         """sum_{i != j} exp(-|x_i - x_j|^2 / (2 sigma^2)) for positions (..., N, d) -> (...)."""
@@ -360,59 +416,21 @@ class Problem:
         controls : torch.Tensor
             Accelerations (S, N, d).
         plans : dict, optional
-            ``{"terminal": TransportPlan, "running": TransportPlan}`` (as returned; and
-            ``"keyframe<k>"`` for every keyframe before the last) to hold plans fixed, as for
-            finite differences; default: the solvers' plans.
+            ``{"terminal": TransportPlan, "running": TransportPlan}`` (as returned; and an entry
+            per group of earlier keyframes, see :class:`KeyframeGroup`) to hold plans fixed, as
+            for finite differences; default: the solvers' plans.
 
         Notes
         -----
         The shape and mean terms are costed at every keyframe's state (the terminal shape is
-        the last keyframe; a scenario without ``[[keyframes]]`` has that one keyframe at T).
+        the last keyframe; a scenario without ``[[keyframes]]`` has that one keyframe at T),
+        the keyframes of a group in one batched transport call.
         """
-        plans = plans or {}
         positions, velocities = self.rollout(controls)
         final_positions, final_velocities = self.final_state(positions[-1], velocities[-1])
-        costs, dt = self.costs, self.dt
-        terms: dict[str, torch.Tensor] = {}
-        used: dict[str, TransportPlan] = {}
+        trajectory = Trajectory(controls, positions, velocities, final_positions,
+                                final_velocities, self.dt, plans=dict(plans or {}))
         zero = controls.new_zeros(())
-        for keyframe in self._keyframes:
-            state = (None if keyframe.index is None else final_positions
-                     if keyframe.index >= self.steps else positions[keyframe.index])
-            if state is not None and costs.terminal_shape > 0:
-                match = self.match(state, keyframe.references, key=keyframe.key,
-                                   transport=self.terminal_transport,
-                                   plans=plans.get(keyframe.key))
-                terms["terminal_shape"] = terms.get("terminal_shape", zero) + (
-                    costs.terminal_shape * match.cost)
-                used[keyframe.key] = match.plans
-            if state is not None and costs.terminal_mean > 0:
-                terms["terminal_mean"] = terms.get("terminal_mean", zero) + costs.terminal_mean * (
-                    (state.mean(dim=0) - keyframe.mean_target) ** 2).sum()
-            if costs.keyframe_hold > 0 and keyframe.hold.stop > keyframe.hold.start:
-                terms["keyframe_hold"] = terms.get("keyframe_hold", zero) + (
-                    costs.keyframe_hold * 0.5 * (velocities[keyframe.hold] ** 2).sum(dim=-1)
-                    .mean(dim=-1).sum())
-        terms["terminal_velocity"] = costs.terminal_velocity * 0.5 * (
-            final_velocities ** 2).sum(dim=-1).mean()
-        terms["effort"] = costs.effort * dt * 0.5 * (controls ** 2).sum()
-        path = positions[1:]
-        if costs.running_shape > 0:
-            match = self.running_match(path, plans.get("running"))
-            terms["running_shape"] = costs.running_shape * dt * match.cost.sum()
-            used["running"] = match.plans
-        if costs.congestion > 0:
-            terms["congestion"] = costs.congestion * dt * self.congestion(path).sum()
-        if costs.obstacle > 0 and self.obstacles:
-            terms["obstacle"] = costs.obstacle * dt * self.obstacle_penalty(path).sum()
-        terms.update(limits.limit_terms(self.scenario, path, velocities[1:], controls, dt=dt))
-        terms = {name: terms.get(name, zero) for name in TERMS}
-        return sum(terms.values()), terms, used
-
-
-def _gap(upper: np.ndarray, lower: np.ndarray, exact: np.ndarray | None) -> dict:
-    """Approximate EMDs (upper bounds), their error bounds and, where given, the exact EMDs."""
-    gap = {"approximate": float(upper.mean()), "bound": float((upper - lower).max())}
-    if exact is not None:
-        gap.update(exact=float(exact.mean()), error=float(np.abs(upper - exact).max()))
-    return gap
+        terms = {term.name: term.value(trajectory) if term.applies() else zero
+                 for term in self.terms}
+        return sum(terms.values()), terms, trajectory.used

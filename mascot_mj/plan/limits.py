@@ -56,9 +56,18 @@ def separation_penalty(positions: torch.Tensor, min_distance: float) -> torch.Te
     return (excess(-torch.linalg.vector_norm(gaps, dim=-1), -min_distance) ** 2).sum()
 
 
-def limit_terms(scenario: Scenario, positions: torch.Tensor, velocities: torch.Tensor,
-                controls: torch.Tensor, *, dt: float) -> dict[str, torch.Tensor]:
-    """The weighted limit terms that apply to ``scenario``, by name.
+def applies(name: str, scenario: Scenario) -> bool:
+    """Whether the limit term ``name`` (separation, speed_limit, accel_limit, altitude) has a
+    bound to keep in ``scenario``: a ``[safety]`` table, or for altitude, altitude bounds in 3D."""
+    if name == "altitude":
+        low, high = scenario.altitude_bounds
+        return scenario.dimension == 3 and (low is not None or high is not None)
+    return scenario.safety is not None
+
+
+def penalty(name: str, scenario: Scenario, positions: torch.Tensor, velocities: torch.Tensor,
+            controls: torch.Tensor) -> torch.Tensor:
+    """The unweighted limit penalty ``name`` (one that :func:`applies`), a () tensor.
 
     Parameters
     ----------
@@ -67,30 +76,24 @@ def limit_terms(scenario: Scenario, positions: torch.Tensor, velocities: torch.T
     controls : torch.Tensor
         Accelerations (S, N, d).
     """
-    costs, safety, terms = scenario.costs, scenario.safety, {}
-    if safety is not None:
+    safety = scenario.safety
+    if name == "separation":
+        return separation_penalty(positions, safety.min_distance * (1.0 + safety.margin))
+    if name == "speed_limit":
         inside = 1.0 - safety.margin
-        if costs.separation > 0:
-            terms["separation"] = costs.separation * dt * separation_penalty(
-                positions, safety.min_distance * (1.0 + safety.margin))
-        if costs.speed_limit > 0:
-            planar = velocities[..., :2]
-            penalty = (norm_excess(planar, inside * safety.max_speed_xy) ** 2).sum()
-            if scenario.dimension == 3:
-                penalty = penalty + (excess(velocities[..., 2].abs(),
-                                            inside * safety.max_speed_z) ** 2).sum()
-            terms["speed_limit"] = costs.speed_limit * dt * penalty
-        if costs.accel_limit > 0:
-            terms["accel_limit"] = costs.accel_limit * dt * (
-                norm_excess(controls, inside * safety.max_accel) ** 2).sum()
+        total = (norm_excess(velocities[..., :2], inside * safety.max_speed_xy) ** 2).sum()
+        if scenario.dimension == 3:
+            total = total + (excess(velocities[..., 2].abs(), inside * safety.max_speed_z) ** 2
+                             ).sum()
+        return total
+    if name == "accel_limit":
+        return (norm_excess(controls, (1.0 - safety.margin) * safety.max_accel) ** 2).sum()
     low, high = scenario.altitude_bounds
-    if costs.altitude > 0 and scenario.dimension == 3 and (low is not None or high is not None):
-        margin = DEFAULT_MARGIN if safety is None else safety.margin
-        heights = positions[..., 2]
-        penalty = heights.new_zeros(())
-        if low is not None:
-            penalty = penalty + (excess(-heights, -low * (1.0 + margin)) ** 2).sum()
-        if high is not None:
-            penalty = penalty + (excess(heights, high * (1.0 - margin)) ** 2).sum()
-        terms["altitude"] = costs.altitude * dt * penalty
-    return terms
+    margin = DEFAULT_MARGIN if safety is None else safety.margin
+    heights = positions[..., 2]
+    total = heights.new_zeros(())
+    if low is not None:
+        total = total + (excess(-heights, -low * (1.0 + margin)) ** 2).sum()
+    if high is not None:
+        total = total + (excess(heights, high * (1.0 - margin)) ** 2).sum()
+    return total

@@ -29,7 +29,7 @@ import scipy.optimize
 import torch
 from tqdm.auto import tqdm
 
-from mascot_mj.plan.costs import TERMS, Problem
+from mascot_mj.plan.costs import Problem
 
 #: Largest |u| / max_accel a warm start is mapped to (artanh is infinite at 1).
 WARM_START_LIMIT = 1.0 - 1e-9
@@ -64,9 +64,9 @@ class Solution:
 
     ``controls`` (S, N, d); ``positions``, ``velocities`` (S + 1, N, d) are those of the best
     iterate (lowest J among every evaluation). ``history`` maps ``"total"`` and every term of
-    :data:`~mascot_mj.plan.costs.TERMS` to an (iterations + 1,) array: entry k is the point
-    iteration k started from (index 0 the initial guess) and the last entry is the returned best
-    iterate. ``costs`` holds the returned iterate's terms.
+    the problem (:data:`~mascot_mj.plan.terms.COST_TERMS`) to an (iterations + 1,) array: entry
+    k is the point iteration k started from (index 0 the initial guess) and the last entry is
+    the returned best iterate. ``costs`` holds the returned iterate's terms.
 
     ``gradient_norm`` is ``max |dJ/dtheta|`` at the returned controls, ``relative_gradient``
     the same as :func:`relative_gradient` scales it, ``converged`` whether that passed ``gtol``.
@@ -208,7 +208,8 @@ class _Objective:
         self.problem, self.bound = problem, bound
         self.scale = None if scaled else 1.0
         self.started, self.time_budget, self.lines = started, time_budget, lines
-        self.history: dict[str, list[float]] = {name: [] for name in ("total", *TERMS)}
+        self.history: dict[str, list[float]] = {name: [] for name in (
+            "total", *(term.name for term in problem.terms))}
         self.best = {"cost": math.inf, "parameters": initial.detach().clone(),
                      "gradient_norm": math.nan}
         self.evaluations = 0
@@ -242,8 +243,8 @@ class _Objective:
         """Append the last evaluation to the history."""
         _, cost, terms = self.last
         self.history["total"].append(cost)
-        for name in TERMS:
-            self.history[name].append(terms[name].item())
+        for name, value in terms.items():
+            self.history[name].append(value.item())
 
     def best_passes(self, gtol: float) -> bool:
         return relative_gradient(self.best["gradient_norm"], self.best["cost"], bound=self.bound,
@@ -421,33 +422,49 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
     bound = problem.scenario.agents.max_accel
     cap = options.iterations if iterations is None else iterations
     start = time.perf_counter()
-    controls0 = (torch.zeros(problem.shape, dtype=problem.dtype, device=problem.device)
-                 if initial_controls is None else problem.tensor(initial_controls))
-    if tuple(controls0.shape) != problem.shape:
-        raise ValueError(f"initial_controls must have shape {problem.shape}, "
-                         f"got {tuple(controls0.shape)}")
-    theta = _to_parameters(controls0, bound)
+    theta = _initial_parameters(problem, initial_controls, bound=bound)
     # disable=None: tqdm draws only on a terminal, so logs and CI output stay readable.
     bar = tqdm(total=cap, desc=description, disable=None if progress else True, leave=False)
     lines = _ProgressLines(description, cap) if progress and bar.disable else None
     objective = _Objective(problem, theta, bound=bound, scaled=options.method != "adam",
                            started=start, time_budget=time_budget, lines=lines)
-    method = _lbfgs if options.method == "lbfgs" else _torch_steps
-    try:
-        with intra_op_threads(problem):
-            stop_reason = method(objective, theta, options=options, cap=cap, bar=bar)
-    except _Stop as stop:
-        stop_reason = stop.reason
-    except KeyboardInterrupt:
-        stop_reason = "interrupted"
-    finally:
-        bar.close()
+    stop_reason = _run_method(objective, theta, options=options, cap=cap, bar=bar)
     if objective.last is None:
         raise KeyboardInterrupt  # interrupted before the first evaluation: nothing to return
     if not objective.history["total"]:
         objective.record()  # stopped inside the first evaluation: it is the history's start
     return _solution(problem, objective, options=options, iterations=objective.iteration,
                      stop_reason=stop_reason, started=start)
+
+
+def _initial_parameters(problem: Problem, initial_controls: np.ndarray | None, *,
+                        bound: float) -> torch.Tensor:
+    """The optimiser's parameters (S, N, d) of the warm start ``initial_controls`` (S, N, d),
+    zero controls when None."""
+    controls0 = (torch.zeros(problem.shape, dtype=problem.dtype, device=problem.device)
+                 if initial_controls is None else problem.tensor(initial_controls))
+    if tuple(controls0.shape) != problem.shape:
+        raise ValueError(f"initial_controls must have shape {problem.shape}, "
+                         f"got {tuple(controls0.shape)}")
+    return _to_parameters(controls0, bound)
+
+
+def _run_method(objective: _Objective, theta: torch.Tensor, *, options, cap: int, bar) -> str:
+    """Run the scenario's method from ``theta`` (S, N, d) until it stops; return the stop reason.
+
+    An interrupt (KeyboardInterrupt) stops it as ``"interrupted"``: the best iterate so far is
+    kept in ``objective``. The progress ``bar`` is closed however the method ends.
+    """
+    method = _lbfgs if options.method == "lbfgs" else _torch_steps
+    try:
+        with intra_op_threads(objective.problem):
+            return method(objective, theta, options=options, cap=cap, bar=bar)
+    except _Stop as stop:
+        return stop.reason
+    except KeyboardInterrupt:
+        return "interrupted"
+    finally:
+        bar.close()
 
 
 def _solution(problem: Problem, objective: _Objective, *, options, iterations: int,
@@ -458,9 +475,8 @@ def _solution(problem: Problem, objective: _Objective, *, options, iterations: i
         controls = _to_controls(best["parameters"], bound)
         total, terms, _ = problem.evaluate(controls)
         positions, velocities = problem.rollout(controls)
-    history["total"].append(total.item())
-    for name in TERMS:
-        history[name].append(terms[name].item())
+    for name, value in (("total", total), *terms.items()):
+        history[name].append(value.item())
     gradient = relative_gradient(best["gradient_norm"], best["cost"], bound=bound,
                                  floor=objective.floor)
     return Solution(

@@ -21,17 +21,18 @@ Otherwise the formation is ``"clear"`` (agents on their points do not touch), ``
 ``2r - distance``; the plan will show it). A shape matched box-normalised is ``"scale-free"``:
 any formation fits once the agents spread wide enough (``min_extent``).
 
-All of it is O(M log M) (two nearest-neighbour queries on a KD-tree).
+Two nearest-neighbour queries per formation, made for all the keyframes of one point count at
+once: all pairs for small formations, one KD-tree of them all for large ones (O(M log M) each).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.spatial.distance import cdist
 
 from mascot_mj.errors import ScenarioError
 
@@ -43,19 +44,50 @@ SHARE_TOLERANCE = 1e-9
 #: Point pairs up to which nearest neighbours are found from all distances rather than a
 #: KD-tree (whose construction dominates for the small formations of a many-keyframe show).
 BRUTE_FORCE_PAIRS = 4096
+#: Largest block of pairwise distances built at once (bytes), over formations.
+PAIRWISE_CHUNK_BYTES = 4 * 2 ** 20
 
 
-def _nearest(points: np.ndarray, among: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distance from each of ``points`` (K, d) to its nearest *other* point of ``among`` and that
-    point's index; inf and -1 when ``among`` has no other point."""
-    if len(among) < 2:
-        return np.full(len(points), np.inf), np.full(len(points), -1)
-    if len(points) * len(among) <= BRUTE_FORCE_PAIRS:
-        distances = cdist(points, among)
-        neighbours = np.argsort(distances, axis=1, kind="stable")[:, 1]
-        return distances[np.arange(len(points)), neighbours], neighbours
-    distances, neighbours = cKDTree(among).query(points, k=2)
-    return distances[:, 1], neighbours[:, 1]
+def _pairwise(points: np.ndarray) -> np.ndarray:
+    """Distances between the points of each formation, (K, M, d) -> (K, M, M), the squares
+    summed axis by axis as ``scipy.spatial.distance.cdist`` sums them (the same rounding, so
+    the same ties)."""
+    squares = 0.0
+    for axis in range(points.shape[-1]):
+        difference = points[:, :, None, axis] - points[:, None, :, axis]
+        squares = squares + difference * difference
+    return np.sqrt(squares)
+
+
+def _nearest(points: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance from each masked point of formations (K, M, d) to the nearest *other* masked
+    point of its formation and that point's index, (K, M) each; inf and -1 elsewhere and where a
+    formation has no other masked point.
+
+    Formations of few masked points compare all pairs at once (ties go to the lowest index);
+    each of the others queries a KD-tree of its own points, so that equidistant neighbours
+    resolve as they always have (one tree of all of them picks others on a lattice; the
+    loader's point limit bounds how many formations are that large).
+    """
+    counts = mask.sum(axis=1)
+    distances, neighbours = np.full(mask.shape, np.inf), np.full(mask.shape, -1)
+    few = np.flatnonzero((counts >= 2) & (counts ** 2 <= BRUTE_FORCE_PAIRS))
+    size = points.shape[1]
+    step = max(1, PAIRWISE_CHUNK_BYTES // (8 * size * size))
+    for start in range(0, len(few), step):
+        rows = few[start:start + step]
+        pairs = np.where(mask[rows, None, :], _pairwise(points[rows]), np.inf)
+        pairs[:, np.arange(size), np.arange(size)] = np.inf
+        nearest = pairs.argmin(axis=-1)
+        found = np.take_along_axis(pairs, nearest[..., None], axis=-1)[..., 0]
+        distances[rows] = np.where(mask[rows], found, np.inf)
+        neighbours[rows] = np.where(mask[rows], nearest, -1)
+    for row in np.flatnonzero(counts ** 2 > BRUTE_FORCE_PAIRS):
+        (columns,) = np.nonzero(mask[row])
+        chosen = points[row, columns]
+        found, index = cKDTree(chosen).query(chosen, k=2)
+        distances[row, columns], neighbours[row, columns] = found[:, 1], columns[index[:, 1]]
+    return distances, neighbours
 
 
 def assess(points: np.ndarray, weights: np.ndarray, *, count: int, radius: float,
@@ -97,71 +129,152 @@ def assess(points: np.ndarray, weights: np.ndarray, *, count: int, radius: float
         When the formation is infeasible (see the module notes), naming ``field`` and the
         figures.
     """
-    points = np.asarray(points, dtype=float)
-    weights = np.asarray(weights, dtype=float)
-    dimension = points.shape[1]
-    # Coincident points are one point with their weights summed.
-    present = np.flatnonzero(weights > 0)
-    unique, first, inverse = np.unique(points[present], axis=0, return_index=True,
-                                       return_inverse=True)
-    original = present[first]
-    shares = np.bincount(inverse.ravel(), weights=weights[present]) * count
+    figures = _Figures.of(np.asarray(points, dtype=float)[None],
+                          np.asarray(weights, dtype=float)[None], count=count, radius=radius)
+    return figures.report(0, scale_free=scale_free, field=field)
 
-    catchment = _nearest(unique, unique)[0] / 2.0
-    busiest = int(np.argmax(shares))
-    largest = float(shares[busiest])
-    cluster_radius = radius * (largest ** (1.0 / dimension) - 1.0) if largest > 1 else 0.0
-    whole = np.flatnonzero(shares >= 1.0 - SHARE_TOLERANCE)
-    gaps, neighbours = _nearest(unique[whole], unique[whole])
-    closest = int(np.argmin(gaps)) if len(whole) > 1 else None
-    report = {
-        "closest_points": None if closest is None else
-        sorted([int(original[whole[closest]]), int(original[whole[neighbours[closest]]])]),
-        "closest_distance": None if closest is None else float(gaps[closest]),
-        "overlap": 0.0 if closest is None else max(0.0, 2.0 * radius - float(gaps[closest])),
-        "largest_share": largest,
-        "busiest_point": int(original[busiest]),
-        "cluster_radius": cluster_radius,
-        "catchment": None if math.isinf(catchment[busiest]) else float(catchment[busiest]),
-    }
-    if scale_free:
-        extent = float((unique.max(axis=0) - unique.min(axis=0)).max())
-        report["min_extent"] = (None if closest is None or gaps[closest] == 0 else
-                                extent * 2.0 * radius / float(gaps[closest]))
-        return {"status": "scale-free", **report, "warning": None}
 
-    # Volume condition, in a form that stays finite: n^(1/d) r <= rho + r.
-    crowded = shares ** (1.0 / dimension) * radius > (catchment + radius) * (1.0 + 1e-12)
-    if crowded.any():
-        j = int(np.flatnonzero(crowded)[np.argmax(shares[crowded])])
-        needed = radius * (shares[j] ** (1.0 / dimension) - 1.0)
-        raise ScenarioError(field, f"infeasible formation: point {int(original[j])} takes "
-                                   f"{shares[j]:.4g} agents of radius {radius:g} m, which need a "
-                                   f"cluster of radius >= {needed:.3g} m, but its nearest other "
-                                   f"point is only {2 * catchment[j]:.3g} m away; spread the "
-                                   "points, reduce agents.radius or agents.count")
-    if closest is not None:
-        reach = gaps + catchment[whole] + catchment[whole[neighbours]]
-        blocked = reach < 2.0 * radius * (1.0 - 1e-12)
-        if blocked.any():
-            i = int(np.argmin(np.where(blocked, gaps, np.inf)))
-            pair = sorted([int(original[whole[i]]), int(original[whole[neighbours[i]]])])
+@dataclass(frozen=True)
+class _Figures:
+    """What :func:`assess` reports, found for K formations of M points at once.
+
+    Coincident points are merged into the first of them (their weights summed) and each
+    formation's points are in ``np.unique``'s (lexicographic) order, so that ties resolve as
+    they would for each formation alone. Arrays (K, M), entry [k, m] the m-th point of formation
+    k in that order: ``original`` its index in the formation; ``valid`` whether it is a merged
+    point of weight > 0 (the rest are masked out); ``shares`` the agents sent to it;
+    ``catchment`` half the distance to its nearest other point; ``whole`` whether it takes a
+    whole agent; ``gaps`` and ``neighbours`` the distance to its nearest other whole point and
+    that point. Arrays (K,): ``busiest``, ``closest`` (the whole point nearest another whole
+    point, when ``paired``), ``crowded`` and ``blocked`` (the points refused first, when
+    ``refused_crowded`` / ``refused_blocked``), ``extent`` (bounding-box side).
+    """
+
+    radius: float
+    dimension: int
+    original: np.ndarray
+    shares: np.ndarray
+    catchment: np.ndarray
+    gaps: np.ndarray
+    neighbours: np.ndarray
+    busiest: np.ndarray
+    paired: np.ndarray
+    closest: np.ndarray
+    refused_crowded: np.ndarray
+    crowded: np.ndarray
+    refused_blocked: np.ndarray
+    blocked: np.ndarray
+    extent: np.ndarray
+
+    @staticmethod
+    def of(points: np.ndarray, weights: np.ndarray, *, count: int, radius: float) -> _Figures:
+        """Figures of formations ``points`` (K, M, d) with ``weights`` (K, M) for ``count``
+        agents of ``radius``."""
+        original, ordered, valid, shares = _merged(points, weights, count=count)
+        dimension = points.shape[-1]
+        catchment = _nearest(ordered, valid)[0] / 2.0
+        whole = valid & (shares >= 1.0 - SHARE_TOLERANCE)
+        gaps, neighbours = _nearest(ordered, whole)
+        paired = whole.sum(axis=1) > 1
+        # Volume condition, in a form that stays finite: n^(1/d) r <= rho + r.
+        crowded = valid & (shares ** (1.0 / dimension) * radius
+                           > (catchment + radius) * (1.0 + 1e-12))
+        reach = gaps + catchment + np.take_along_axis(catchment, neighbours, axis=1)
+        blocked = whole & paired[:, None] & (reach < 2.0 * radius * (1.0 - 1e-12))
+        low = np.where(valid[..., None], ordered, np.inf).min(axis=1)
+        high = np.where(valid[..., None], ordered, -np.inf).max(axis=1)
+        return _Figures(
+            radius=radius, dimension=dimension, original=original, shares=shares,
+            catchment=catchment, gaps=gaps, neighbours=neighbours,
+            busiest=np.where(valid, shares, -np.inf).argmax(axis=1), paired=paired,
+            closest=np.where(whole, gaps, np.inf).argmin(axis=1),
+            refused_crowded=crowded.any(axis=1),
+            crowded=np.where(crowded, shares, -np.inf).argmax(axis=1),
+            refused_blocked=blocked.any(axis=1),
+            blocked=np.where(blocked, gaps, np.inf).argmin(axis=1),
+            extent=(high - low).max(axis=1))
+
+    def report(self, k: int, *, scale_free: bool, field: str) -> dict:
+        """:func:`assess` of formation ``k``."""
+        radius, original = self.radius, self.original[k]
+        busiest = self.busiest[k]
+        largest = float(self.shares[k, busiest])
+        pair = gap = None
+        if self.paired[k]:
+            closest = self.closest[k]
+            gap = float(self.gaps[k, closest])
+            pair = sorted([int(original[closest]), int(original[self.neighbours[k, closest]])])
+        catchment = float(self.catchment[k, busiest])
+        report = {
+            "closest_points": pair, "closest_distance": gap,
+            "overlap": 0.0 if gap is None else max(0.0, 2.0 * radius - gap),
+            "largest_share": largest,
+            "busiest_point": int(original[busiest]),
+            "cluster_radius": (radius * (largest ** (1.0 / self.dimension) - 1.0)
+                               if largest > 1 else 0.0),
+            "catchment": None if math.isinf(catchment) else catchment,
+        }
+        if scale_free:
+            report["min_extent"] = (None if gap is None or gap == 0 else
+                                    float(self.extent[k]) * 2.0 * radius / gap)
+            return {"status": "scale-free", **report, "warning": None}
+        self._refuse(k, field)
+        if report["overlap"] > 0:
+            j, i = pair
+            status, warning = "overlap", (
+                f"{field}: points {j} and {i} are {gap:.3g} m apart, less than an agent "
+                f"diameter ({2 * radius:g} m): agents matched to them overlap by "
+                f"{report['overlap']:.3g} m at the targets")
+        elif largest > 1.0 + SHARE_TOLERANCE:
+            status, warning = "clustered", None
+        else:
+            status, warning = "clear", None
+        return {"status": status, **report, "warning": warning}
+
+    def _refuse(self, k: int, field: str) -> None:
+        """Raise the error of formation ``k`` when it is infeasible."""
+        radius, original = self.radius, self.original[k]
+        if self.refused_crowded[k]:
+            j = self.crowded[k]
+            share, catchment = self.shares[k, j], self.catchment[k, j]
+            needed = radius * (share ** (1.0 / self.dimension) - 1.0)
+            raise ScenarioError(field, f"infeasible formation: point {int(original[j])} takes "
+                                       f"{share:.4g} agents of radius {radius:g} m, which need a "
+                                       f"cluster of radius >= {needed:.3g} m, but its nearest "
+                                       f"other point is only {2 * catchment:.3g} m away; spread "
+                                       "the points, reduce agents.radius or agents.count")
+        if self.refused_blocked[k]:
+            i = self.blocked[k]
+            pair = sorted([int(original[i]), int(original[self.neighbours[k, i]])])
             raise ScenarioError(field, f"infeasible formation: points {pair[0]} and {pair[1]} "
-                                       f"are {gaps[i]:.3g} m apart, so agents of radius "
+                                       f"are {self.gaps[k, i]:.3g} m apart, so agents of radius "
                                        f"{radius:g} m on them overlap even at the edges of their "
                                        "catchments; spread the points (at least "
                                        f"{2 * radius:g} m apart) or reduce agents.radius")
-    if report["overlap"] > 0:
-        j, k = report["closest_points"]
-        status, warning = "overlap", (
-            f"{field}: points {j} and {k} are {report['closest_distance']:.3g} m apart, less "
-            f"than an agent diameter ({2 * radius:g} m): agents matched to them overlap by "
-            f"{report['overlap']:.3g} m at the targets")
-    elif largest > 1.0 + SHARE_TOLERANCE:
-        status, warning = "clustered", None
-    else:
-        status, warning = "clear", None
-    return {"status": status, **report, "warning": warning}
+
+
+def _merged(points: np.ndarray, weights: np.ndarray, *, count: int
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Formations (K, M, d) with weights (K, M), coincident points made one with their weights
+    summed, as ``np.unique(points[weights > 0], axis=0)`` would for each: the original index
+    (K, M) of each point in lexicographic order (points of weight 0 last), the points (K, M, d)
+    in that order, whether each is a merged point of weight > 0 (the first of its coincident
+    ones), and the agents sent to it (its summed weight times ``count``, 0 for the rest)."""
+    present = weights > 0
+    keys = (*(points[..., axis] for axis in reversed(range(points.shape[-1]))), ~present)
+    original = np.lexsort(keys, axis=-1)
+    ordered = np.take_along_axis(points, original[..., None], axis=1)
+    kept = np.take_along_axis(present, original, axis=1)
+    repeated = np.zeros(kept.shape, dtype=bool)
+    repeated[:, 1:] = (ordered[:, 1:] == ordered[:, :-1]).all(axis=-1)
+    valid = kept & ~repeated
+    # Coincident points follow the first of them: one running count numbers every merged point.
+    merged = np.cumsum(valid.ravel()).reshape(valid.shape) - 1
+    summed = np.bincount(merged[kept], weights=np.take_along_axis(weights, original, axis=1)[kept],
+                         minlength=int(valid.sum()))
+    shares = np.zeros(valid.shape)
+    shares[valid] = summed * count
+    return original, ordered, valid, shares
 
 
 def reach(points: np.ndarray, weights: np.ndarray, start: np.ndarray | cKDTree, *,
@@ -183,14 +296,29 @@ def reach(points: np.ndarray, weights: np.ndarray, start: np.ndarray | cKDTree, 
         ``farthest_distance`` (m, along one axis) and ``shortfall`` (m, how far beyond the
         reach it lies; 0 when every point is reachable).
     """
-    limit = max_accel * time * (time + dt) / 2.0
-    present = np.flatnonzero(np.asarray(weights) > 0)
     tree = start if isinstance(start, cKDTree) else cKDTree(start)
-    distances, _ = tree.query(np.asarray(points)[present], p=np.inf)
-    worst = int(np.argmax(distances))
-    return {"reach": limit, "farthest_point": int(present[worst]),
-            "farthest_distance": float(distances[worst]),
-            "shortfall": max(0.0, float(distances[worst]) - limit)}
+    distances, farthest = _farthest(np.asarray(points, dtype=float)[None],
+                                    np.asarray(weights)[None], tree)
+    return _reach_report(float(distances[0]), int(farthest[0]), max_accel=max_accel, time=time,
+                         dt=dt)
+
+
+def _farthest(points: np.ndarray, weights: np.ndarray, tree: cKDTree
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """For formations (K, M, d) with weights (K, M), the largest-axis distance (K,) from the
+    starts in ``tree`` to the farthest point of weight > 0, and that point (K,); one query."""
+    distances, _ = tree.query(points.reshape(-1, points.shape[-1]), p=np.inf)
+    distances = np.where(weights > 0, distances.reshape(weights.shape), -np.inf)
+    farthest = distances.argmax(axis=1)
+    return np.take_along_axis(distances, farthest[:, None], axis=1)[:, 0], farthest
+
+
+def _reach_report(distance: float, point: int, *, max_accel: float, time: float, dt: float
+                  ) -> dict:
+    """:func:`reach`'s report for the farthest point and its distance."""
+    limit = max_accel * time * (time + dt) / 2.0
+    return {"reach": limit, "farthest_point": point, "farthest_distance": distance,
+            "shortfall": max(0.0, distance - limit)}
 
 
 def _check_reach(entry: dict, *, max_accel: float, time: float, error_limit: float | None,
@@ -276,26 +404,26 @@ def formations(scenario: Scenario) -> dict:
         than ``safety.max_formation_error``.
     """
     agents = {"count": scenario.agents.count, "radius": scenario.agents.radius}
-    safety = scenario.safety
+    safety, max_accel = scenario.safety, scenario.agents.max_accel
     result = {}
     fields = _keyframe_fields(scenario)
-    starts = cKDTree(scenario.agents.start)
-    for k, (keyframe, field) in enumerate(zip(scenario.keyframes, fields, strict=True)):
-        shape = keyframe.placed_shape
-        entry = assess(shape.points, shape.weights, **agents, field=field)
+    shapes = [keyframe.placed_shape for keyframe in scenario.keyframes]
+    for k, (keyframe, field, (figures, row, distance, farthest)) in enumerate(zip(
+            scenario.keyframes, fields, _keyframe_figures(scenario, shapes), strict=True)):
+        weights = shapes[k].weights
+        entry = figures.report(row, scale_free=False, field=field)
         warnings = [entry["warning"]]
         if safety is not None:
             warnings.append(spacing(entry, min_distance=safety.min_distance,
                                     allow=safety.allow_dense_formations, field=field))
             entry["min_distance"] = safety.min_distance
-        entry["reach"] = reach(shape.points, shape.weights, starts,
-                               max_accel=scenario.agents.max_accel, time=keyframe.time,
-                               dt=scenario.horizon.dt)
+        entry["reach"] = _reach_report(distance, farthest, max_accel=max_accel,
+                                       time=keyframe.time, dt=scenario.horizon.dt)
         warnings.append(_check_reach(
-            entry["reach"], max_accel=scenario.agents.max_accel, time=keyframe.time,
+            entry["reach"], max_accel=max_accel, time=keyframe.time,
             error_limit=None if safety is None else safety.max_formation_error,
-            assignment=len(shape.weights) == scenario.agents.count
-            and bool(np.all(shape.weights == shape.weights[0])), field=field))
+            assignment=len(weights) == scenario.agents.count
+            and bool(np.all(weights == weights[0])), field=field))
         entry["warning"] = "; ".join(w for w in warnings if w) or None
         last = k == len(scenario.keyframes) - 1
         result["terminal" if last else f"keyframes[{k}]"] = entry
@@ -306,3 +434,23 @@ def formations(scenario: Scenario) -> dict:
                                    scale_free=scenario.running.normalise == "box",
                                    field="running.shape")
     return result
+
+
+def _keyframe_figures(scenario: Scenario, shapes: list) -> list[tuple[_Figures, int, float, int]]:
+    """Per keyframe (placed ``shapes``), in order: the :class:`_Figures` of its formation and
+    its row there, and the distance from the starts to its farthest point and that point; found
+    for all keyframes of one point count at once."""
+    starts = cKDTree(scenario.agents.start)
+    groups: dict[int, list[int]] = {}
+    for k, shape in enumerate(shapes):
+        groups.setdefault(len(shape.weights), []).append(k)
+    found: list = [None] * len(shapes)
+    for members in groups.values():
+        points = np.stack([shapes[k].points for k in members]).astype(float)
+        weights = np.stack([shapes[k].weights for k in members]).astype(float)
+        figures = _Figures.of(points, weights, count=scenario.agents.count,
+                              radius=scenario.agents.radius)
+        distances, farthest = _farthest(points, weights, starts)
+        for row, k in enumerate(members):
+            found[k] = (figures, row, float(distances[row]), int(farthest[row]))
+    return found

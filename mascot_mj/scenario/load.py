@@ -14,6 +14,7 @@ Examples
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from collections.abc import Callable
@@ -27,8 +28,11 @@ from scipy.spatial import cKDTree
 
 from mascot_mj.errors import ScenarioError
 from mascot_mj.resources import offscreen_buffer, scenario_path
-from mascot_mj.scenario import feasibility, memory, shapes
+from mascot_mj.scenario import feasibility, memory
+from mascot_mj.scenario.disturbance_kinds import DISTURBANCES
+from mascot_mj.scenario.fields import MAX_MAGNITUDE, MAX_POINTS, MIN_MAGNITUDE
 from mascot_mj.scenario.geometry import surface_distances_np
+from mascot_mj.scenario.layouts import LAYOUTS
 from mascot_mj.scenario.obstacles import Obstacle
 from mascot_mj.scenario.schema import (
     KEYFRAME_FIELDS,
@@ -36,55 +40,25 @@ from mascot_mj.scenario.schema import (
     MIN_FRAME_PIXELS,
     REQUIRED,
     SCHEMA,
-    SHAPE_KINDS,
-    START_LAYOUTS,
-    TAGGED_LISTS,
     Field,
+    cost_fields,
+    layout_fields,
+    shape_fields,
+    tagged_lists,
+    transport_fields,
 )
-
-WEIGHT_SUM_TOLERANCE = 1e-9
-#: Largest magnitude of any number in a scenario, and smallest non-zero magnitude of a physical
-#: scalar (one with a unit: a mass, a radius, a duration). Squares of differences and ratios of
-#: such values stay below 1e37, finite in float32 (max 3.4e38) and float64 alike.
-MAX_MAGNITUDE = 1e9
-MIN_MAGNITUDE = 1e-9
-#: Most reference points of one shape, and of all a show's keyframes together: every point is
-#: matched to every agent at every evaluation, written into the run's scenario.toml (which each
-#: later stage parses again) and drawn as a marker in MuJoCo.
-MAX_POINTS = 100_000
-
-
-@dataclass(frozen=True)
-class Shape:
-    """Weighted reference points: ``points`` (M, d), ``weights`` (M,) summing to one."""
-
-    points: np.ndarray
-    weights: np.ndarray
-
-    @property
-    def centroid(self) -> np.ndarray:
-        """Weighted mean of the points, (d,)."""
-        return self.weights @ self.points
+from mascot_mj.scenario.shape_kinds import SHAPES, Shape
 
 
 @dataclass(frozen=True)
 class Disturbance:
-    """A simulation-only disturbance (see :mod:`mascot_mj.physics.disturbances`).
-
-    ``agents`` (K,) are the indices it acts on; ``force`` (d,), N, for push and wind; ``start``
-    and ``duration``, s, for push; ``factor`` for mass; ``std``, m/s^2, for actuator_noise;
-    ``count``, ``strength`` (N) and ``duration`` (s, the longest) for gusts.
-    """
+    """A simulation-only disturbance (:mod:`mascot_mj.scenario.disturbance_kinds`): its
+    ``kind``, the ``agents`` (K,) it acts on, and ``params``, the kind's fields (force in N,
+    times in s, ...)."""
 
     kind: str
     agents: np.ndarray
-    force: np.ndarray | None = None
-    start: float | None = None
-    duration: float | None = None
-    factor: float | None = None
-    std: float | None = None
-    count: int | None = None
-    strength: float | None = None
+    params: dict = dataclasses.field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -190,22 +164,57 @@ class Running:
     normalise: str
 
 
-@dataclass(frozen=True)
 class Costs:
-    terminal_shape: float
-    terminal_velocity: float
-    terminal_mean: float
-    effort: float
-    running_shape: float
-    congestion: float
-    congestion_sigma: float
-    obstacle: float
-    obstacle_margin: float
-    keyframe_hold: float
-    separation: float
-    speed_limit: float
-    accel_limit: float
-    altitude: float
+    """The ``[costs]`` table: every registered cost term's weight and options, as attributes
+    (``costs.effort``); frozen, compared by value.
+
+    >>> costs = Costs(effort=1.0, congestion=0.0)
+    >>> costs.replace(effort=2.0).effort, costs.effort
+    (2.0, 1.0)
+    """
+
+    __slots__ = ("_values",)
+
+    def __init__(self, **values: float):
+        object.__setattr__(self, "_values", dict(values))
+
+    def __getattr__(self, name: str) -> float:
+        if name.startswith("_"):  # also before __init__ ran (copy, pickle)
+            raise AttributeError(name)
+        try:
+            return self._values[name]
+        except KeyError:
+            raise AttributeError(f"no cost field {name!r}; known: "
+                                 f"{', '.join(self._values)}") from None
+
+    def __setattr__(self, name: str, value) -> None:
+        raise AttributeError("Costs is frozen; use replace()")
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Costs) and self._values == other._values
+
+    def __hash__(self) -> int:
+        return hash(tuple(self._values.items()))
+
+    def __repr__(self) -> str:
+        return "Costs(" + ", ".join(f"{k}={v!r}" for k, v in self._values.items()) + ")"
+
+    def replace(self, **changes: float) -> Costs:
+        """A copy with ``changes``; each must name a known field."""
+        unknown = set(changes) - set(self._values)
+        if unknown:
+            raise AttributeError(f"no cost field {sorted(unknown)[0]!r}")
+        return Costs(**{**self._values, **changes})
+
+    def as_dict(self) -> dict[str, float]:
+        return dict(self._values)
+
+    def __reduce__(self):
+        return _costs, (self._values,)
+
+
+def _costs(values: dict[str, float]) -> Costs:
+    return Costs(**values)
 
 
 @dataclass(frozen=True)
@@ -227,11 +236,11 @@ class OptimiserOptions:
 
 @dataclass(frozen=True)
 class TransportOptions:
-    """Solver of the running shape plans (:mod:`mascot_mj.plan.transport`); blur in m."""
+    """Solver of the running shape plans (:mod:`mascot_mj.plan.transport`: a name in its
+    ``SOLVERS``) and that solver's ``options`` (Sinkhorn: ``blur`` in m, ``scaling``)."""
 
     solver: str = "exact"
-    blur: float = 0.05
-    scaling: float = 0.8
+    options: dict = dataclasses.field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -257,7 +266,11 @@ class TrackingOptions:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A resolved MASCOT problem."""
+    """A resolved MASCOT problem.
+
+    ``config`` is the resolved TOML the loader read it from; :meth:`document` is what a run
+    writes beside its outputs.
+    """
 
     name: str
     description: str
@@ -279,6 +292,19 @@ class Scenario:
     video: Video
     transport: TransportOptions = TransportOptions()
 
+    def document(self) -> dict:
+        """The resolved TOML of this scenario: ``config``, with the tables that typed objects
+        hold whole (``horizon``, ``costs``, ``optimiser``, ``transport``, ``tracking``) written
+        from those objects, so a scenario changed with ``dataclasses.replace`` records what it
+        plans; it loads again to the same values."""
+        document = dict(self.config)
+        for key, values in (("horizon", vars(self.horizon)), ("costs", self.costs.as_dict()),
+                            ("optimiser", vars(self.optimiser)),
+                            ("tracking", vars(self.tracking))):
+            document[key] = _synced(self.config[key], values)
+        document["transport"] = {"solver": self.transport.solver, **self.transport.options}
+        return document
+
     @property
     def modelled_obstacles(self) -> tuple[Obstacle, ...]:
         """Obstacles the optimiser knows about."""
@@ -295,6 +321,14 @@ class Scenario:
                 low = max(low or 0.0, self.safety.min_altitude)
             high = self.safety.max_altitude
         return low, high
+
+
+def _synced(table: dict, values: dict) -> dict:
+    """``table`` with the values of ``values`` (in the table's key order, new keys after), unset
+    (None) values left out, as the loader leaves them out."""
+    merged = {key: values.get(key, table[key]) for key in table}
+    merged.update((key, value) for key, value in values.items() if key not in merged)
+    return {key: value for key, value in merged.items() if value is not None}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -469,7 +503,7 @@ def _resolve_list(raw: dict, name: str, dim: int) -> list[dict]:
     tables = raw.get(name, [])
     if not isinstance(tables, list):
         raise ScenarioError(name, f"expected an array of tables: [[{name}]]")
-    kinds, common = TAGGED_LISTS[SCHEMA[name]]
+    kinds, common = tagged_lists()[SCHEMA[name]]
     return [_resolve_kind(table, kinds, f"{name}[{i}]", dim, common=common)
             for i, table in enumerate(tables)]
 
@@ -478,82 +512,8 @@ def _resolve_list(raw: dict, name: str, dim: int) -> list[dict]:
 # Building typed objects
 
 
-def _weights(values: list[float] | None, count: int, path: str) -> np.ndarray:
-    if values is None:
-        return np.full(count, 1.0 / count)
-    weights = np.asarray(values, dtype=float)
-    if len(weights) != count:
-        raise ScenarioError(path, f"has {len(weights)} entries for {count} points; give one "
-                                  "weight per point")
-    if np.any(weights < 0):
-        raise ScenarioError(path, "weights must be >= 0")
-    total = weights.sum()
-    if abs(total - 1.0) > WEIGHT_SUM_TOLERANCE:
-        raise ScenarioError(path, f"weights sum to {total:.12g}, they must sum to 1 "
-                                  "(they are never normalised for you)")
-    return weights / total
-
-
 def _build_shape(table: dict, path: str) -> Shape:
-    params = {k: v for k, v in table.items() if k != "kind"}
-    arrays = {k: np.asarray(v, dtype=float) if isinstance(v, list) else v
-              for k, v in params.items()}
-    kind = table["kind"]
-    if kind == "points":
-        points = arrays["points"]
-        return Shape(points, _weights(params.get("weights"), len(points), f"{path}.weights"))
-    if kind == "circle-in-circle":
-        if arrays["inner_radius"] >= arrays["outer_radius"]:
-            raise ScenarioError(f"{path}.inner_radius", "must be smaller than outer_radius")
-        points = shapes.circle_in_circle(**arrays)
-    elif kind == "flying-v":
-        heading = arrays.get("heading")
-        if heading is not None and np.linalg.norm(heading[:2]) == 0:
-            raise ScenarioError(f"{path}.heading", "needs a non-zero x-y component")
-        points = shapes.flying_v(tip=arrays["tip"], count=arrays["count"],
-                                 spacing=arrays["spacing"], half_angle=arrays["half_angle"],
-                                 heading=heading)
-    elif kind in SHOW_SHAPES:
-        points = _build_show_shape(kind, arrays, path)
-    else:
-        points = {"line": shapes.line, "grid": shapes.grid, "ring": shapes.ring}[kind](**arrays)
-    return Shape(points, np.full(len(points), 1.0 / len(points)))
-
-
-def _build_start(table: dict, count: int, dim: int, seed: int, radius: float) -> np.ndarray:
-    path = "agents.start"
-    layout = table["layout"]
-    if layout == "grid":
-        if table["rows"] * table["cols"] != count:
-            raise ScenarioError(f"{path}.rows", f"rows x cols = {table['rows'] * table['cols']} "
-                                                f"but agents.count = {count}; make them match")
-        return shapes.grid(centre=np.asarray(table["centre"]), rows=table["rows"],
-                           cols=table["cols"], spacing=table["spacing"])
-    if layout == "points":
-        points = np.asarray(table["points"], dtype=float)
-        if len(points) != count:
-            raise ScenarioError(f"{path}.points", f"has {len(points)} points but agents.count = "
-                                                  f"{count}; give one start per agent")
-        return points
-    low, high = np.asarray(table["low"]), np.asarray(table["high"])
-    if np.any(high <= low):
-        raise ScenarioError(f"{path}.high", "must exceed low on every axis")
-    # Agents lie wholly inside the box: their centres are drawn from it shrunk by a radius.
-    thin = np.flatnonzero(high - low < 2.0 * radius)
-    if thin.size:
-        axis = int(thin[0])
-        raise ScenarioError(f"{path}.high", f"the box is {high[axis] - low[axis]:g} m wide along "
-                                            f"{'xyz'[axis]}, narrower than an agent (2 x "
-                                            f"agents.radius = {2.0 * radius:g} m); widen low/high "
-                                            "on that axis")
-    min_distance = table.get("min_distance", 3.0 * radius)
-    points = shapes.random_box(low=low + radius, high=high - radius, count=count,
-                               min_distance=max(min_distance, 2.0 * radius),
-                               rng=np.random.default_rng(seed))
-    if points is None:
-        raise ScenarioError(path, f"could not place {count} agents {min_distance:g} m apart in "
-                                  "the box; enlarge low/high or lower min_distance")
-    return points
+    return SHAPES[table["kind"]].build(table, path)
 
 
 def _check_start(start: np.ndarray, radius: float, obstacles: tuple[Obstacle, ...]) -> None:
@@ -580,7 +540,7 @@ def resolve(raw: dict, *, name: str = "scenario", base_dir: str | Path | None = 
     """Validate a parsed TOML document and build the :class:`Scenario`.
 
     ``base_dir`` is where relative ``points_file`` paths are found (default the working
-    directory).
+    directory). Tables are checked in a fixed order: the first invalid field is the one named.
 
     Raises
     ------
@@ -593,38 +553,109 @@ def resolve(raw: dict, *, name: str = "scenario", base_dir: str | Path | None = 
     dim = config["dimension"]
     config.setdefault("name", name)
     raw = _inline_point_files(raw, dim, base_dir)
+    agents = _resolve_agents(raw, dim)
+    horizon = _resolve_fields(raw.get("horizon", {}), SCHEMA["horizon"], "horizon", dim)
+    keyframes, keyframe_tables = _show_keyframes(raw, horizon, dim)
+    raw = _with_keyframe_terminal(raw)
+    terminal, running = _resolve_targets(raw, dim)
+    costs = _resolve_fields(raw.get("costs", {}), cost_fields(), "costs", dim)
+    optimiser = _resolve_fields(raw.get("optimiser", {}), SCHEMA["optimiser"], "optimiser", dim)
+    _check_device(optimiser["device"])
+    _check_line_search(optimiser["method"], optimiser["line_search"])
+    transport = _resolve_transport(raw.get("transport", {}), dim)
+    obstacle_tables = _resolve_list(raw, "obstacles", dim)
+    _check_size(agents, horizon, terminal, running, costs, optimiser, obstacle_tables, dim,
+                keyframe_tables=keyframe_tables)
+    obstacles = tuple(_build_obstacle(o, f"obstacles[{i}]") for i, o in enumerate(obstacle_tables))
+    start = LAYOUTS[agents["start"]["layout"]].positions(
+        agents["start"], count=agents["count"], seed=config["seed"], radius=agents["radius"])
+    _check_start(start, agents["radius"], obstacles)
+    terminal_part, running_part = _build_targets(terminal, running, costs)
+    tracking = _resolve_tracking(raw, horizon, agents, obstacles, costs, dim)
+    disturbance_tables = _resolve_list(raw, "disturbances", dim)
+    disturbances = tuple(_build_disturbance(table, f"disturbances[{i}]", agents["count"],
+                                            horizon["duration"])
+                         for i, table in enumerate(disturbance_tables))
+    config.update(agents=agents, horizon=horizon, terminal=terminal, running=running,
+                  costs=costs, optimiser=optimiser, tracking=tracking, transport=transport)
+    for key, listed in (("obstacles", obstacle_tables), ("disturbances", disturbance_tables),
+                        ("keyframes", keyframe_tables)):
+        if listed:
+            config[key] = listed
+    if keyframe_tables:  # a show's formations are its keyframes, the last one the terminal
+        del config["terminal"]
+    keyframes = keyframes or (Keyframe(
+        terminal_part.shape, terminal_part.placement, terminal_part.mean_target,
+        time=horizon["duration"], hold=0.0, step=horizon["steps"], hold_steps=0),)
+    safety, ground = _show_limits(raw, config, start, agents["radius"], keyframes)
+    scenario = _assemble(raw, config, start=start, obstacles=obstacles,
+                         disturbances=disturbances, keyframes=keyframes, terminal=terminal_part,
+                         running=running_part, safety=safety, ground=ground)
+    feasibility.formations(scenario)
+    if safety is not None:
+        _check_start_spacing(start, safety)
+    return scenario
 
+
+def _assemble(raw: dict, config: dict, *, start: np.ndarray, obstacles: tuple[Obstacle, ...],
+              disturbances: tuple[Disturbance, ...], keyframes: tuple[Keyframe, ...],
+              terminal: Terminal, running: Running, safety: Safety | None, ground: bool
+              ) -> Scenario:
+    """The :class:`Scenario` of the resolved ``config`` and the objects built from it (its
+    ``[video]`` table is resolved here, and recorded when the document has one)."""
+    video = resolve_video(raw.get("video", {}))
+    if "video" in raw:
+        config["video"] = {**vars(video), "videos": list(video.videos)}
+    agents, transport = config["agents"], config["transport"]
+    return Scenario(
+        name=config["name"], description=config["description"], seed=config["seed"],
+        dimension=config["dimension"], agents=Agents(
+            agents["count"], agents["radius"], agents["mass"], agents["max_accel"], start),
+        horizon=Horizon(**config["horizon"]), terminal=terminal, running=running,
+        costs=Costs(**config["costs"]), obstacles=obstacles,
+        optimiser=OptimiserOptions(**config["optimiser"]),
+        tracking=TrackingOptions(**config["tracking"]), disturbances=disturbances,
+        keyframes=keyframes, safety=safety, ground=ground, config=config, video=video,
+        transport=TransportOptions(transport["solver"], {
+            key: value for key, value in transport.items() if key != "solver"}))
+
+
+def _resolve_agents(raw: dict, dim: int) -> dict:
+    """The ``[agents]`` table, its ``start`` layout resolved against the layout's fields."""
     agents_schema = {k: v for k, v in SCHEMA["agents"].items() if isinstance(v, Field)}
     agents = _resolve_fields(raw.get("agents", {}), agents_schema, "agents", dim,
                              extra=("start",))
     if "start" not in agents:
-        raise ScenarioError("agents.start", "required table is missing (layout = grid, points "
-                                            "or random)")
-    agents["start"] = _resolve_kind(agents["start"], START_LAYOUTS, "agents.start", dim,
+        *others, last = LAYOUTS.names()
+        raise ScenarioError("agents.start", f"required table is missing (layout = "
+                                            f"{', '.join(others)} or {last})")
+    agents["start"] = _resolve_kind(agents["start"], layout_fields(), "agents.start", dim,
                                     key="layout")
-    horizon = _resolve_fields(raw.get("horizon", {}), SCHEMA["horizon"], "horizon", dim)
-    keyframes, keyframe_tables = _show_keyframes(raw, horizon, dim)
-    raw = _with_keyframe_terminal(raw)
+    return agents
 
+
+def _resolve_targets(raw: dict, dim: int) -> tuple[dict, dict]:
+    """The ``[terminal]`` and ``[running]`` tables, their shapes resolved against their kinds."""
     terminal_schema = {k: v for k, v in SCHEMA["terminal"].items() if isinstance(v, Field)}
     terminal = _resolve_fields(raw.get("terminal", {}), terminal_schema, "terminal", dim,
                                extra=("shape",))
     if "shape" not in terminal:
         raise ScenarioError("terminal.shape", "required table is missing (kind = points, "
-                                              + ", ".join(list(SHAPE_KINDS)[1:]) + ")")
-    terminal["shape"] = _resolve_kind(terminal["shape"], SHAPE_KINDS, "terminal.shape", dim)
+                                              + ", ".join(SHAPES.names()[1:]) + ")")
+    terminal["shape"] = _resolve_kind(terminal["shape"], shape_fields(), "terminal.shape", dim)
     running_schema = {k: v for k, v in SCHEMA["running"].items() if isinstance(v, Field)}
     running = _resolve_fields(raw.get("running", {}), running_schema, "running", dim,
                               extra=("shape",))
     if "shape" in running:
-        running["shape"] = _resolve_kind(running["shape"], SHAPE_KINDS, "running.shape", dim)
-    costs = _resolve_fields(raw.get("costs", {}), SCHEMA["costs"], "costs", dim)
-    optimiser = _resolve_fields(raw.get("optimiser", {}), SCHEMA["optimiser"], "optimiser", dim)
-    _check_device(optimiser["device"])
-    _check_line_search(optimiser["method"], optimiser["line_search"])
+        running["shape"] = _resolve_kind(running["shape"], shape_fields(), "running.shape", dim)
+    return terminal, running
 
-    transport = _resolve_transport(raw.get("transport", {}), dim)
-    obstacle_tables = _resolve_list(raw, "obstacles", dim)
+
+def _check_size(agents: dict, horizon: dict, terminal: dict, running: dict, costs: dict,
+                optimiser: dict, obstacle_tables: list[dict], dim: int, *,
+                keyframe_tables: list[dict]) -> None:
+    """Refuse, before anything is built, a problem beyond the machine's memory, shapes of too
+    many points, or reaches beyond the magnitudes a scenario may hold."""
     _check_memory(agents, horizon, terminal, running, costs, optimiser, obstacle_tables, dim,
                   keyframe_points=sum(_declared_points(table["shape"])
                                       for table in keyframe_tables[:-1]))
@@ -638,21 +669,26 @@ def resolve(raw: dict, *, name: str = "scenario", base_dir: str | Path | None = 
                                                 "squared distances stay finite in float32); "
                                                 "shorten the horizon or lower agents.max_accel")
 
-    obstacles = tuple(_build_obstacle(o, f"obstacles[{i}]") for i, o in
-                      enumerate(obstacle_tables))
-    start = _build_start(agents["start"], agents["count"], dim, config["seed"], agents["radius"])
-    _check_start(start, agents["radius"], obstacles)
 
-    terminal_shape = _build_shape(terminal["shape"], "terminal.shape")
+def _build_targets(terminal: dict, running: dict, costs: dict) -> tuple[Terminal, Running]:
+    """The terminal target (shape, placement, mean target) and the running target."""
+    shape = _build_shape(terminal["shape"], "terminal.shape")
     if terminal["placement"] == "mean" and costs["terminal_mean"] == 0:
         raise ScenarioError("costs.terminal_mean", 'placement = "mean" leaves the agents\' '
                                                    "position free; set terminal_mean > 0")
     if terminal["placement"] == "absolute" and "mean_target" in terminal:
         raise ScenarioError("terminal.mean_target", 'only applies with placement = "mean"')
-    mean_target = np.asarray(terminal.get("mean_target", terminal_shape.centroid), dtype=float)
+    mean_target = np.asarray(terminal.get("mean_target", shape.centroid), dtype=float)
     running_shape = (_build_shape(running["shape"], "running.shape") if "shape" in running
-                     else terminal_shape)
+                     else shape)
+    return (Terminal(shape, terminal["placement"], mean_target),
+            Running(running_shape, running["normalise"]))
 
+
+def _resolve_tracking(raw: dict, horizon: dict, agents: dict, obstacles: tuple[Obstacle, ...],
+                      costs: dict, dim: int) -> dict:
+    """The ``[tracking]`` table, whose defaults derive from the horizon, agents, obstacles and
+    costs."""
     context = {"horizon.dt": horizon["duration"] / horizon["steps"],
                "agents.max_accel": agents["max_accel"], "agents.radius": agents["radius"],
                "obstacles.unmodelled": any(not o.modelled for o in obstacles),
@@ -660,50 +696,7 @@ def resolve(raw: dict, *, name: str = "scenario", base_dir: str | Path | None = 
     tracking = _resolve_fields(raw.get("tracking", {}), SCHEMA["tracking"], "tracking", dim,
                                context=context)
     _check_latency(tracking["latency"], horizon)
-    disturbance_tables = _resolve_list(raw, "disturbances", dim)
-    disturbances = tuple(_build_disturbance(table, f"disturbances[{i}]", agents["count"],
-                                            horizon["duration"])
-                         for i, table in enumerate(disturbance_tables))
-
-    config.update(agents=agents, horizon=horizon, terminal=terminal, running=running,
-                  costs=costs, optimiser=optimiser, tracking=tracking, transport=transport)
-    if obstacle_tables:
-        config["obstacles"] = obstacle_tables
-    if disturbance_tables:
-        config["disturbances"] = disturbance_tables
-    terminal_keyframe = Keyframe(terminal_shape, terminal["placement"], mean_target,
-                                 time=horizon["duration"], hold=0.0, step=horizon["steps"],
-                                 hold_steps=0)
-    if keyframe_tables:
-        del config["terminal"]
-        config["keyframes"] = keyframe_tables
-    keyframes = keyframes or (terminal_keyframe,)
-    safety, ground = _show_limits(raw, config, start, agents["radius"], keyframes)
-    video = resolve_video(raw.get("video", {}))
-    if "video" in raw:
-        config["video"] = {**vars(video), "videos": list(video.videos)}
-    scenario = Scenario(
-        name=config["name"], description=config["description"], seed=config["seed"],
-        dimension=dim,
-        agents=Agents(agents["count"], agents["radius"], agents["mass"], agents["max_accel"],
-                      start),
-        horizon=Horizon(**horizon),
-        terminal=Terminal(terminal_shape, terminal["placement"], mean_target),
-        running=Running(running_shape, running["normalise"]),
-        costs=Costs(**costs),
-        obstacles=obstacles,
-        optimiser=OptimiserOptions(**optimiser),
-        tracking=TrackingOptions(**tracking),
-        disturbances=disturbances,
-        keyframes=keyframes,
-        safety=safety,
-        ground=ground,
-        config=config,
-        transport=TransportOptions(**transport),
-        video=video,
-    )
-    feasibility.formations(scenario)
-    return scenario
+    return tracking
 
 
 def check_video_fields(raw: dict, *, name: Callable[[str], str]) -> dict:
@@ -738,18 +731,22 @@ def resolve_video(raw: Any) -> Video:
 
 
 def _resolve_transport(raw: Any, dim: int) -> dict:
-    """The ``[transport]`` table; Sinkhorn options are refused on the exact solver."""
-    transport = _resolve_fields(raw, SCHEMA["transport"], "transport", dim)
-    if transport["solver"] == "exact":
-        for key in ("blur", "scaling"):
-            if key in raw:
-                raise ScenarioError(f"transport.{key}", 'only applies with solver = '
-                                    '"sinkhorn"; remove it or set transport.solver = "sinkhorn"')
-        # The resolved config is written next to every run and must load again.
-        return {"solver": "exact"}
-    if transport["scaling"] >= 1:
-        raise ScenarioError("transport.scaling", f"must be < 1, got {transport['scaling']:g}")
-    return transport
+    """The ``[transport]`` table: ``solver`` and that solver's options only (another solver's
+    options are refused, naming the solver they belong to)."""
+    from mascot_mj.plan.transport import SOLVERS  # plan imports this package
+
+    transport = _resolve_fields(raw, transport_fields(), "transport", dim)
+    solver = SOLVERS[transport["solver"]]
+    for key in raw:
+        if key != "solver" and key not in solver.options:
+            owner = next(name for name, cls in SOLVERS.items() if key in cls.options)
+            raise ScenarioError(f"transport.{key}", f'only applies with solver = "{owner}"; '
+                                                    f'remove it or set transport.solver = '
+                                                    f'"{owner}"')
+    # The resolved config is written next to every run and must load again.
+    resolved = {"solver": solver.name, **{key: transport[key] for key in solver.options}}
+    solver.check(resolved)
+    return resolved
 
 
 def _build_disturbance(table: dict, path: str, count: int, duration: float) -> Disturbance:
@@ -758,15 +755,10 @@ def _build_disturbance(table: dict, path: str, count: int, duration: float) -> D
         if agent >= count:
             raise ScenarioError(f"{path}.agents[{i}]", f"agent {agent} does not exist "
                                                        f"(agents.count = {count})")
-    if table.get("start", 0.0) >= duration:
-        raise ScenarioError(f"{path}.start", f"must be < horizon.duration = {duration:g} s, "
-                                             f"got {table['start']:g}")
-    force = table.get("force")
-    return Disturbance(kind=table["kind"], agents=np.asarray(agents, dtype=int),
-                       force=None if force is None else np.asarray(force, dtype=float),
-                       start=table.get("start"), duration=table.get("duration"),
-                       factor=table.get("factor"), std=table.get("std"),
-                       count=table.get("count"), strength=table.get("strength"))
+    kind = DISTURBANCES[table["kind"]]
+    kind.check(table, path, duration=duration)
+    return Disturbance(kind=kind.name, agents=np.asarray(agents, dtype=int),
+                       params={key: table[key] for key in kind.fields if key in table})
 
 
 def _build_obstacle(table: dict, path: str) -> Obstacle:
@@ -803,13 +795,8 @@ def _check_device(device: str) -> None:
 
 
 def _declared_points(table: dict) -> int:
-    """How many points a shape table will build, read from its fields without building it:
-    its ``points``, or ``rows`` x ``cols``, or the sum of its ``count`` / ``*_count`` fields."""
-    if "points" in table:
-        return len(table["points"])
-    if "rows" in table:
-        return table["rows"] * table["cols"]
-    return sum(value for key, value in table.items() if key == "count" or key.endswith("_count"))
+    """How many points a resolved shape table will build, as its kind reads them."""
+    return SHAPES[table["kind"]].declared_points(table)
 
 
 def _check_points(table: dict, path: str, *, before: int = 0) -> int:
@@ -838,6 +825,8 @@ def _check_memory(agents: dict, horizon: dict, terminal: dict, running: dict, co
     ``keyframe_points`` counts the points of a show's keyframes before the last (the terminal
     shape), whose matches are alive with the terminal one at the peak.
     """
+    from mascot_mj.plan.terms import COST_TERMS  # plan imports this package
+
     terminal_points = _declared_points(terminal["shape"])
     size = memory.ProblemSize(
         agents=agents["count"], terminal_points=terminal_points,
@@ -845,9 +834,8 @@ def _check_memory(agents: dict, horizon: dict, terminal: dict, running: dict, co
                         if costs["running_shape"] > 0 else 0),
         steps=horizon["steps"], substeps=horizon["substeps"], dimension=dim,
         dtype_bytes=8 if optimiser["dtype"] == "float64" else 4,
-        congestion=costs["congestion"] > 0,
-        obstacles=sum(1 for table in obstacles if table["modelled"]) if costs["obstacle"] > 0
-        else 0,
+        obstacles=sum(1 for table in obstacles if table["modelled"]),
+        costed=tuple(name for name, value in costs.items() if name in COST_TERMS and value > 0),
         # L-BFGS stores at most one curvature pair per iteration.
         method=optimiser["method"],
         history_size=min(optimiser["history_size"], optimiser["iterations"]),
@@ -861,10 +849,9 @@ def _check_memory(agents: dict, horizon: dict, terminal: dict, running: dict, co
     field = {"controls": "horizon.steps" if size.steps > size.agents else "agents.count",
              "terminal": "keyframes" if keyframe_points else "terminal.shape",
              "running": "running.shape",
-             "assignment": shape_field, "congestion": "costs.congestion",
-             "obstacles": "obstacles",
+             "assignment": shape_field, "obstacle": "obstacles",
              "replay": "horizon.substeps" if size.substeps > 1 else "horizon.steps",
-             }.get(largest, "agents.count")
+             }.get(largest, f"costs.{largest}" if largest in COST_TERMS else "agents.count")
     raise ScenarioError(field, f"the problem needs about {memory.describe(parts['total'])} of "
                                f"memory (N = {size.agents} agents, M = {terminal_points} "
                                f"points, S = {size.steps} steps, {size.substeps} substeps; "
@@ -934,97 +921,20 @@ def load_scenario(source: str | Path, *, overrides: dict | None = None) -> Scena
 # ---------------------------------------------------------------------------------------------
 # Shows: keyframes, text / sphere / points-file shapes, ground and safety limits
 
-#: Shape kinds built by :func:`_build_show_shape`.
-SHOW_SHAPES = ("text", "sphere")
-
 #: How far (in control steps) a keyframe time may sit off the control grid.
 STEP_TOLERANCE = 1e-6
 
 
-def _build_show_shape(kind: str, arrays: dict, path: str) -> np.ndarray:
-    dim = arrays["centre"].shape[0]
-    if kind == "sphere":
-        if dim != 3:
-            raise ScenarioError(f"{path}.kind", "a sphere needs dimension = 3; use a ring in 2D")
-        return shapes.sphere(centre=arrays["centre"], radius=arrays["radius"],
-                             count=arrays["count"])
-    if not arrays["text"].strip():
-        raise ScenarioError(f"{path}.text", "is empty; give at least one visible character")
-    if dim == 2 and "normal" in arrays:
-        raise ScenarioError(f"{path}.normal", "only applies in 3D (dimension = 3)")
-    for key in ("up", "normal"):
-        if key in arrays and np.linalg.norm(arrays[key]) == 0:
-            raise ScenarioError(f"{path}.{key}", "must be a non-zero vector")
-    try:
-        outline = shapes.glyph_outline(arrays["text"], weight=arrays["weight"])
-        right_up = shapes.text_frame(dimension=dim, up=arrays.get("up"),
-                                     normal=arrays.get("normal"))
-    except ValueError as error:
-        raise ScenarioError(f"{path}.text", str(error)) from None
-    try:
-        planar, _ = shapes.glyph_grid(outline, arrays["count"])
-    except ValueError as error:
-        raise ScenarioError(f"{path}.count", str(error)) from None
-    right, up = right_up
-    return arrays["centre"] + arrays["height"] * (planar[:, :1] * right + planar[:, 1:] * up)
-
-
-def _read_points_file(table: dict, path: str, dim: int, base_dir: str | Path | None) -> dict:
-    """The ``points`` shape table of a points-file shape (its weights in an extra column)."""
-    from mascot_mj.scenario.schema import SHAPE_KINDS as kinds
-
-    resolved = _resolve_fields(table, kinds["points-file"], path, dim, extra=("kind",))
-    where = f"{path}.points_file"
-    file = Path(base_dir or ".") / resolved["points_file"]
-    if file.is_dir():
-        raise ScenarioError(where, f"{file} is a directory; give a CSV file of points")
-    if not file.is_file():
-        raise ScenarioError(where, f"{file} not found (paths are relative to the scenario file)")
-    rows = _load_points(file, where)
-    if rows.size == 0:
-        raise ScenarioError(where, f"{file} holds no points (only comments or blank lines); "
-                                   f"give one row of {dim} comma-separated numbers per point")
-    if len(rows) > MAX_POINTS:
-        raise ScenarioError(where, f"{file} holds more than {MAX_POINTS} points, the most a "
-                                   "shape may have (each is matched to every agent at every "
-                                   "step of the solve); thin the points out")
-    if rows.shape[1] not in (dim, dim + 1):
-        raise ScenarioError(where, f"{file}: expected rows of {dim} coordinates (and optionally "
-                                   f"a weight), got shape {rows.shape}")
-    if not np.all(np.isfinite(rows)):
-        raise ScenarioError(where, f"{file}: every value must be finite")
-    shape = {"kind": "points", "points": rows[:, :dim].tolist()}
-    if rows.shape[1] == dim + 1:
-        shape["weights"] = rows[:, dim].tolist()
-    return shape
-
-
-def _load_points(file: Path, where: str) -> np.ndarray:
-    """The numbers of a points CSV, (rows, columns); at most :data:`MAX_POINTS` + 1 rows are
-    read, so an oversized file is refused without reading it all."""
-    import warnings
-
-    try:
-        with warnings.catch_warnings():
-            # numpy warns of a file with no data; the caller refuses it in one line.
-            warnings.simplefilter("ignore", UserWarning)
-            return np.loadtxt(file, delimiter=",", comments="#", ndmin=2,
-                              max_rows=MAX_POINTS + 1, encoding="utf-8")
-    except OSError as error:
-        raise ScenarioError(where, f"{file} cannot be read ({error.strerror or error}); check "
-                                   "its permissions") from None
-    except ValueError as error:  # includes UnicodeDecodeError
-        reason = " ".join(str(error).split())
-        raise ScenarioError(where, f"{file}: not a CSV of numbers ({reason})") from None
-
-
 def _inline_point_files(raw: dict, dim: int, base_dir: str | Path | None) -> dict:
-    """``raw`` with every points-file shape replaced by the points it reads, so the resolved
-    scenario (written beside a run) holds the points and reloads without the file."""
+    """``raw`` with every shape that reads a file (a points-file) replaced by what it reads, so
+    the resolved scenario (written beside a run) holds the points and reloads without it."""
     def inlined(table: Any, path: str) -> Any:
-        if isinstance(table, dict) and table.get("kind") == "points-file":
-            return _read_points_file(table, path, dim, base_dir)
-        return table
+        kind = SHAPES[table["kind"]] if isinstance(table, dict) and table.get(
+            "kind") in SHAPES else None
+        if kind is None or not kind.external:
+            return table
+        resolved = _resolve_fields(table, kind.fields, path, dim, extra=("kind",))
+        return kind.inline(resolved, path, dim=dim, base_dir=base_dir)
 
     document = dict(raw)
     for section in ("terminal", "running"):
@@ -1071,7 +981,7 @@ def _show_keyframes(raw: dict, horizon: dict, dim: int
     if not isinstance(frames, list) or not frames or not all(isinstance(frame, dict)
                                                              for frame in frames):
         raise ScenarioError("keyframes", "expected a non-empty array of tables: [[keyframes]]")
-    costs = _resolve_fields(raw.get("costs", {}), SCHEMA["costs"], "costs", dim)
+    costs = _resolve_fields(raw.get("costs", {}), cost_fields(), "costs", dim)
     duration = horizon["duration"]
     dt = duration / horizon["steps"]
     keyframes, tables = [], []
@@ -1082,7 +992,7 @@ def _show_keyframes(raw: dict, horizon: dict, dim: int
         if "shape" not in table:
             raise ScenarioError(f"{path}.shape", "required table is missing (kind = points, "
                                                  "ring, text, sphere, ...)")
-        table["shape"] = _resolve_kind(table["shape"], SHAPE_KINDS, f"{path}.shape", dim)
+        table["shape"] = _resolve_kind(table["shape"], shape_fields(), f"{path}.shape", dim)
         total = _check_points(table["shape"], f"{path}.shape", before=total)
         time, hold = table["time"], table["hold"]
         if time <= previous_end:
@@ -1107,6 +1017,23 @@ def _show_keyframes(raw: dict, horizon: dict, dim: int
         tables.append(table)
         previous_end, previous = time + hold, f"the end of keyframes[{i}]"
     return tuple(keyframes), tables
+
+
+def _check_start_spacing(start: np.ndarray, safety: Safety) -> None:
+    """Refuse a start (take-off) layout whose agents are closer than ``safety.min_distance``,
+    unless dense formations are allowed: the show would break its own limit before it moves."""
+    if len(start) < 2 or safety.allow_dense_formations:
+        return
+    distances, neighbours = cKDTree(start).query(start, k=2)
+    i = int(np.argmin(distances[:, 1]))
+    j, closest = int(neighbours[i, 1]), float(distances[i, 1])
+    if closest < safety.min_distance - 1e-9 * max(1.0, safety.min_distance):
+        raise ScenarioError("agents.start", f"agents {min(i, j)} and {max(i, j)} start "
+                                            f"{closest:.3g} m apart, closer than "
+                                            f"safety.min_distance = {safety.min_distance:g} m; "
+                                            "spread the start layout, lower "
+                                            "safety.min_distance or set "
+                                            "safety.allow_dense_formations = true")
 
 
 def _show_limits(raw: dict, config: dict, start: np.ndarray, radius: float,

@@ -16,8 +16,8 @@ with the temporaries of each step (as measured for the current implementation, r
   and the same for each earlier keyframe of a show (every keyframe is matched in one evaluation);
 * the running match when costed, and the per-step assignment the pipeline writes (the running
   or, without it, the terminal shape at every state): (S + 1, N, M) of the same;
-* congestion when costed: the (S, N, N) Gaussian kernel and the temporaries building it;
-* obstacle penalties: (S, N, K) distances and their temporaries;
+* each costed term's own arrays, as the term states them (congestion: the (S, N, N) Gaussian
+  kernel and the temporaries building it; obstacle penalties: (S, N, K) distances and theirs);
 * the replay: MuJoCo rollout states for every substep (time, positions, velocities, controls);
 * a fixed allowance for the interpreter and its libraries.
 """
@@ -42,9 +42,9 @@ class ProblemSize:
 
     ``agents`` N; ``terminal_points`` and ``running_points`` M (running: 0 when not costed);
     ``steps`` S and ``substeps``; ``dimension`` d; ``dtype_bytes`` (8 for float64, 4 for
-    float32); ``congestion`` (the term is costed); ``obstacles`` K modelled ones; ``method``
-    and ``history_size`` of the optimiser; ``keyframe_points`` the points of a show's keyframes
-    before the last (the terminal shape).
+    float32); ``obstacles`` K modelled ones; ``method`` and ``history_size`` of the optimiser;
+    ``keyframe_points`` the points of a show's keyframes before the last (the terminal shape);
+    ``costed`` the names of the cost terms that are costed (each adds its own memory).
     """
 
     agents: int
@@ -54,11 +54,11 @@ class ProblemSize:
     substeps: int
     dimension: int
     dtype_bytes: int
-    congestion: bool
     obstacles: int
     method: str
     history_size: int
     keyframe_points: int = 0
+    costed: tuple[str, ...] = ()
 
 
 def peak_bytes(size: ProblemSize) -> dict[str, int]:
@@ -72,9 +72,13 @@ def peak_bytes(size: ProblemSize) -> dict[str, int]:
     Returns
     -------
     dict
-        ``controls``, ``terminal``, ``running``, ``assignment``, ``congestion``, ``obstacles``,
-        ``replay``, ``baseline`` and ``total``, in bytes (Python ints: no overflow at any size).
+        ``controls``, ``terminal``, ``running``, ``assignment``, ``replay``, ``baseline``, one
+        entry per costed term that needs memory of its own (``congestion``, ``obstacle``, ...:
+        :meth:`mascot_mj.plan.terms.CostTerm.memory_bytes`) and ``total``, in bytes (Python
+        ints: no overflow at any size).
     """
+    from mascot_mj.plan.terms import COST_TERMS  # the terms know their own memory
+
     n, s, d, b = size.agents, size.steps, size.dimension, size.dtype_bytes
     optimiser_state = {"adam": 2, "lbfgs": 2 * size.history_size + 4}.get(size.method, 0)
     # A matching keeps costs and plans in float64 for the solver, plus the tensors of both.
@@ -85,13 +89,15 @@ def peak_bytes(size: ProblemSize) -> dict[str, int]:
         "terminal": n * (size.terminal_points + size.keyframe_points) * (match_bytes + 8),
         "running": s * n * size.running_points * match_bytes,
         "assignment": (s + 1) * n * matched * match_bytes,
-        "congestion": 5 * s * n * n * b if size.congestion else 0,
-        "obstacles": (2 * d + 6) * s * n * size.obstacles * b,
         # Per substep, float64: rollout's states (time, qpos, qvel) and their concatenated copy,
         # the repeated controls, and the positions the separation is measured on.
         "replay": (s * size.substeps + 1) * (7 * n * d + 2) * 8,
         "baseline": BASELINE_BYTES,
     }
+    for name in size.costed:
+        extra = COST_TERMS[name].memory_bytes(size)
+        if extra:
+            parts[name] = extra
     parts["total"] = sum(parts.values())
     return parts
 

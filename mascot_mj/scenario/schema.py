@@ -7,10 +7,11 @@ the README's field reference is generated from it, so the three never disagree.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any
 
-REQUIRED = object()
+from mascot_mj.scenario.fields import MAX_MAGNITUDE, REQUIRED, Field
+
+__all__ = ["REQUIRED", "Field"]  # re-exported: callers declare fields from here too
 
 #: Cameras of the arena (models/arena.xml) a video can be seen from.
 CAMERAS = ("top", "perspective")
@@ -25,46 +26,6 @@ MIN_FPS = 1.0
 MIN_FRAME_PIXELS = 16
 #: Most multisamples per pixel MuJoCo's offscreen buffer is asked for.
 MAX_SAMPLES = 16
-
-
-@dataclass(frozen=True)
-class Field:
-    """One scalar, vector or matrix field.
-
-    ``kind`` is one of ``"float"``, ``"int"``, ``"str"``, ``"bool"``, ``"vector"`` (length d),
-    ``"matrix"`` (rows of length d), ``"list"`` (list of floats of any length), ``"indices"``
-    (non-empty list of distinct integers >= 0), ``"float-or-choice"`` (one of ``choices`` or a
-    number within the bounds), ``"choice-list"`` (a list of distinct ``choices``, kept as a
-    tuple).
-    ``default`` may be a value, :data:`REQUIRED`, ``None`` (optional, no value) or a callable
-    taking the partly resolved table and the dimension (a derived default). The loader may put
-    values of other tables into that table under dotted keys (``"horizon.dt"``), so a default
-    can be derived from them.
-    """
-
-    kind: str
-    default: Any = REQUIRED
-    unit: str = ""
-    doc: str = ""
-    choices: tuple = ()
-    minimum: float | None = None
-    strict_minimum: bool = False
-    maximum: float | None = None
-
-    def describe_default(self) -> str:
-        if self.default is REQUIRED:
-            return "required"
-        if self.default is None:
-            return "unset"
-        if callable(self.default):  # its docstring, on one line
-            return " ".join((getattr(self.default, "__doc__", None) or "derived").split())
-        default = list(self.default) if isinstance(self.default, tuple) else self.default
-        return repr(default).replace("'", '"')
-
-
-def _zeros(_table: dict, dim: int) -> list[float]:
-    """zeros"""
-    return [0.0] * dim
 
 
 def _learning_rate(table: dict, _dim: int) -> float:
@@ -86,88 +47,43 @@ def _decay(table: dict, _dim: int) -> float:
     return 0.998 if table["method"] == "adam" else 1.0
 
 
-#: Fields of each shape kind (terminal and running targets).
-SHAPE_KINDS: dict[str, dict[str, Field]] = {
-    "points": {
-        "points": Field("matrix", doc="reference points, one row of d coordinates each", unit="m"),
-        "weights": Field("list", None, doc="mass of each point, summing to 1 (never normalised); "
-                         "unset means uniform. Weighted points express splits"),
-    },
-    "circle-in-circle": {
-        "centre": Field("vector", _zeros, "m", "centre of both circles"),
-        "inner_radius": Field("float", 0.25, "m", minimum=0, strict_minimum=True),
-        "outer_radius": Field("float", 0.6, "m", minimum=0, strict_minimum=True),
-        "inner_count": Field("int", 8, doc="points on the inner circle", minimum=1),
-        "outer_count": Field("int", 17, doc="points on the outer circle", minimum=1),
-    },
-    "flying-v": {
-        "tip": Field("vector", _zeros, "m", "position of the leading point"),
-        "count": Field("int", doc="number of points (odd counts give a symmetric V)", minimum=1),
-        "spacing": Field("float", 0.2, "m", "distance between neighbours along an arm",
-                         minimum=0, strict_minimum=True),
-        "half_angle": Field("float", 35.0, "deg", "angle between each arm and the heading",
-                            minimum=0, strict_minimum=True, maximum=90),
-        "heading": Field("vector", None, doc="direction of flight; unset means +x"),
-    },
-    "line": {
-        "start": Field("vector", unit="m"),
-        "end": Field("vector", unit="m"),
-        "count": Field("int", minimum=2),
-    },
-    "grid": {
-        "centre": Field("vector", _zeros, "m"),
-        "rows": Field("int", minimum=1, doc="points along y"),
-        "cols": Field("int", minimum=1, doc="points along x"),
-        "spacing": Field("float", 0.25, "m", minimum=0, strict_minimum=True),
-    },
-    "ring": {
-        "centre": Field("vector", _zeros, "m"),
-        "radius": Field("float", unit="m", minimum=0, strict_minimum=True),
-        "count": Field("int", minimum=1),
-    },
-    "text": {
-        "text": Field("str", doc="the characters to draw (matplotlib TextPath outlines)"),
-        "count": Field("int", minimum=1, doc="number of points, evenly spaced inside the glyphs"),
-        "height": Field("float", 1.0, "m", "height of the text's bounding box",
-                        minimum=0, strict_minimum=True),
-        "centre": Field("vector", _zeros, "m", "centre of the text's bounding box"),
-        "up": Field("vector", None, doc="direction of the letters' vertical; unset means +y in "
-                    "2D, +z in 3D"),
-        "normal": Field("vector", None, doc="3D only: direction the text faces (where it reads "
-                        "left to right); unset means -y"),
-        "weight": Field("str", "bold", doc="font weight (DejaVu Sans)",
-                        choices=("normal", "bold")),
-    },
-    "sphere": {
-        "centre": Field("vector", _zeros, "m"),
-        "radius": Field("float", unit="m", minimum=0, strict_minimum=True),
-        "count": Field("int", minimum=1, doc="points on the shell (Fibonacci lattice; 3D only)"),
-    },
-    "points-file": {
-        "points_file": Field("str", doc="CSV of reference points, one row of d comma-separated "
-                             "numbers each (an extra column: weights summing to 1), # comments; "
-                             "relative to the scenario file. The resolved scenario holds the "
-                             "points themselves"),
-    },
-}
+def cost_fields() -> dict[str, Field]:
+    """The ``[costs]`` table: each registered cost term's weight, then its options."""
+    from mascot_mj.plan.terms import cost_fields as fields  # terms declare theirs from here
 
-#: Fields of each start layout of the agents.
-START_LAYOUTS: dict[str, dict[str, Field]] = {
-    "grid": {
-        "rows": Field("int", minimum=1, doc="agents along y"),
-        "cols": Field("int", minimum=1, doc="agents along x"),
-        "spacing": Field("float", 0.25, "m", minimum=0, strict_minimum=True),
-        "centre": Field("vector", _zeros, "m", "centre of the grid (in 3D the grid lies at z = "
-                        "centre's z)"),
-    },
-    "points": {"points": Field("matrix", unit="m", doc="one start position per agent")},
-    "random": {
-        "low": Field("vector", unit="m", doc="lower corner of the box"),
-        "high": Field("vector", unit="m", doc="upper corner of the box"),
-        "min_distance": Field("float", None, "m", "smallest centre distance between agents; "
-                              "unset means 3 radii", minimum=0),
-    },
-}
+    return fields()
+
+
+def transport_fields() -> dict[str, Field]:
+    """The ``[transport]`` table: ``solver``, then the options of each registered solver."""
+    from mascot_mj.plan.transport import SOLVERS  # solvers declare their options from here
+
+    solver = Field("str", "exact", doc="plans of the running shape terms: exact (EMD: two "
+                   "reference points in closed form, assignments in one native batch by lapx's "
+                   "Jonker-Volgenant solver, other weights by the network simplex warm-started "
+                   "from the previous evaluation's duals) or sinkhorn (entropic, for thousands "
+                   "of agents; the term becomes <pi, C> + reg KL(pi / a b^T), reg = 2 blur^2, "
+                   "and report.json gives its gap to the EMD). The terminal shape is always "
+                   "exact", choices=SOLVERS.names())
+    fields = {"solver": solver}
+    for _, cls in SOLVERS.items():
+        fields.update(cls.options)
+    return fields
+
+
+def layout_fields() -> dict[str, dict[str, Field]]:
+    """Fields of each registered start layout."""
+    from mascot_mj.scenario.layouts import LAYOUTS  # which declares its fields from here
+
+    return {name: layout.fields for name, layout in LAYOUTS.items()}
+
+
+def shape_fields() -> dict[str, dict[str, Field]]:
+    """Fields of each registered shape kind (terminal, running and keyframe targets)."""
+    from mascot_mj.scenario.shape_kinds import SHAPES  # which declares its fields from here
+
+    return {name: kind.fields for name, kind in SHAPES.items()}
+
 
 #: Fields of each obstacle kind.
 OBSTACLE_KINDS: dict[str, dict[str, Field]] = {
@@ -189,42 +105,6 @@ OBSTACLE_COMMON = {
                       "it (an unmodelled obstacle)"),
 }
 
-#: Fields of each disturbance kind. Disturbances act in MuJoCo only; the optimiser never sees
-#: them.
-DISTURBANCE_KINDS: dict[str, dict[str, Field]] = {
-    "push": {
-        "force": Field("vector", unit="N", doc="force on each pushed agent"),
-        "start": Field("float", unit="s", doc="when the push begins (< horizon.duration)",
-                       minimum=0),
-        "duration": Field("float", unit="s", doc="how long it lasts (the impulse force x "
-                          "duration is kept exactly however it falls on the control steps)",
-                          minimum=0, strict_minimum=True),
-    },
-    "wind": {
-        "force": Field("vector", unit="N", doc="constant force on each agent over the whole "
-                       "horizon"),
-    },
-    "mass": {
-        "factor": Field("float", doc="true mass / nominal mass (1.3: 30 % heavier); the motors "
-                        "keep the nominal gear, so the agents fall short of the plan",
-                        minimum=0, strict_minimum=True),
-    },
-    "actuator_noise": {
-        "std": Field("float", unit="m/s^2", doc="standard deviation of Gaussian noise added to "
-                     "every control component at every control step (drawn from seed)",
-                     minimum=0, strict_minimum=True),
-    },
-}
-DISTURBANCE_KINDS["gusts"] = {
-    "count": Field("int", doc="number of gusts; each one's start, duration, direction, "
-                   "strength and subset of the listed agents are drawn from seed", minimum=1),
-    "strength": Field("float", unit="N", doc="largest gust force; each gust's magnitude is "
-                      "uniform in [strength / 2, strength], its direction uniform",
-                      minimum=0, strict_minimum=True),
-    "duration": Field("float", unit="s", doc="longest gust; each lasts uniform in [duration / 2, "
-                      "duration] from a uniform start (impulse kept exactly, as push)",
-                      minimum=0, strict_minimum=True),
-}
 DISTURBANCE_COMMON = {
     "agents": Field("indices", None, doc="agents it acts on (0-based); unset means all"),
 }
@@ -279,8 +159,6 @@ def _discovered_obstacle_weight(table: dict, _dim: int) -> float:
     # The value is written into the run's resolved scenario and must pass the field's own range
     # there: > 0 (a problem with no formation term gets 10 x the default terminal_shape weight,
     # 1) and no larger than any number a scenario may hold.
-    from mascot_mj.scenario.load import MAX_MAGNITUDE  # load imports this module
-
     formation = max(table[key] for key in FORMATION_WEIGHTS)
     return table["costs.obstacle"] or min(10.0 * (formation or 1.0), MAX_MAGNITUDE)
 
@@ -324,36 +202,7 @@ SCHEMA: dict[str, Any] = {
                            choices=("none", "box")),
         "shape": "optional-shape",
     },
-    "costs": {
-        "terminal_shape": Field("float", 1.0, doc="weight of sum_ij pi_ij |x_i(T) - z_j|^2",
-                                minimum=0),
-        "terminal_velocity": Field("float", 1.0, doc="weight of mean_i |v_i(T)|^2 / 2",
-                                   minimum=0),
-        "terminal_mean": Field("float", 0.0, doc="weight of |mean_i x_i(T) - mean_target|^2 "
-                               "(needs placement = mean)", minimum=0),
-        "effort": Field("float", 1.0, doc="weight of dt sum_s sum_i |u_i|^2 / 2", minimum=0),
-        "running_shape": Field("float", 0.0, doc="weight of dt sum_s EMD of mean-centred "
-                               "positions to the running shape", minimum=0),
-        "congestion": Field("float", 0.0, doc="weight of dt sum_s sum_{i!=j} "
-                            "exp(-|x_i - x_j|^2 / (2 sigma^2))", minimum=0),
-        "congestion_sigma": Field("float", 0.15, "m", "Gaussian kernel width sigma",
-                                  minimum=0, strict_minimum=True),
-        "obstacle": Field("float", 0.0, doc="weight of dt sum_s sum_i,k softplus penalty on the "
-                          "surface-to-surface distance", minimum=0),
-        "obstacle_margin": Field("float", 0.05, "m", "surface distance below which the obstacle "
-                                 "penalty grows quadratically", minimum=0, strict_minimum=True),
-        "keyframe_hold": Field("float", 10.0, doc="weight of sum over the states of every "
-                               "keyframe hold of mean_i |v_i|^2 / 2", minimum=0),
-        "separation": Field("float", 0.0, doc="weight of dt sum_s sum over pairs closer than "
-                            "safety.min_distance of the squared shortfall", minimum=0),
-        "speed_limit": Field("float", 0.0, doc="weight of dt sum_s sum_i squared excess over "
-                             "safety.max_speed_xy and max_speed_z", minimum=0),
-        "accel_limit": Field("float", 0.0, doc="weight of dt sum_s sum_i squared excess of |u| "
-                             "over safety.max_accel", minimum=0),
-        "altitude": Field("float", 1000.0, doc="weight of dt sum_s sum_i squared excursion "
-                          "below the floor (z < agents.radius with arena.ground) or outside "
-                          "safety.min/max_altitude", minimum=0),
-    },
+    "costs": "cost-terms",
     "optimiser": {
         "method": Field("str", "lbfgs", doc="lbfgs (strong-Wolfe line search), gd (the paper's "
                         "gradient descent), adam (exponential decay)",
@@ -388,22 +237,7 @@ SCHEMA: dict[str, Any] = {
                          "synchronised straight-line baseline through the keyframes, for shows)",
                          choices=("zeros", "straight-lines")),
     },
-    "transport": {
-        "solver": Field("str", "exact", doc="plans of the running shape terms: exact (EMD: "
-                        "two reference points in closed form, assignments in one native batch "
-                        "by lapx's Jonker-Volgenant solver, other weights by the network simplex "
-                        "warm-started from the previous evaluation's duals) or "
-                        "sinkhorn (entropic, for thousands of agents; the term becomes "
-                        "<pi, C> + reg KL(pi / a b^T), reg = 2 blur^2, and report.json gives its "
-                        "gap to the EMD). The terminal shape is always exact",
-                        choices=("exact", "sinkhorn")),
-        "blur": Field("float", 0.05, "m", "sinkhorn: entropic length scale (GeomLoss blur) in "
-                      "the running match's units (box-normalised units with running.normalise "
-                      "= box); the bias grows like blur^2", minimum=0, strict_minimum=True),
-        "scaling": Field("float", 0.8, doc="sinkhorn: epsilon-scaling ratio, in (0, 1); closer "
-                         "to 1 is more accurate and slower", minimum=0, strict_minimum=True,
-                         maximum=1),
-    },
+    "transport": "transport-solvers",
     "tracking": {
         "mode": Field("str", "divergence", doc="divergence: re-solve when the simulation "
                       "drifts from the plan; receding: re-solve every `every` steps; "
@@ -476,8 +310,9 @@ SCHEMA: dict[str, Any] = {
                                      minimum=0),
         "allow_dense_formations": Field("bool", False, doc="plan keyframes whose own points "
                                         "are closer than min_distance (or send two agents to "
-                                        "one point), which the loader otherwise refuses: the "
-                                        "plan then misses them, as max_formation_error shows"),
+                                        "one point), and starts whose agents are, which the "
+                                        "loader otherwise refuses: the plan then misses them, "
+                                        "as max_formation_error shows"),
     },
     "keyframes": "keyframe-list",
     "video": {
@@ -513,11 +348,19 @@ KEYFRAME_FIELDS: dict[str, Field] = {
     "mean_target": SCHEMA["terminal"]["mean_target"],
 }
 
-#: Lists of tagged tables (``[[obstacles]]``): the kinds and the fields every kind shares.
-TAGGED_LISTS: dict[str, tuple[dict[str, dict[str, Field]], dict[str, Field]]] = {
-    "obstacle-list": (OBSTACLE_KINDS, OBSTACLE_COMMON),
-    "disturbance-list": (DISTURBANCE_KINDS, DISTURBANCE_COMMON),
-}
+def disturbance_fields() -> dict[str, dict[str, Field]]:
+    """Fields of each registered disturbance kind (MuJoCo only; the optimiser never sees
+    them)."""
+    from mascot_mj.scenario.disturbance_kinds import DISTURBANCES  # which imports Field
+
+    return {name: kind.fields for name, kind in DISTURBANCES.items()}
+
+
+def tagged_lists() -> dict[str, tuple[dict[str, dict[str, Field]], dict[str, Field]]]:
+    """Lists of tagged tables (``[[obstacles]]``): the kinds and the fields every kind
+    shares."""
+    return {"obstacle-list": (OBSTACLE_KINDS, OBSTACLE_COMMON),
+            "disturbance-list": (disturbance_fields(), DISTURBANCE_COMMON)}
 
 
 def schema_rows() -> list[tuple[str, str, str, str, str]]:
@@ -539,21 +382,25 @@ def schema_rows() -> list[tuple[str, str, str, str, str]]:
                 walk(f"{prefix}{key}.", value)
             elif value == "start-layout":
                 rows.append((f"{prefix}{key}.layout", "str", "", "required",
-                             "one of " + ", ".join(START_LAYOUTS)))
-                for layout, sub in START_LAYOUTS.items():
+                             "one of " + ", ".join(layout_fields())))
+                for layout, sub in layout_fields().items():
                     fields(f"{prefix}{key}.[{layout}] ", sub)
+            elif value == "cost-terms":
+                fields(f"{prefix}{key}.", cost_fields())
+            elif value == "transport-solvers":
+                fields(f"{prefix}{key}.", transport_fields())
             elif value in ("shape", "optional-shape"):
                 note = "required" if value == "shape" else "unset means the terminal shape"
                 rows.append((f"{prefix}{key}.kind", "str", "", note, "one of " +
-                             ", ".join(SHAPE_KINDS)))
-                for kind, sub in SHAPE_KINDS.items():
+                             ", ".join(shape_fields())))
+                for kind, sub in shape_fields().items():
                     fields(f"{prefix}{key}.[{kind}] ", sub)
             elif value == "keyframe-list":
                 fields(f"[[{prefix}{key}]].", KEYFRAME_FIELDS)
                 rows.append((f"[[{prefix}{key}]].shape.kind", "str", "", "required",
                              "any shape kind above; the last keyframe is the terminal shape"))
-            elif value in TAGGED_LISTS:
-                kinds, common = TAGGED_LISTS[value]
+            elif value in tagged_lists():
+                kinds, common = tagged_lists()[value]
                 rows.append((f"[[{prefix}{key}]].kind", "str", "", "required",
                              "one of " + ", ".join(kinds)))
                 fields(f"[[{prefix}{key}]].", common)

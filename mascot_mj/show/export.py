@@ -19,10 +19,14 @@ did not write, and never record a path outside the run directory.
 - Inside the run directory the files written, and the folders created, are recorded in the
   report's ``export`` section, so the next plan or physics run removes exactly those (folders
   only once empty). Outside it nothing is recorded: those files are the user's.
-- The drone files appear together: they are written into a staging folder
-  (:func:`mascot_mj.rundir.make_staging`; in the run directory when it is on the same file
-  system, else beside the target) and renamed into place. One that a killed export left in the
-  run directory is removed by the next stage that locks the directory.
+- Files are written into a staging folder (:func:`mascot_mj.rundir.make_staging`; in the run
+  directory when it is on the same file system, else beside the target) and renamed into
+  place, so the drone files appear together and a CSV whole. An export stopped by SIGINT or
+  SIGTERM removes its staging folder (:func:`mascot_mj.pipeline.export_run` holds them back
+  until the files are in place); one that a killed export (SIGKILL) left in the run directory
+  is removed by the next stage that locks the directory, wherever the target is (a subfolder,
+  outside). Only one beside a target on another file system stays: nothing there tells a
+  killed export's from one that another export is writing.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ from pathlib import Path
 import numpy as np
 from scipy.interpolate import CubicHermiteSpline
 
-from mascot_mj import io, rundir
+from mascot_mj import rundir
 from mascot_mj.errors import MascotError, OptionError
 
 FORMATS = ("csv", "skybrush-json")
@@ -230,9 +234,7 @@ def write(target: Destination, times: np.ndarray, positions: np.ndarray,
     created = _make_parents(target.path.parent)
     try:
         if target.format == "csv":
-            with io.atomic_path(target.path) as temporary:
-                temporary.write_text(csv_text(times, positions, velocities), encoding="utf-8")
-            return Written([target.path], created)
+            return Written(_write_csv(target, times, positions, velocities), created)
         new_folder = not target.path.exists()
         files = _write_drones(target, times, positions)
         return Written(files, created + ([target.path] if new_folder else []))
@@ -255,12 +257,31 @@ def _make_parents(folder: Path) -> list[Path]:
     return missing
 
 
+def _make_staging(target: Destination) -> Path:
+    """The staging folder of an export, in the run directory where a rename can reach the
+    target, so that one a killed export leaves is removed by the next stage that locks the
+    directory; else beside the target."""
+    near = os.stat(target.directory).st_dev == os.stat(target.path.parent).st_dev
+    return rundir.make_staging(target.directory if near else target.path.parent,
+                               target.path.name)
+
+
+def _write_csv(target: Destination, times: np.ndarray, positions: np.ndarray,
+               velocities: np.ndarray) -> list[Path]:
+    """Write the CSV of states (T, N, d) at times (T,) through a staging folder."""
+    staging = _make_staging(target)
+    try:
+        staged = staging / target.path.name
+        staged.write_text(csv_text(times, positions, velocities), encoding="utf-8")
+        os.replace(staged, target.path)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return [target.path]
+
+
 def _write_drones(target: Destination, times: np.ndarray, positions: np.ndarray) -> list[Path]:
     folder = target.path
-    # Staged in the run directory where a rename can reach the target, so that a killed
-    # export's staging folder is removed by the next stage that locks the directory.
-    near = os.stat(target.directory).st_dev == os.stat(folder.parent).st_dev
-    staging = rundir.make_staging(target.directory if near else folder.parent, folder.name)
+    staging = _make_staging(target)
     try:
         staged = write_skybrush(staging, times, positions)
         if not folder.exists():

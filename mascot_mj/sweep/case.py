@@ -3,23 +3,35 @@
 A case runs the pipeline's stages into a private temporary run directory and returns its files
 as bytes, so workers need no file system shared with the machine that started the sweep, and
 only that machine writes the sweep's output folder.
+
+A case holds its temporary run directory's lock (:func:`mascot_mj.rundir.lock`) while it runs:
+the kernel releases it when the worker dies, even by SIGKILL, which runs no clean-up, so
+:func:`remove_abandoned` (run before each case, and by the executors once their workers are
+gone) can tell a dead case's folder from a live one's and remove it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
+import os
+import re
 import shutil
+import stat
 import tempfile
 import threading
 import time
 import traceback
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 from tqdm import tqdm
 
-from mascot_mj import pipeline
+from mascot_mj import io, pipeline, rundir
+from mascot_mj.errors import MascotError
 from mascot_mj.scenario import resolve
 from mascot_mj.sweep.spec import Case
 
@@ -28,11 +40,64 @@ from mascot_mj.sweep.spec import Case
 _running: list[Path] = []
 
 
+CASE_PREFIX = "mascot-case-"
+#: Names :func:`case_directory` gives: the prefix and :mod:`tempfile`'s eight random characters.
+CASE_FOLDER = re.compile(rf"^{CASE_PREFIX}[a-z0-9_]{{8}}$")
+
+
 def discard_running() -> None:
     """Remove the temporary run directories of the cases running here: a worker that is about to
     exit in the middle of a case calls this, since its ``with`` block will not finish."""
     for directory in list(_running):
         shutil.rmtree(directory, ignore_errors=True)
+
+
+@contextmanager
+def case_directory() -> Iterator[Path]:
+    """A new temporary run directory, ``TMPDIR/mascot-case-XXXXXXXX``, locked while the block
+    runs and removed after it (see the module's notes on why it is locked)."""
+    for _ in range(io.TEMPORARY_ATTEMPTS):
+        directory = Path(tempfile.mkdtemp(prefix=CASE_PREFIX))
+        with ExitStack() as held:
+            try:
+                held.enter_context(rundir.lock(directory, create=False))
+            except (MascotError, OSError):  # busy or gone: remove_abandoned in another
+                # process took it between mkdtemp and the lock
+                shutil.rmtree(directory, ignore_errors=True)
+                continue
+            if not directory.is_dir():  # ... and removed it before the lock: ours is no folder
+                continue
+            _running.append(directory)
+            try:
+                yield directory
+            finally:
+                _running.remove(directory)
+                shutil.rmtree(directory, ignore_errors=True)
+            return
+    raise MascotError(f"could not lock a temporary run directory in {tempfile.gettempdir()} "
+                      f"after {io.TEMPORARY_ATTEMPTS} tries; set TMPDIR to a local folder")
+
+
+def remove_abandoned(folder: str | os.PathLike | None = None) -> list[Path]:
+    """Remove the temporary run directories of cases whose process died in the middle from
+    ``folder`` (default: the temporary folder); return them.
+
+    Only folders named as :func:`case_directory` names them (:data:`CASE_FOLDER`), owned by
+    this user and locked by no process are removed. Call it outside a case: the lock a case
+    holds in this thread would let it in (nested use).
+    """
+    removed = []
+    for path in Path(folder or tempfile.gettempdir()).iterdir():
+        if not CASE_FOLDER.match(path.name):
+            continue
+        with contextlib.suppress(MascotError, OSError):  # in use, or gone meanwhile
+            info = path.lstat()
+            if not stat.S_ISDIR(info.st_mode) or info.st_uid != os.getuid():
+                continue
+            with rundir.lock(path, create=False):
+                shutil.rmtree(path)
+            removed.append(path)
+    return removed
 
 
 def _quiet_bars() -> None:
@@ -77,11 +142,9 @@ def run_case(case: Case, *, stages: tuple[str, ...], videos: bool = False) -> Ca
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     started = time.perf_counter()
-    directory = None
     try:
-        with tempfile.TemporaryDirectory(prefix="mascot-case-") as temporary:
-            directory = Path(temporary)
-            _running.append(directory)
+        remove_abandoned()  # what workers of an earlier case that were killed left here
+        with case_directory() as directory:
             scenario = resolve(case.config, name=case.config["name"])
             pipeline.optimise(scenario, directory, progress=False)
             if "simulate" in stages:
@@ -100,6 +163,4 @@ def run_case(case: Case, *, stages: tuple[str, ...], videos: bool = False) -> Ca
         return CaseResult(case.id, "failed", time.perf_counter() - started,
                           error=one_line(error), traceback=traceback.format_exc())
     finally:
-        if directory is not None and directory in _running:
-            _running.remove(directory)
         torch.set_num_threads(threads)

@@ -1,9 +1,12 @@
-"""Where a sweep's cases run: local worker processes, or Dask distributed.
+"""Where a sweep's cases run: local worker processes, Dask distributed, or any
+``concurrent.futures.Executor``-like object.
 
-Both executors take a function and items and yield ``(item, result)`` pairs as cases finish,
-in completion order; ``result`` is the exception instead when the executor itself lost the case
-(a worker process died, a Dask worker was killed). Errors raised by a case are caught inside the
-case (:func:`mascot_mj.sweep.case.run_case`), so they arrive as ordinary results.
+Each executor is one class registered in :data:`EXECUTORS` (the CLI's ``--executor`` choices
+come from it). An executor takes a function and items and yields ``(item, result)`` pairs as
+cases finish, in completion order (``map_unordered``); ``result`` is the exception instead
+when the executor itself lost the case (a worker process died, a Dask worker was killed).
+Errors raised by a case are caught inside the case (:func:`mascot_mj.sweep.case.run_case`), so
+they arrive as ordinary results.
 
 This module imports neither torch nor dask at import time: a worker process sets its thread
 variables before torch is first imported, and dask stays an optional extra.
@@ -11,6 +14,7 @@ variables before torch is first imported, and dask stays an optional extra.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import multiprocessing
@@ -29,11 +33,13 @@ from typing import Any
 
 from mascot_mj import signals
 from mascot_mj.errors import MascotError, OptionError
+from mascot_mj.registry import Registry
 
 #: Thread pools of the numeric libraries, one thread each per worker: two processes spinning
 #: two OpenMP threads each on two cores were measured 10x slower.
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
-EXECUTORS = ("local", "dask")
+#: Every executor the CLI offers, by its ``--executor`` name.
+EXECUTORS: Registry = Registry("executor")
 CASE_MODULE = "mascot_mj.sweep.case"
 #: ``PROTOCOL://HOST:PORT``, the host a name, an IPv4 address or a bracketed IPv6 address.
 SCHEDULER_ADDRESS = re.compile(r"(?:tcp|tls|ws|wss|ucx)://(?:[A-Za-z0-9._-]+|\[[0-9A-Fa-f:.]+\])"
@@ -59,6 +65,17 @@ def _stop_worker(signum: int, _frame=None) -> None:
 
     discard_running()
     os._exit(128 + signum)
+
+
+def _remove_abandoned() -> None:
+    """Remove the temporary run directories that workers on this machine left when they were
+    killed in the middle of a case (:func:`mascot_mj.sweep.case.remove_abandoned`). Called once
+    the workers are gone, for the last case a killed worker left; workers (remote ones too) do
+    the same before each case."""
+    from mascot_mj.sweep.case import remove_abandoned
+
+    with contextlib.suppress(OSError):  # an unlistable temporary folder: nothing to remove
+        remove_abandoned()
 
 
 def _exit_with_parent() -> None:
@@ -151,7 +168,18 @@ def _await_server(context: multiprocessing.context.BaseContext) -> None:
     probe.join()
 
 
-class LocalExecutor:
+class Executor:
+    """A context manager with nothing to release unless a subclass says (a cluster, a pool)."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        return None
+
+
+@EXECUTORS.register
+class LocalExecutor(Executor):
     """Worker processes on this machine, started from a fork server (see :func:`_start_context`).
 
     At most ``workers`` cases are in flight, so a worker process that dies (a crash in native
@@ -159,17 +187,19 @@ class LocalExecutor:
     runs the rest.
     """
 
+    name = "local"
+    help = "local worker processes"
+
+    @classmethod
+    def from_options(cls, *, workers: int) -> LocalExecutor:
+        """The executor of the CLI's options (``workers`` defaults to the cores)."""
+        return cls(workers=workers)
+
     def __init__(self, *, workers: int):
         if not isinstance(workers, int) or workers < 1:
             raise MascotError(f"--workers must be a positive integer, got {workers!r}")
         self.workers = workers
         self.description = f"{workers} local worker process{'es' if workers > 1 else ''}"
-
-    def __enter__(self) -> LocalExecutor:
-        return self
-
-    def __exit__(self, *_exc: object) -> None:
-        return None
 
     def map_unordered(self, function: Callable[[Any], Any], items: Iterable[Any]
                       ) -> Iterator[tuple[Any, Any]]:
@@ -206,6 +236,7 @@ class LocalExecutor:
                 if not finished:  # interrupted, or the caller stopped reading: stop the cases
                     _stop_workers(pool)
                 pool.shutdown(wait=finished, cancel_futures=True)
+                _remove_abandoned()  # a worker killed by SIGKILL removed nothing
 
 
 def _stop_workers(pool: ProcessPoolExecutor) -> None:
@@ -221,12 +252,22 @@ def _stop_workers(pool: ProcessPoolExecutor) -> None:
             process.terminate()
 
 
-class DaskExecutor:
+@EXECUTORS.register
+class DaskExecutor(Executor):
     """Dask distributed: a ``LocalCluster`` on loopback, or an existing scheduler's cluster.
 
     The cluster's workers need mascot-mj installed (the same version); they share no files with
     this machine: each case's files come back as the task's result.
     """
+
+    name = "dask"
+    help = "a Dask LocalCluster (or, with --scheduler, a running cluster)"
+
+    @classmethod
+    def from_options(cls, *, workers: int) -> DaskExecutor:
+        if workers < 1:
+            raise MascotError(f"--workers must be a positive integer, got {workers}")
+        return cls(workers=workers)
 
     def __init__(self, *, workers: int | None = None, scheduler: str | None = None,
                  timeout: float = 10.0):
@@ -263,13 +304,11 @@ class DaskExecutor:
         count = len(self.client.scheduler_info().get("workers", {}))
         self.description = f"Dask scheduler {scheduler}, {count} workers now"
 
-    def __enter__(self) -> DaskExecutor:
-        return self
-
     def __exit__(self, *_exc: object) -> None:
         self.client.close()
         if self.cluster is not None:
             self.cluster.close()
+            _remove_abandoned()  # its workers ran here; a killed one removed nothing
 
     def map_unordered(self, function: Callable[[Any], Any], items: Iterable[Any]
                       ) -> Iterator[tuple[Any, Any]]:
@@ -343,11 +382,59 @@ def make_executor(kind: str = "local", *, workers: int | None = None,
             raise MascotError("--workers does not apply with --scheduler: the cluster's own "
                               "workers run the cases")
         return DaskExecutor(scheduler=scheduler, timeout=timeout)
+    if kind not in EXECUTORS:
+        raise MascotError(f"--executor must be one of {', '.join(EXECUTORS)}, got {kind!r}")
     workers = workers if workers is not None else available_cores()
-    if kind == "local":
-        return LocalExecutor(workers=workers)
-    if kind == "dask":
-        if workers < 1:
-            raise MascotError(f"--workers must be a positive integer, got {workers}")
-        return DaskExecutor(workers=workers)
-    raise MascotError(f"--executor must be one of {', '.join(EXECUTORS)}, got {kind!r}")
+    return EXECUTORS[kind].from_options(workers=workers)
+
+
+class FuturesExecutor(Executor):
+    """Any ``concurrent.futures.Executor``-like object (``submit(function, item)`` returning a
+    future): a ``ThreadPoolExecutor``, a ``ProcessPoolExecutor``, Dask's
+    ``Client.get_executor()``, an MPI or cloud pool.
+
+    At most ``in_flight`` cases are submitted at a time (default: all), the next when one
+    finishes; a future that raises is that case's result, as with the other executors. The
+    wrapped executor is not shut down here: its owner does that.
+    """
+
+    def __init__(self, executor: Any, *, in_flight: int | None = None,
+                 description: str | None = None):
+        if not callable(getattr(executor, "submit", None)):
+            raise TypeError(f"executor must have a submit(function, item) method, got "
+                            f"{type(executor).__name__}")
+        if in_flight is not None and (not isinstance(in_flight, int) or in_flight < 1):
+            raise ValueError(f"in_flight must be a positive integer, got {in_flight!r}")
+        self.executor = executor
+        self.in_flight = in_flight
+        self.description = description or type(executor).__name__
+
+    def map_unordered(self, function: Callable[[Any], Any], items: Iterable[Any]
+                      ) -> Iterator[tuple[Any, Any]]:
+        queue = list(items)[::-1]
+        limit = self.in_flight or max(1, len(queue))
+        running: dict = {}
+        try:
+            while queue or running:
+                while queue and len(running) < limit:
+                    item = queue.pop()
+                    running[self.executor.submit(function, item)] = item
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                for future in done:
+                    item = running.pop(future)
+                    try:
+                        result = future.result()
+                    except Exception as error:  # noqa: BLE001 - a lost task fails its case only
+                        result = error
+                    yield item, result
+        finally:
+            for future in running:
+                future.cancel()
+
+
+def as_sweep_executor(executor: Any):
+    """``executor`` if it is a sweep executor (has ``map_unordered``), else wrapped in a
+    :class:`FuturesExecutor` (any object with ``submit``)."""
+    if callable(getattr(executor, "map_unordered", None)):
+        return executor
+    return FuturesExecutor(executor)

@@ -35,6 +35,7 @@ from tqdm.auto import tqdm
 
 from mascot_mj import io, rundir
 from mascot_mj.errors import MascotError
+from mascot_mj.sweep import executors
 from mascot_mj.sweep.case import CaseResult, one_line, run_case
 from mascot_mj.sweep.spec import Case, Sweep, get_field
 
@@ -231,8 +232,10 @@ def run_sweep(sweep: Sweep, out: str | Path, *, executor, force: bool = False,
     out : path
         Sweep folder; created if needed, locked while the sweep runs (see
         :func:`check_folder` for what is refused).
-    executor : LocalExecutor or DaskExecutor
-        From :func:`mascot_mj.sweep.executors.make_executor`.
+    executor
+        From :func:`mascot_mj.sweep.executors.make_executor`, any registered executor, or any
+        ``concurrent.futures.Executor``-like object (``submit``; Dask's
+        ``Client.get_executor()``), which runs the cases as submitted.
     force : bool
         Recompute complete cases too.
     progress : bool
@@ -240,6 +243,7 @@ def run_sweep(sweep: Sweep, out: str | Path, *, executor, force: bool = False,
         default standard error).
     """
     echo = echo or (lambda line: print(line, file=sys.stderr))
+    executor = executors.as_sweep_executor(executor)
     with locked(out) as out:
         return _run_locked(sweep, out, executor=executor, force=force, progress=progress,
                            echo=echo)

@@ -1,9 +1,12 @@
 """Optimal-transport plans for the shape costs: exact (reusing work across evaluations) or
 entropic (for thousands of agents).
 
-A solver has ``plan(positions, references, *, key) -> TransportPlan``; ``key`` names the cache
-entry an exact engine carries plans and duals in. :func:`make_transport` builds the solver a
-scenario's ``[transport]`` table asks for.
+A solver is one class registered in :data:`SOLVERS` (the ``transport.solver`` choices). It has
+``name``; ``options``, its ``[transport]`` fields besides ``solver``; ``check(table)`` for what
+depends on several of them; ``from_options(options)``; ``plan(positions, references, *, key)
+-> TransportPlan``, where ``key`` names the cache entry an engine may carry plans and duals in;
+and ``report(problem, positions)``, the plan report's ``transport`` section.
+:func:`make_transport` builds the solver a scenario's ``[transport]`` table asks for.
 """
 
 from __future__ import annotations
@@ -22,20 +25,23 @@ from mascot_mj.plan.transport.plans import (
 )
 from mascot_mj.plan.transport.sinkhorn import SinkhornTransport
 from mascot_mj.plan.transport.warm import ExactTransport
+from mascot_mj.registry import Registry
+
+#: Every transport solver, by its ``transport.solver`` name.
+SOLVERS: Registry = Registry("transport solver")
+SOLVERS.register(ExactTransport)
+SOLVERS.register(SinkhornTransport)
 
 
-def make_transport(options) -> ExactTransport | SinkhornTransport:
-    """The solver for a scenario's ``transport`` options (``solver``, ``blur``, ``scaling``).
-
-    The one place solver names (``scenario.schema``'s choices) map to classes.
-    """
-    if options.solver == "sinkhorn":
-        return SinkhornTransport(blur=options.blur, scaling=options.scaling)
-    if options.solver == "exact":
-        return ExactTransport()
-    raise ValueError(f"options.solver must be exact or sinkhorn, got {options.solver!r}")
+def make_transport(options):
+    """The solver of a scenario's ``transport`` options
+    (:class:`~mascot_mj.scenario.TransportOptions`: ``solver`` and its ``options``)."""
+    if options.solver not in SOLVERS:
+        raise ValueError(f"options.solver must be one of {', '.join(SOLVERS)}, got "
+                         f"{options.solver!r}")
+    return SOLVERS[options.solver].from_options(options.options)
 
 
-__all__ = ["ExactTransport", "References", "SinkhornTransport", "TransportPlan",
+__all__ = ["SOLVERS", "ExactTransport", "References", "SinkhornTransport", "TransportPlan",
            "chunks", "exact_plans", "is_assignment", "make_transport", "solve_assignments",
            "squared_distances", "two_point_plans"]

@@ -24,8 +24,11 @@ EMD_MAX_ITERATIONS = 1_000_000
 
 
 def is_assignment(a: np.ndarray, b: np.ndarray) -> bool:
-    """Whether weights ``a`` (N,) and ``b`` (M,) make OT an assignment problem."""
-    return len(a) == len(b) and bool(np.all(a == a[0])) and bool(np.all(b == b[0]))
+    """Whether weights ``a`` (N,) and ``b`` (M,) make OT an assignment problem; for a batch of
+    target weights ``b`` (..., M), whether every one does."""
+    b = np.asarray(b)
+    return (len(a) == b.shape[-1] and bool(np.all(a == a[0]))
+            and bool(np.all(b == b[..., :1])))
 
 
 def solve_assignments(costs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -71,7 +74,8 @@ def exact_plans(costs: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     costs : np.ndarray
         Cost matrices, shape (..., N, M).
     a, b : np.ndarray
-        Source weights (N,) and target weights (M,), each summing to one.
+        Source weights (N,) and target weights (M,) or, one set per problem, (..., M), each
+        summing to one.
 
     Returns
     -------
@@ -88,13 +92,15 @@ def exact_plans(costs: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         plans[np.isnan(totals)] = np.nan
     else:
         import ot  # lazily: POT's import (scipy.stats, its backends) costs about 0.8 s
+        targets = np.broadcast_to(b, (*costs.shape[:-2], b.shape[-1])).reshape(len(flat), -1)
         for index, cost in enumerate(flat):
-            plans[index] = ot.emd(a, b, cost, numItermax=EMD_MAX_ITERATIONS)
+            plans[index] = ot.emd(a, targets[index], cost, numItermax=EMD_MAX_ITERATIONS)
     return plans.reshape(costs.shape)
 
 
 def two_point_plans(costs: torch.Tensor, a: torch.Tensor, b: np.ndarray) -> torch.Tensor:
-    """Exact plans to two references by sorting, batched: (B, N, 2) costs -> (B, N, 2) plans.
+    """Exact plans to two references by sorting, batched: (B, N, 2) costs -> (B, N, 2) plans;
+    target weights ``b`` (2,) or, one pair per problem, (B, 2).
 
     With M = 2 the plan is fixed by the mass m_i <= a_i each agent sends to reference 0, and
     <pi, C> = sum_i m_i (C_i0 - C_i1) + const under sum_i m_i = b_0: a fractional knapsack, whose
@@ -105,6 +111,7 @@ def two_point_plans(costs: torch.Tensor, a: torch.Tensor, b: np.ndarray) -> torc
     order = torch.argsort(difference, dim=-1, stable=True)
     mass = a.expand_as(difference).gather(-1, order)
     before = torch.cumsum(mass, dim=-1) - mass
-    first_sorted = torch.minimum((float(b[0]) - before).clamp(min=0), mass)
+    first_target = torch.as_tensor(b[..., :1], dtype=costs.dtype, device=costs.device)
+    first_sorted = torch.minimum((first_target - before).clamp(min=0), mass)
     first = torch.empty_like(first_sorted).scatter_(-1, order, first_sorted)
     return torch.stack([first, a - first], dim=-1)

@@ -24,13 +24,40 @@ CHUNK_BYTES = 32 * 2 ** 20
 @dataclass(frozen=True)
 class References:
     """A shape as the matching sees it: ``points`` (M, d) tensor, possibly centred and
-    normalised; ``weights`` (M,); ``spread`` = sum_j b_j |z_j|^2."""
+    normalised; ``weights`` (M,); ``spread`` = sum_j b_j |z_j|^2.
+
+    A batch of K shapes of M points each has ``points`` (K, M, d), ``weights`` (K, M) and
+    ``spread`` (K,): problem k of a batch of positions (K, N, d) is matched to shape k.
+    """
 
     points: torch.Tensor
     weights: np.ndarray
     centre: bool
     normalise: bool
-    spread: float
+    spread: float | np.ndarray
+
+    @property
+    def batched(self) -> bool:
+        """Whether this is a batch of shapes, one per problem."""
+        return self.points.ndim == 3
+
+    @property
+    def count(self) -> int:
+        """Points per shape, M."""
+        return self.weights.shape[-1]
+
+    def part(self, problems: slice) -> References:
+        """The shapes of a slice of the batch's problems (a single shape serves every one)."""
+        if not self.batched:
+            return self
+        return References(self.points[problems], self.weights[problems], self.centre,
+                          self.normalise, self.spread[problems])
+
+    def check_batch(self, problems: int) -> None:
+        """Refuse a batch of shapes that does not give each of ``problems`` problems one."""
+        if self.batched and len(self.points) != problems:
+            raise ValueError(f"{len(self.points)} stacked shapes for {problems} problems: "
+                             "give one shape per problem")
 
 
 @dataclass(frozen=True)
@@ -91,11 +118,14 @@ def chunks(batch: int, rows: int, columns: int, *, budget: int = CHUNK_BYTES
 def dense_plan(plans: np.ndarray | torch.Tensor, references: References, *,
                value: np.ndarray, bound: np.ndarray | None = None,
                offset: torch.Tensor | None = None) -> TransportPlan:
-    """Statistics of dense plans (B, N, M) (numpy or torch) against ``references``."""
+    """Statistics of dense plans (B, N, M) (numpy or torch) against ``references`` (one shape
+    or B stacked)."""
     points = references.points
     plans = torch.as_tensor(plans, dtype=points.dtype, device=points.device)
     columns = plans.sum(dim=-2)
-    spread = columns @ (points ** 2).sum(dim=-1)
+    norms = (points ** 2).sum(dim=-1)
+    # One shape: the matrix-vector product the unbatched cost has always used (same rounding).
+    spread = (columns * norms).sum(dim=-1) if references.batched else columns @ norms
     return TransportPlan(
         targets=plans @ points, row_mass=plans.sum(dim=-1), spread=spread,
         offset=torch.zeros_like(spread) if offset is None else offset,
@@ -105,14 +135,16 @@ def dense_plan(plans: np.ndarray | torch.Tensor, references: References, *,
 
 def assignment_plan(columns: torch.Tensor, references: References, *, value: np.ndarray
                     ) -> TransportPlan:
-    """Statistics of assignments: agent i -> reference ``columns[b, i]``, mass 1/N each."""
-    points = references.points
+    """Statistics of assignments: agent i -> reference ``columns[b, i]``, mass 1/N each, of
+    problem b against ``references`` (one shape or B stacked)."""
+    points = references.points.expand(len(columns), *references.points.shape[-2:])
     count = columns.shape[-1]
     row_mass = torch.full(columns.shape, 1.0 / count, dtype=points.dtype, device=points.device)
     return TransportPlan(
-        targets=points[columns] / count, row_mass=row_mass,
-        spread=torch.full(columns.shape[:-1], references.spread, dtype=points.dtype,
-                          device=points.device),
+        targets=torch.take_along_dim(points, columns[..., None], dim=-2) / count,
+        row_mass=row_mass,
+        spread=torch.as_tensor(references.spread, dtype=points.dtype, device=points.device
+                               ).expand(columns.shape[:-1]),
         offset=torch.zeros(columns.shape[:-1], dtype=points.dtype, device=points.device),
         assigned=columns.cpu().numpy(), value=np.asarray(value, dtype=float),
         bound=np.zeros(len(columns)))

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from geomloss import SamplesLoss
 
+from mascot_mj.errors import ScenarioError
 from mascot_mj.plan.transport.plans import (
     CHUNK_BYTES,
     References,
@@ -32,12 +33,16 @@ from mascot_mj.plan.transport.plans import (
     dense_plan,
     squared_distances,
 )
+from mascot_mj.plan.transport.warm import ExactTransport
+from mascot_mj.scenario.fields import Field
 
 #: Largest L1 error of a plan's row marginals (masses sum to one) after the polish.
 MARGINAL_TOLERANCE = 1e-6
 POLISH_ITERATIONS = 500
 #: GeomLoss and the polish hold several (B, N, M) temporaries: smaller chunks than the exact solver.
 SINKHORN_CHUNK_BYTES = CHUNK_BYTES // 4
+#: Largest N x M for which a Sinkhorn run's report re-solves every running plan exactly.
+EXACT_REPORT_PAIRS = 1000 * 1000
 
 
 class SinkhornTransport:
@@ -53,6 +58,49 @@ class SinkhornTransport:
     """
 
     name = "sinkhorn"
+    #: ``[transport]`` fields of this solver besides ``solver``.
+    options = {
+        "blur": Field("float", 0.05, "m", "sinkhorn: entropic length scale (GeomLoss blur) in "
+                      "the running match's units (box-normalised units with running.normalise "
+                      "= box); the bias grows like blur^2", minimum=0, strict_minimum=True),
+        "scaling": Field("float", 0.8, doc="sinkhorn: epsilon-scaling ratio, in (0, 1); closer "
+                         "to 1 is more accurate and slower", minimum=0, strict_minimum=True,
+                         maximum=1),
+    }
+
+    @classmethod
+    def check(cls, table: dict) -> None:
+        """Refuse ``scaling = 1`` (no annealing: the schema's range includes its bound)."""
+        if table["scaling"] >= 1:
+            raise ScenarioError("transport.scaling", f"must be < 1, got {table['scaling']:g}")
+
+    @classmethod
+    def from_options(cls, options: dict) -> SinkhornTransport:
+        return cls(blur=options["blur"], scaling=options["scaling"])
+
+    def report(self, problem, positions: torch.Tensor) -> dict:
+        """The plan report's ``transport`` section for a path (S + 1, N, d) of ``problem``:
+        ``reg``, ``blur`` and, for the terminal positions and the running path, the
+        approximate EMD (the cost of the entropic plan rounded onto the marginals), a bound on
+        its error (that upper bound minus a dual lower bound), and the exact EMD where
+        affordable (every terminal one; the running ones up to :data:`EXACT_REPORT_PAIRS`
+        agent-reference pairs)."""
+        report = {"solver": self.name, "reg": self.reg, "blur": self.blur,
+                  "scaling": self.scaling}
+        terminal, running = problem.terminal_references, problem.running_references
+        with torch.no_grad():
+            final = problem.placed(positions[-1], terminal)
+            upper, lower = self.bounds(final[None], terminal)
+            exact = ExactTransport(reuse=False).plan(final[None], terminal, key="report")
+            report["terminal"] = _gap(upper, lower, exact.value)
+            if problem.costs.running_shape > 0:
+                path = problem.placed(positions[1:], running)
+                upper, lower = self.bounds(path, running)
+                affordable = path.shape[-2] * len(running.weights) <= EXACT_REPORT_PAIRS
+                exact = (ExactTransport(reuse=False).plan(path, running, key="report").value
+                         if affordable else None)
+                report["running"] = _gap(upper, lower, exact)
+        return report
 
     def __init__(self, *, blur: float, scaling: float):
         if not blur > 0:
@@ -154,3 +202,11 @@ def _round_to_marginals(plans: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -
     column_error = b - plans.sum(dim=-2)
     total = row_error.sum(dim=-1).clamp(min=torch.finfo(plans.dtype).tiny)
     return plans + row_error[..., :, None] * column_error[..., None, :] / total[:, None, None]
+
+
+def _gap(upper: np.ndarray, lower: np.ndarray, exact: np.ndarray | None) -> dict:
+    """Approximate EMDs (upper bounds), their error bounds and, where given, the exact EMDs."""
+    gap = {"approximate": float(upper.mean()), "bound": float((upper - lower).max())}
+    if exact is not None:
+        gap.update(exact=float(exact.mean()), error=float(np.abs(upper - exact).max()))
+    return gap

@@ -39,6 +39,7 @@ from mascot_mj.plan.transport.exact import (
     two_point_plans,
 )
 from mascot_mj.plan.transport.plans import (
+    CHUNK_BYTES,
     References,
     TransportPlan,
     assignment_plan,
@@ -100,17 +101,39 @@ class ExactTransport:
     warm_assignment_agents : int
         Assignments of at least this many agents go to the warm-started network simplex, smaller
         ones to lapx's batch from scratch (default :data:`WARM_ASSIGNMENT_AGENTS`).
+    chunk_bytes : int
+        Largest block of cost matrices built at once, bytes (default
+        :data:`~mascot_mj.plan.transport.plans.CHUNK_BYTES`); a block is one problem or more.
     """
 
     name = "exact"
+    #: ``[transport]`` fields of this solver besides ``solver``: none.
+    options: dict = {}
+
+    @classmethod
+    def check(cls, table: dict) -> None:
+        """Nothing to check across fields of a resolved ``[transport]`` table."""
+
+    @classmethod
+    def from_options(cls, options: dict) -> ExactTransport:
+        """The solver of a scenario's ``[transport]`` options (none)."""
+        return cls()
+
+    def report(self, problem, positions: torch.Tensor) -> dict:
+        """The plan report's ``transport`` section: how the engine obtained its plans."""
+        statistics = self.statistics
+        return {"solver": self.name, "certified": statistics.certified,
+                "resolved": statistics.resolved, "closed_form": statistics.closed_form}
 
     def __init__(self, *, reuse: bool = True, certify_assignments: bool = False,
-                 repair_passes: int = 8, warm_assignment_agents: int = WARM_ASSIGNMENT_AGENTS):
+                 repair_passes: int = 8, warm_assignment_agents: int = WARM_ASSIGNMENT_AGENTS,
+                 chunk_bytes: int = CHUNK_BYTES):
         if repair_passes < 1:
             raise ValueError(f"repair_passes must be >= 1, got {repair_passes}")
         if warm_assignment_agents < 1:
             raise ValueError(f"warm_assignment_agents must be >= 1, got {warm_assignment_agents}")
         self.reuse = reuse
+        self.chunk_bytes = chunk_bytes
         self.certify_assignments = certify_assignments
         self.repair_passes = repair_passes
         self.warm_assignment_agents = warm_assignment_agents
@@ -125,22 +148,25 @@ class ExactTransport:
              ) -> TransportPlan:
         """Exact plans from positions (..., N, d) to ``references``; statistics of shape (...).
 
+        ``references`` is one shape for every problem or, stacked (K, M, d), one shape per
+        problem of positions (K, N, d); a stack solves as each of its problems alone would
+        (assignments in one native batch when every shape is one), in one call.
         ``key`` names the cache entry the plans are carried in; calls with the same key must
         match the same references with the same batch shape (a different shape starts afresh).
         """
         positions = positions.detach()
         batch, count = positions.shape[:-2], positions.shape[-2]
         flat = positions.reshape(-1, count, positions.shape[-1])
+        references.check_batch(len(flat))
         a = np.full(count, 1.0 / count)
         b = references.weights
-        if len(b) == 2:
+        blocks = chunks(len(flat), count, references.count, budget=self.chunk_bytes)
+        if references.count == 2:
             self.statistics.closed_form += len(flat)
-            parts = [self._two_point(flat[part], references, a) for part in
-                     chunks(len(flat), count, 2)]
+            parts = [self._two_point(flat[part], references.part(part), a) for part in blocks]
         elif not self.reuse or (is_assignment(a, b) and not self.certify_assignments
                                 and count < self.warm_assignment_agents):
-            parts = [self._fresh(flat[part], references, a) for part in
-                     chunks(len(flat), count, len(b))]
+            parts = [self._fresh(flat[part], references.part(part), a) for part in blocks]
         else:
             certify = is_assignment(a, b) and self.certify_assignments
             state = self._cache.setdefault(key, _Duals())
@@ -148,8 +174,7 @@ class ExactTransport:
             if previous is not None and len(previous) != len(flat):
                 state = self._cache[key] = _Duals()
             solve = self._assignment if certify else self._network_simplex
-            parts = [solve(flat[part], references, a, state, part) for part in
-                     chunks(len(flat), count, len(b))]
+            parts = [solve(flat[part], references.part(part), a, state, part) for part in blocks]
             self._store(state, parts)
         return TransportPlan.concatenate([plan for plan, _ in parts], batch)
 
@@ -190,7 +215,7 @@ class ExactTransport:
         for index in torch.nonzero(pending).flatten().tolist():
             initial = None if rows is None else (rows[index].cpu().numpy(),
                                                  duals[index].cpu().numpy())
-            plan, log = ot.emd(a, references.weights, costs[index].cpu().numpy(),
+            plan, log = ot.emd(a, _target_weights(references, index), costs[index].cpu().numpy(),
                                numItermax=EMD_MAX_ITERATIONS, log=True,
                                potentials_init=initial)
             columns[index] = torch.as_tensor(plan.argmax(axis=1), device=costs.device)
@@ -227,7 +252,7 @@ class ExactTransport:
         for index, cost in enumerate(costs):
             initial = None if state.row_duals is None else (
                 state.row_duals[part][index], state.column_duals[part][index])
-            plans[index], log = ot.emd(a, references.weights, cost, log=True,
+            plans[index], log = ot.emd(a, _target_weights(references, index), cost, log=True,
                                        numItermax=EMD_MAX_ITERATIONS, potentials_init=initial)
             rows[index], columns[index] = log["u"], log["v"]
         self.statistics.resolved += len(costs)
@@ -242,3 +267,8 @@ class ExactTransport:
             state.columns, state.column_duals = join(first), join(second)
         else:
             state.row_duals, state.column_duals = join(first), join(second)
+
+
+def _target_weights(references: References, index: int) -> np.ndarray:
+    """Target weights (M,) of problem ``index`` of a chunk."""
+    return references.weights[index] if references.batched else references.weights

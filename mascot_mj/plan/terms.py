@@ -1,0 +1,306 @@
+"""Cost terms: each term of the objective is one class, registered in :data:`COST_TERMS`.
+
+A term declares its weight (the ``[costs]`` field of its name) and any options it owns (its
+other ``[costs]`` fields), and computes its weighted value on a :class:`Trajectory`.
+:meth:`mascot_mj.plan.costs.Problem.evaluate` sums the registered terms in registration order;
+the schema, the README's field table, the cost history of ``plan.npz`` and the memory estimate
+all read the registry.
+
+Examples
+--------
+A new term is one class (tests/test_registries.py optimises a scenario with one):
+
+>>> from mascot_mj.plan.terms import COST_TERMS, CostTerm
+>>> from mascot_mj.scenario.fields import Field
+>>> class Spread(CostTerm):
+...     '''Weight of mean_i |x_i(T) - mean x(T)|^2: keeps the agents together at T.'''
+...     name = "spread"
+...     weight = Field("float", 0.0, doc="weight of the final positions' variance", minimum=0)
+...     def value(self, trajectory):
+...         final = trajectory.final_positions
+...         return self.weight_value * ((final - final.mean(dim=0)) ** 2).sum(dim=-1).mean()
+>>> _ = COST_TERMS.register(Spread)
+>>> "spread" in COST_TERMS.names()
+True
+>>> COST_TERMS.unregister("spread")
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, ClassVar
+
+import torch
+
+from mascot_mj.plan import limits
+from mascot_mj.registry import Registry
+from mascot_mj.scenario.fields import Field
+
+if TYPE_CHECKING:
+    from mascot_mj.plan.costs import Problem
+    from mascot_mj.plan.transport import TransportPlan
+    from mascot_mj.scenario.memory import ProblemSize
+
+
+@dataclass
+class Trajectory:
+    """What the terms are evaluated on: ``controls`` (S, N, d); the rollout's ``positions`` and
+    ``velocities`` (S + 1, N, d); the state at T, ``final_positions`` and ``final_velocities``
+    (N, d); ``dt``; ``plans`` to hold fixed (by key, as for finite differences) and ``used``,
+    where the shape terms record the plans they used."""
+
+    controls: torch.Tensor
+    positions: torch.Tensor
+    velocities: torch.Tensor
+    final_positions: torch.Tensor
+    final_velocities: torch.Tensor
+    dt: float
+    plans: dict[str, TransportPlan] = field(default_factory=dict)
+    used: dict[str, TransportPlan] = field(default_factory=dict)
+    #: Positions x_1 .. x_S (S, N, d), the states running terms integrate over, and their
+    #: velocities: one view each, shared by every term (the gradient then sums the terms in
+    #: one order, the same in every evaluation).
+    path: torch.Tensor = field(init=False)
+    path_velocities: torch.Tensor = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.path = self.positions[1:]
+        self.path_velocities = self.velocities[1:]
+
+
+class CostTerm:
+    """One weighted term of the objective, bound to a :class:`~mascot_mj.plan.costs.Problem`.
+
+    Subclasses set ``name`` (also its ``[costs]`` weight field), ``weight`` (that field's
+    declaration), optionally ``options`` (further ``[costs]`` fields it owns), and implement
+    :meth:`value`. A term whose weight is 0 (or that :meth:`applies` says does not apply) is
+    not evaluated and counts 0.
+    """
+
+    name: ClassVar[str]
+    weight: ClassVar[Field]
+    options: ClassVar[dict[str, Field]] = {}
+
+    def __init__(self, problem: Problem):
+        self.problem = problem
+        self.weight_value = float(getattr(problem.costs, self.name))
+
+    def applies(self) -> bool:
+        """Whether the term is costed for this problem (default: a positive weight)."""
+        return self.weight_value > 0
+
+    def value(self, trajectory: Trajectory) -> torch.Tensor:
+        """The weighted term, a () tensor differentiable in ``trajectory.controls``."""
+        raise NotImplementedError
+
+    @classmethod
+    def memory_bytes(cls, size: ProblemSize) -> int:
+        """Bytes the term adds at the peak of an iteration when costed; by default a few
+        (S, N, d) temporaries, as an elementwise term over the path takes."""
+        return 4 * size.steps * size.agents * size.dimension * size.dtype_bytes
+
+
+class ElementwiseTerm(CostTerm):
+    """A term whose temporaries are a few (S, N, d) arrays, which the estimate's ``controls``
+    part (16 such arrays) already holds."""
+
+    @classmethod
+    def memory_bytes(cls, size: ProblemSize) -> int:
+        return 0
+
+
+#: Every cost term, in the order the objective sums them.
+COST_TERMS: Registry[CostTerm] = Registry("cost term")
+
+
+def weight(doc: str, default: float = 0.0) -> Field:
+    """The declaration of a term's weight: a float >= 0."""
+    return Field("float", default, doc=doc, minimum=0)
+
+
+@COST_TERMS.register
+class TerminalShape(CostTerm):
+    """Exact EMD of every keyframe's state to its shape (the terminal shape is the last)."""
+
+    name = "terminal_shape"
+    weight = weight("weight of sum_ij pi_ij |x_i(T) - z_j|^2", 1.0)
+
+    def value(self, trajectory: Trajectory) -> torch.Tensor:
+        problem, total = self.problem, trajectory.controls.new_zeros(())
+        for group in problem.keyframe_groups:
+            states = problem.keyframe_states(group, trajectory.positions,
+                                             trajectory.final_positions)
+            match = problem.match(states, group.references, key=group.key,
+                                  transport=problem.terminal_transport,
+                                  plans=trajectory.plans.get(group.key))
+            total = total + self.weight_value * match.cost.sum()
+            trajectory.used[group.key] = match.plans
+        return total
+
+    @classmethod
+    def memory_bytes(cls, size: ProblemSize) -> int:
+        return 0  # counted with the match every keyframe needs (memory.peak_bytes "terminal")
+
+
+@COST_TERMS.register
+class TerminalVelocity(ElementwiseTerm):
+    """Kinetic energy left at T."""
+
+    name = "terminal_velocity"
+    weight = weight("weight of mean_i |v_i(T)|^2 / 2", 1.0)
+
+    def value(self, trajectory: Trajectory) -> torch.Tensor:
+        return self.weight_value * 0.5 * (trajectory.final_velocities ** 2).sum(dim=-1).mean()
+
+
+@COST_TERMS.register
+class TerminalMean(ElementwiseTerm):
+    """The agents' mean at every keyframe against its target (placement = mean)."""
+
+    name = "terminal_mean"
+    weight = weight("weight of |mean_i x_i(T) - mean_target|^2 (needs placement = mean)")
+
+    def value(self, trajectory: Trajectory) -> torch.Tensor:
+        problem, total = self.problem, trajectory.controls.new_zeros(())
+        for group in problem.keyframe_groups:
+            states = problem.keyframe_states(group, trajectory.positions,
+                                             trajectory.final_positions)
+            total = total + self.weight_value * (
+                (states.mean(dim=-2) - group.mean_target) ** 2).sum()
+        return total
+
+
+@COST_TERMS.register
+class Effort(ElementwiseTerm):
+    """Control effort."""
+
+    name = "effort"
+    weight = weight("weight of dt sum_s sum_i |u_i|^2 / 2", 1.0)
+
+    def value(self, trajectory: Trajectory) -> torch.Tensor:
+        return self.weight_value * trajectory.dt * 0.5 * (trajectory.controls ** 2).sum()
+
+
+@COST_TERMS.register
+class RunningShape(CostTerm):
+    """Transport cost of the mean-centred path to the running shape, by the scenario's
+    solver."""
+
+    name = "running_shape"
+    weight = weight("weight of dt sum_s EMD of mean-centred positions to the running shape")
+
+    def value(self, trajectory: Trajectory) -> torch.Tensor:
+        match = self.problem.running_match(trajectory.path, trajectory.plans.get("running"))
+        trajectory.used["running"] = match.plans
+        return self.weight_value * trajectory.dt * match.cost.sum()
+
+    @classmethod
+    def memory_bytes(cls, size: ProblemSize) -> int:
+        return 0  # memory.peak_bytes "running"
+
+
+@COST_TERMS.register
+class Congestion(CostTerm):
+    """The paper's Gaussian congestion penalty between every pair of agents."""
+
+    name = "congestion"
+    weight = weight("weight of dt sum_s sum_{i!=j} exp(-|x_i - x_j|^2 / (2 sigma^2))")
+    options = {"congestion_sigma": Field("float", 0.15, "m", "Gaussian kernel width sigma",
+                                         minimum=0, strict_minimum=True)}
+
+    def value(self, trajectory: Trajectory) -> torch.Tensor:
+        return self.weight_value * trajectory.dt * self.problem.congestion(
+            trajectory.path).sum()
+
+    @classmethod
+    def memory_bytes(cls, size: ProblemSize) -> int:
+        return 5 * size.steps * size.agents ** 2 * size.dtype_bytes  # the (S, N, N) kernel
+
+
+@COST_TERMS.register
+class ObstacleTerm(CostTerm):
+    """Smooth penalty on surface distances to the modelled obstacles below the margin."""
+
+    name = "obstacle"
+    weight = weight("weight of dt sum_s sum_i,k softplus penalty on the surface-to-surface "
+                    "distance")
+    options = {"obstacle_margin": Field("float", 0.05, "m", "surface distance below which the "
+                                        "obstacle penalty grows quadratically", minimum=0,
+                                        strict_minimum=True)}
+
+    def applies(self) -> bool:
+        return super().applies() and bool(self.problem.obstacles)
+
+    def value(self, trajectory: Trajectory) -> torch.Tensor:
+        return self.weight_value * trajectory.dt * self.problem.obstacle_penalty(
+            trajectory.path).sum()
+
+    @classmethod
+    def memory_bytes(cls, size: ProblemSize) -> int:
+        return (2 * size.dimension + 6) * size.steps * size.agents * size.obstacles * (
+            size.dtype_bytes)
+
+
+@COST_TERMS.register
+class KeyframeHold(ElementwiseTerm):
+    """Kinetic energy over every keyframe's hold."""
+
+    name = "keyframe_hold"
+    weight = weight("weight of sum over the states of every keyframe hold of mean_i |v_i|^2 / "
+                    "2", 10.0)
+
+    def applies(self) -> bool:
+        return super().applies() and len(self.problem.hold_states) > 0
+
+    def value(self, trajectory: Trajectory) -> torch.Tensor:
+        held = trajectory.velocities[self.problem.hold_states]
+        return self.weight_value * 0.5 * (held ** 2).sum(dim=-1).mean(dim=-1).sum()
+
+
+class LimitTerm(ElementwiseTerm):
+    """A soft show limit of :mod:`mascot_mj.plan.limits`, costed when its bound is set."""
+
+    def applies(self) -> bool:
+        return super().applies() and limits.applies(self.name, self.problem.scenario)
+
+    def value(self, trajectory: Trajectory) -> torch.Tensor:
+        return self.weight_value * trajectory.dt * limits.penalty(
+            self.name, self.problem.scenario, trajectory.path, trajectory.path_velocities,
+            trajectory.controls)
+
+
+@COST_TERMS.register
+class Separation(LimitTerm):
+    name = "separation"
+    weight = weight("weight of dt sum_s sum over pairs closer than safety.min_distance of the "
+                    "squared shortfall")
+
+
+@COST_TERMS.register
+class SpeedLimit(LimitTerm):
+    name = "speed_limit"
+    weight = weight("weight of dt sum_s sum_i squared excess over safety.max_speed_xy and "
+                    "max_speed_z")
+
+
+@COST_TERMS.register
+class AccelLimit(LimitTerm):
+    name = "accel_limit"
+    weight = weight("weight of dt sum_s sum_i squared excess of |u| over safety.max_accel")
+
+
+@COST_TERMS.register
+class Altitude(LimitTerm):
+    name = "altitude"
+    weight = weight("weight of dt sum_s sum_i squared excursion below the floor (z < "
+                    "agents.radius with arena.ground) or outside safety.min/max_altitude",
+                    1000.0)
+
+
+def cost_fields() -> dict[str, Field]:
+    """The ``[costs]`` table: every registered term's weight, followed by its options."""
+    fields: dict[str, Field] = {}
+    for name, term in COST_TERMS.items():
+        fields[name] = term.weight
+        fields.update(term.options)
+    return fields
