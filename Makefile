@@ -95,6 +95,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_scene.py
 	$(BIN)/python benchmarks/bench_sweep.py
 	$(BIN)/python benchmarks/bench_mujoco_releases.py
+	$(BIN)/python benchmarks/bench_keyframes.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
