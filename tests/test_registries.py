@@ -1,8 +1,9 @@
 """Extending mascot-mj from outside the package: a shape kind, a cost term and an executor, each
-one class registered from this file, then used by a scenario that a sweep runs.
+one class registered from this file, then used by a scenario that a sweep runs; and an obstacle
+kind that a scenario's loader builds and checks the start against.
 
-References: the star's points and the spread term's value are computed here by hand; the sweep's
-plans are compared with a plain solve of the same scenario.
+References: the star's points, the spread term's value and the slab's distances are computed
+here by hand; the sweep's plans are compared with a plain solve of the same scenario.
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ from mascot_mj.plan.terms import COST_TERMS, CostTerm
 from mascot_mj.registry import Registry
 from mascot_mj.scenario import resolve
 from mascot_mj.scenario.fields import Field, zeros
+from mascot_mj.scenario.geometry import signed_distance
+from mascot_mj.scenario.obstacles import OBSTACLES, Obstacle, ObstacleKind
 from mascot_mj.scenario.shape_kinds import SHAPES, ShapeKind
 from mascot_mj.sweep.executors import EXECUTORS, FuturesExecutor
 
@@ -77,9 +80,37 @@ class Threads(FuturesExecutor):
         self.executor.shutdown(wait=True)
 
 
+class Slab(ObstacleKind):
+    """The horizontal layer |z - centre_z| <= half_thickness (3D), unbounded along x and y."""
+
+    name = "slab"
+    fields = {
+        "centre": Field("vector", unit="m", doc="a point of the mid-plane"),
+        "half_thickness": Field("float", unit="m", minimum=0, strict_minimum=True),
+    }
+    unbounded_axes = (0, 1)
+
+    @classmethod
+    def build(cls, table, path):
+        if len(table["centre"]) != 3:
+            from mascot_mj.errors import ScenarioError
+
+            raise ScenarioError(f"{path}.kind", "a slab needs dimension = 3")
+        return Obstacle(cls.name, np.asarray(table["centre"], dtype=float),
+                        radius=table["half_thickness"], modelled=table["modelled"])
+
+    @classmethod
+    def signed_distance(cls, points, obstacle):
+        return (points[..., 2] - obstacle.centre[2]).abs() - obstacle.radius
+
+    @classmethod
+    def half_extents(cls, obstacle):
+        return np.array([0.0, 0.0, obstacle.radius])
+
+
 @pytest.fixture
 def extensions():
-    registered = [(SHAPES, Star), (COST_TERMS, Spread), (EXECUTORS, Threads)]
+    registered = [(SHAPES, Star), (COST_TERMS, Spread), (EXECUTORS, Threads), (OBSTACLES, Slab)]
     for registry, cls in registered:
         registry.register(cls)
     yield
@@ -131,10 +162,13 @@ def test_the_schema_and_the_cli_list_what_is_registered(extensions):
         assert main(["schema", "--json"]) == 0
     assert "terminal.shape.[star] outer" in text.getvalue()
     assert "costs.spread" in text.getvalue()
+    assert "[[obstacles]].[slab] half_thickness" in text.getvalue()
     schema = json.loads(document.getvalue())
     assert "spread" in schema["properties"]["costs"]["properties"]
     kinds = [entry["properties"]["kind"]["const"] for entry in schema["$defs"]["shape"]["oneOf"]]
     assert "star" in kinds
+    obstacles = schema["properties"]["obstacles"]["items"]["oneOf"]
+    assert "slab" in [entry["properties"]["kind"]["const"] for entry in obstacles]
     with pytest.raises(SystemExit), contextlib.redirect_stderr(io.StringIO()):
         main(["sweep", "x.toml", "--out", "o", "--executor", "nowhere"])
 
@@ -177,3 +211,38 @@ def test_a_registry_refuses_a_second_class_under_a_taken_name():
         registry.register(Other)
     with pytest.raises(ValueError, match="non-empty string `name`"):
         registry.register(type("Nameless", (), {}))
+
+
+SLAB = {"kind": "slab", "centre": [5.0, -3.0, 2.0], "half_thickness": 0.25}
+LAYERED = {
+    "dimension": 3,
+    "agents": {"count": 4, "radius": 0.05,
+               "start": {"layout": "grid", "rows": 2, "cols": 2, "spacing": 0.4,
+                         "centre": [0.0, 0.0, 1.0]}},
+    "horizon": {"duration": 1.0, "steps": 10},
+    "terminal": {"shape": {"kind": "ring", "centre": [0.0, 0.0, 1.0], "radius": 0.5,
+                           "count": 4}},
+    "obstacles": [SLAB],
+}
+
+
+def test_a_registered_obstacle_kind_is_loaded_and_measured_as_written_here(extensions):
+    scenario = resolve(LAYERED)
+    (slab,) = scenario.obstacles
+    assert slab.kind == "slab" and slab.radius == 0.25
+    assert scenario.config["obstacles"] == [{**SLAB, "modelled": True}]
+    points = torch.tensor(np.random.default_rng(1).uniform(-4.0, 4.0, size=(50, 3)))
+    expected = np.abs(points.numpy()[:, 2] - 2.0) - 0.25  # far from x, y: only z counts
+    np.testing.assert_allclose(signed_distance(points, slab).numpy(), expected, atol=1e-15)
+    # The loader measures the start with the kind's distance: agents at z = 1.9 are inside.
+    inside = {**LAYERED, "agents": {**LAYERED["agents"], "start": {
+        **LAYERED["agents"]["start"], "centre": [0.0, 0.0, 1.9]}}}
+    with pytest.raises(ValueError, match=r"obstacles\[0\]: agent \d starts inside it"):
+        resolve(inside)
+    with pytest.raises(ValueError, match=r"obstacles\[0\].half_thickness"):
+        resolve({**LAYERED, "obstacles": [{**SLAB, "half_thickness": 0.0}]})
+    with pytest.raises(ValueError, match=r"obstacles\[0\].kind: a slab needs dimension = 3"):
+        resolve({**LAYERED, "dimension": 2, "agents": {**LAYERED["agents"], "start": {
+            **LAYERED["agents"]["start"], "centre": [0.0, 0.0]}},
+            "terminal": {"shape": {**LAYERED["terminal"]["shape"], "centre": [0.0, 0.0]}},
+            "obstacles": [{**SLAB, "centre": [5.0, -3.0]}]})

@@ -31,6 +31,7 @@ from mpl_toolkits.mplot3d import Axes3D
 
 from mascot_mj.io import atomic_path
 from mascot_mj.scenario import Obstacle, Scenario
+from mascot_mj.scenario.obstacles import OBSTACLES
 from mascot_mj.show.safety import places
 
 FIGURE_SIZE = (6.4, 4.8)
@@ -156,12 +157,6 @@ def draw_references(axes: Axes, points: np.ndarray, size: AgentSize) -> None:
                  **({"depthshade": False} if isinstance(axes, Axes3D) else {}))
 
 
-def _footprint(obstacle: Obstacle) -> np.ndarray:
-    """Corners (2, 2), low then high, of an obstacle's x-y bounding box."""
-    half = np.full(2, obstacle.radius) if obstacle.half_size is None else obstacle.half_size[:2]
-    return np.stack([obstacle.centre[:2] - half, obstacle.centre[:2] + half])
-
-
 def _obstacle_style(obstacle: Obstacle) -> dict:
     """Modelled obstacles filled grey, unmodelled ones dashed red."""
     return (dict(facecolor=OBSTACLE_COLOUR, edgecolor=OBSTACLE_COLOUR) if obstacle.modelled
@@ -169,48 +164,31 @@ def _obstacle_style(obstacle: Obstacle) -> dict:
 
 
 def _obstacle_patch(obstacle: Obstacle) -> Circle | Rectangle:
-    """x-y footprint of an obstacle."""
+    """x-y footprint of an obstacle, as its kind outlines it."""
     style = _obstacle_style(obstacle)
-    if obstacle.half_size is None:
-        return Circle(obstacle.centre[:2], obstacle.radius, zorder=ZORDER["obstacle"], **style)
-    low, high = _footprint(obstacle)
+    outline = OBSTACLES[obstacle.kind].outline(obstacle)
+    if outline.radius is not None:
+        return Circle(outline.centre, outline.radius, zorder=ZORDER["obstacle"], **style)
+    low, high = outline.centre - outline.half, outline.centre + outline.half
     return Rectangle(low, *(high - low), zorder=ZORDER["obstacle"], **style)
 
 
 def _obstacle_wireframe(axes: Axes3D, obstacle: Obstacle, heights: tuple[float, float]) -> None:
-    """A 3D obstacle as a wireframe; a cylinder spans ``heights`` (it is infinite along z)."""
+    """A 3D obstacle as its kind draws it; one unbounded along z spans ``heights``."""
     style = _obstacle_style(obstacle)
     options = dict(color=style["edgecolor"], linewidth=0.6, linestyle=style.get("linestyle", "-"),
                    zorder=ZORDER["obstacle"])
-    centre = obstacle.centre
-    if obstacle.kind == "box":
-        low, high = centre - obstacle.half_size, centre + obstacle.half_size
-        corners = np.array([[x, y, z] for x in (low[0], high[0]) for y in (low[1], high[1])
-                            for z in (low[2], high[2])])
-        for a in range(8):
-            for b in range(a + 1, 8):
-                if np.count_nonzero(corners[a] != corners[b]) == 1:  # an edge of the box
-                    axes.plot(*corners[[a, b]].T, **options)
+    wireframe = OBSTACLES[obstacle.kind].wireframe(obstacle, heights)
+    if wireframe.grid is not None:
+        axes.plot_wireframe(*wireframe.grid, rstride=2, cstride=2, **options)
         return
-    angle = np.linspace(0.0, 2 * np.pi, 25)
-    if obstacle.kind == "cylinder":
-        around, height = np.meshgrid(angle, np.linspace(*heights, 5))
-        x, y, z = (centre[0] + obstacle.radius * np.cos(around),
-                   centre[1] + obstacle.radius * np.sin(around), height)
-    else:
-        around, polar = np.meshgrid(angle, np.linspace(0.0, np.pi, 13))
-        x = centre[0] + obstacle.radius * np.cos(around) * np.sin(polar)
-        y = centre[1] + obstacle.radius * np.sin(around) * np.sin(polar)
-        z = centre[2] + obstacle.radius * np.cos(polar)
-    axes.plot_wireframe(x, y, z, rstride=2, cstride=2, **options)
+    for segment in wireframe.segments:
+        axes.plot(*segment.T, **options)
 
 
-def _obstacle_bounds(obstacle: Obstacle, dimension: int) -> np.ndarray:
+def _obstacle_bounds(obstacle: Obstacle) -> np.ndarray:
     """Corners (2, d), low then high, of an obstacle's bounding box (a cylinder's footprint)."""
-    half = (np.full(dimension, obstacle.radius) if obstacle.half_size is None
-            else obstacle.half_size)
-    if obstacle.kind == "cylinder" and dimension == 3:
-        half = np.array([*half[:2], 0.0])
+    half = OBSTACLES[obstacle.kind].half_extents(obstacle)
     return np.stack([obstacle.centre - half, obstacle.centre + half])
 
 
@@ -299,7 +277,7 @@ def trajectories_figure(scenario: Scenario, positions: np.ndarray, *, title: str
     references = scenario.terminal.placed_shape.points
     # Limits, labels and legend first: the drawn agent size depends on the final layout.
     points = np.concatenate([positions.reshape(-1, d), references,
-                             *(_obstacle_bounds(o, d) for o in scenario.obstacles)])
+                             *(_obstacle_bounds(o) for o in scenario.obstacles)])
     _set_limits(axes, points, MARGIN_RADII * scenario.agents.radius)
     axes.set_title(scenario.name if title is None else title)
     legend = legend_outside(figure, _legend_handles(scenario, enlarged=False))

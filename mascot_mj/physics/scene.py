@@ -35,6 +35,7 @@ import numpy as np
 
 from mascot_mj.resources import models_dir
 from mascot_mj.scenario import Obstacle, Scenario
+from mascot_mj.scenario.obstacles import OBSTACLES
 
 AXES = "xyz"
 
@@ -220,29 +221,18 @@ def _add_agents(spec: mujoco.MjSpec, scenario: Scenario, scales: np.ndarray) -> 
 def _obstacle_geometry(scenario: Scenario, obstacle: Obstacle, heights: tuple[float, float]
                        ) -> tuple[mujoco.mjtGeom, list[float], np.ndarray]:
     """MuJoCo type, size and world position of an obstacle; ``heights`` is the scene's z range."""
-    planar = scenario.dimension == 2
-    centre = to_world(scenario, obstacle.centre)
-    pillar_half = PILLAR_HEIGHT_RADII * scenario.agents.radius / 2
-    if obstacle.kind == "sphere":
-        return mujoco.mjtGeom.mjGEOM_SPHERE, [obstacle.radius, 0, 0], centre
-    if obstacle.kind == "cylinder":
-        # The optimiser's cylinder is infinite along z. In 3D it spans the scene's height, floor
-        # to the top of the bounding box, so cameras stay outside it; only an agent pushed
-        # above every start, target and obstacle could pass over it.
-        bottom, top = (0.0, 2 * pillar_half) if planar else heights
-        centre = np.array([*centre[:2], (bottom + top) / 2])
-        return mujoco.mjtGeom.mjGEOM_CYLINDER, [obstacle.radius, (top - bottom) / 2, 0], centre
-    half_size = list(obstacle.half_size)
-    if planar:
-        half_size.append(pillar_half)
-        centre = np.array([*centre[:2], pillar_half])
-    return mujoco.mjtGeom.mjGEOM_BOX, half_size, centre
+    if scenario.dimension == 2:  # planar obstacles are pillars a few agent radii tall
+        heights = (0.0, PILLAR_HEIGHT_RADII * scenario.agents.radius)
+    geom = OBSTACLES[obstacle.kind].geom(obstacle, centre=to_world(scenario, obstacle.centre),
+                                         heights=heights)
+    return getattr(mujoco.mjtGeom, f"mjGEOM_{geom.type.upper()}"), geom.size, geom.pos
 
 
 def scene_bounds(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
     """World bounding box, low (3,) and high (3,), of starts, markers and obstacles.
 
-    Cylinders count by their footprint: in 3D they are made as tall as this box.
+    Obstacles unbounded along an axis count by their extent along the others: in 3D a cylinder
+    is made as tall as this box.
     """
     radius = scenario.agents.radius
     formations = [keyframe.placed_shape.points for keyframe in scenario.keyframes]
@@ -250,10 +240,9 @@ def scene_bounds(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
     lows, highs = [points.min(axis=0) - radius], [points.max(axis=0) + radius]
     for obstacle in scenario.obstacles:
         centre = to_world(scenario, obstacle.centre)
-        extent = (np.full(3, obstacle.radius) if obstacle.half_size is None
-                  else to_world(scenario, obstacle.half_size))
-        if obstacle.kind == "cylinder" or scenario.dimension == 2:
-            extent[2] = 0.0
+        extent = OBSTACLES[obstacle.kind].half_extents(obstacle)
+        if scenario.dimension == 2:  # the plane has no height
+            extent = np.append(extent, 0.0)
         lows.append(centre - extent)
         highs.append(centre + extent)
     return np.min(lows, axis=0), np.max(highs, axis=0)

@@ -38,6 +38,7 @@ from scipy.optimize import least_squares
 
 from mascot_mj.physics.scene import OBSTACLE_GROUP, SceneIndex, to_world
 from mascot_mj.scenario import Obstacle, Scenario
+from mascot_mj.scenario.obstacles import OBSTACLES
 
 #: Distinct hit points an obstacle needs before it is estimated.
 MIN_POINTS = 8
@@ -249,8 +250,9 @@ def discovery_report(scenario: Scenario, discoveries: list[Discovery], dt: float
     for discovery in discoveries:
         truth, estimate = scenario.obstacles[discovery.obstacle], discovery.estimate
         offset = np.asarray(estimate.centre) - truth.centre
-        if truth.kind == "cylinder" and scenario.dimension == 3:
-            offset = offset[:2]
+        # Along an axis the truth is unbounded on, its centre's coordinate is arbitrary.
+        offset = np.delete(offset, [axis for axis in OBSTACLES[truth.kind].unbounded_axes
+                                    if axis < scenario.dimension])
         same = (truth.half_size is None) == (estimate.half_size is None)
         size_error = None if not same else float(
             abs(estimate.radius - truth.radius) if truth.half_size is None

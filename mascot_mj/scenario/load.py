@@ -33,7 +33,7 @@ from mascot_mj.scenario.disturbance_kinds import DISTURBANCES
 from mascot_mj.scenario.fields import MAX_MAGNITUDE, MAX_POINTS, MIN_MAGNITUDE
 from mascot_mj.scenario.geometry import surface_distances_np
 from mascot_mj.scenario.layouts import LAYOUTS
-from mascot_mj.scenario.obstacles import Obstacle
+from mascot_mj.scenario.obstacles import OBSTACLES, Obstacle
 from mascot_mj.scenario.schema import (
     KEYFRAME_FIELDS,
     LINE_SEARCHES,
@@ -762,13 +762,7 @@ def _build_disturbance(table: dict, path: str, count: int, duration: float) -> D
 
 
 def _build_obstacle(table: dict, path: str) -> Obstacle:
-    half_size = table.get("half_size")
-    if half_size is not None and min(half_size) <= 0:
-        raise ScenarioError(f"{path}.half_size", "every half extent must be > 0")
-    return Obstacle(kind=table["kind"], centre=np.asarray(table["centre"], dtype=float),
-                    radius=table.get("radius"),
-                    half_size=None if half_size is None else np.asarray(half_size, dtype=float),
-                    modelled=table["modelled"])
+    return OBSTACLES[table["kind"]].build(table, path)
 
 
 def _check_device(device: str) -> None:

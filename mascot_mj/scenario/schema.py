@@ -85,21 +85,13 @@ def shape_fields() -> dict[str, dict[str, Field]]:
     return {name: kind.fields for name, kind in SHAPES.items()}
 
 
-#: Fields of each obstacle kind.
-OBSTACLE_KINDS: dict[str, dict[str, Field]] = {
-    "cylinder": {
-        "centre": Field("vector", unit="m", doc="centre (its axis is z; a disc in 2D)"),
-        "radius": Field("float", unit="m", minimum=0, strict_minimum=True),
-    },
-    "sphere": {
-        "centre": Field("vector", unit="m"),
-        "radius": Field("float", unit="m", minimum=0, strict_minimum=True),
-    },
-    "box": {
-        "centre": Field("vector", unit="m"),
-        "half_size": Field("vector", unit="m", doc="half extents along each axis (axis-aligned)"),
-    },
-}
+def obstacle_fields() -> dict[str, dict[str, Field]]:
+    """Fields of each registered obstacle kind (besides the common ``modelled``)."""
+    from mascot_mj.scenario.obstacles import OBSTACLES  # which declares its fields from here
+
+    return {name: kind.fields for name, kind in OBSTACLES.items()}
+
+
 OBSTACLE_COMMON = {
     "modelled": Field("bool", True, doc="false: present in MuJoCo only, the optimiser never sees "
                       "it (an unmodelled obstacle)"),
@@ -359,7 +351,7 @@ def disturbance_fields() -> dict[str, dict[str, Field]]:
 def tagged_lists() -> dict[str, tuple[dict[str, dict[str, Field]], dict[str, Field]]]:
     """Lists of tagged tables (``[[obstacles]]``): the kinds and the fields every kind
     shares."""
-    return {"obstacle-list": (OBSTACLE_KINDS, OBSTACLE_COMMON),
+    return {"obstacle-list": (obstacle_fields(), OBSTACLE_COMMON),
             "disturbance-list": (disturbance_fields(), DISTURBANCE_COMMON)}
 
 
