@@ -334,15 +334,20 @@ class DaskExecutor(Executor):
             submit_next()
         try:
             for future in finished:
-                item = futures.pop(future)
-                try:
-                    result = future.result()
-                except Exception as error:  # noqa: BLE001 - a lost task fails its case only
-                    result = error
+                item, result = futures.pop(future), _outcome(future)
                 submit_next()
                 yield item, result
         finally:
             self.client.cancel(list(futures))
+
+
+def _outcome(future) -> Any:
+    """A finished future's result, or the exception that lost its case (that case fails, the
+    sweep goes on)."""
+    try:
+        return future.result()
+    except Exception as error:  # noqa: BLE001 - a lost task fails its case only
+        return error
 
 
 def check_scheduler(address: str) -> None:
@@ -421,12 +426,7 @@ class FuturesExecutor(Executor):
                     running[self.executor.submit(function, item)] = item
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
                 for future in done:
-                    item = running.pop(future)
-                    try:
-                        result = future.result()
-                    except Exception as error:  # noqa: BLE001 - a lost task fails its case only
-                        result = error
-                    yield item, result
+                    yield running.pop(future), _outcome(future)
         finally:
             for future in running:
                 future.cancel()
