@@ -119,6 +119,18 @@ def update_report(directory: Path, section: str, content: dict) -> dict:
     return report
 
 
+def pack_states(positions: np.ndarray, velocities: np.ndarray) -> np.ndarray:
+    """The ``states`` layout of run files: positions then velocities, (T, N, d) x 2 ->
+    (T, N, 2d)."""
+    return np.concatenate([positions, velocities], axis=-1)
+
+
+def unpack_states(states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions and velocities (T, N, d) of ``states`` (T, N, 2d) in the run-file layout."""
+    d = states.shape[-1] // 2
+    return states[..., :d], states[..., d:]
+
+
 def json_default(value: Any) -> Any:
     """``json.dumps`` ``default`` for numpy scalars and arrays."""
     if isinstance(value, np.generic):

@@ -46,11 +46,6 @@ def load(source: str | Path, *, overrides: dict | None = None) -> Scenario:
     return load_scenario(source, overrides=overrides)
 
 
-def states(positions: np.ndarray, velocities: np.ndarray) -> np.ndarray:
-    """Stack positions and velocities (T, N, d) into the plan layout (T, N, 2d)."""
-    return np.concatenate([positions, velocities], axis=-1)
-
-
 def plan_report(scenario: Scenario, solution: Solution, assignment: np.ndarray) -> dict:
     """The ``plan`` section of report.json (obstacle clearance over modelled obstacles;
     ``feasibility``: :func:`~mascot_mj.scenario.feasibility.formations`)."""
@@ -111,7 +106,7 @@ def _write_plan(scenario: Scenario, solution: Solution, assignment: np.ndarray, 
     io.write_npz(
         out / PLAN_FILE,
         controls=solution.controls,
-        states=states(solution.positions, solution.velocities),
+        states=io.pack_states(solution.positions, solution.velocities),
         times=scenario.horizon.times,
         substeps=np.int64(scenario.horizon.substeps),
         timestep=np.float64(scenario.horizon.timestep),
@@ -178,11 +173,6 @@ def load_derived(directory: str | Path, scenario: Scenario, *, stamp: str
     return found[0], found[1]
 
 
-def positions_of(states_array: np.ndarray) -> np.ndarray:
-    """Positions (T, N, d) of states in the plan layout (T, N, 2d)."""
-    return states_array[..., : states_array.shape[-1] // 2]
-
-
 def replay_plan(directory: str | Path) -> dict:
     """Replay a run's plan open-loop in MuJoCo; write sim.npz and the ``simulation`` section.
 
@@ -198,7 +188,7 @@ def replay_plan(directory: str | Path) -> dict:
         stamp = rundir.plan_stamp(directory)
         nominal = scene.compile_scene(scenario, include_unmodelled=False)
         result = simulate.replay(scenario, plan["controls"], model=nominal)
-        report = simulate.simulation_report(scenario, positions_of(plan["states"]), result)
+        report = simulate.simulation_report(scenario, io.unpack_states(plan["states"])[0], result)
         with signals.deferred():
             rundir.clear_derived(directory, "simulation")
             _write_replay(directory, plan, result, report, stamp=stamp)
@@ -209,9 +199,9 @@ def _write_replay(directory: Path, plan: dict, result, report: dict, *, stamp: s
     contacts = result.contacts
     io.write_npz(
         directory / SIM_FILE,
-        states=states(result.positions, result.velocities),
+        states=io.pack_states(result.positions, result.velocities),
         times=result.times,
-        deviation=np.linalg.norm(result.positions - positions_of(plan["states"]), axis=-1),
+        deviation=np.linalg.norm(result.positions - io.unpack_states(plan["states"])[0], axis=-1),
         agent_contact_pairs=np.array(sorted(contacts.agent_pairs), dtype=np.int64).reshape(-1, 2),
         obstacle_contact_pairs=np.array(sorted(contacts.obstacle_pairs),
                                         dtype=np.int64).reshape(-1, 2),
@@ -251,7 +241,7 @@ def track_plan(directory: str | Path, *, mode: str | None = None, progress: bool
     with rundir.lock(directory, create=False) as directory:
         scenario, plan = load_run(directory)
         stamp = rundir.plan_stamp(directory)
-        positions = positions_of(plan["states"])
+        positions = io.unpack_states(plan["states"])[0]
         velocities = plan["states"][..., positions.shape[-1]:]
         arguments = (scenario, plan["controls"], positions, velocities)
         open_loop = track.track(*arguments, mode="open-loop", progress=False)
@@ -514,13 +504,12 @@ def export_run(directory: str | Path, *, format: str = "csv", source: str = "phy
         earlier = rundir.current_sections(report, stamp).get("export", {})
         target = export.destination(directory, format=format, out=out, report=report,
                                     recorded=rundir.recorded_paths(directory, earlier))
-        d = arrays["states"].shape[-1] // 2
         rows = export.sample_count(arrays["times"], rate) * scenario.agents.count
         if rate is not None and rows > MAX_EXPORT_ROWS:
             raise OptionError(f"--rate {rate:g} gives {rows} rows (samples x agents), more than "
                               f"{MAX_EXPORT_ROWS}; choose a lower rate")
         times, positions, velocities = export.resample(
-            arrays["times"], arrays["states"][..., :d], arrays["states"][..., d:], rate)
+            arrays["times"], *io.unpack_states(arrays["states"]), rate)
         with signals.deferred():  # the files and the record of them belong together
             written = export.write(target, times, positions, velocities)
             _record_export(directory, target, written, earlier, stamp=stamp)

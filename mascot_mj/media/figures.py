@@ -29,7 +29,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Rectangle
 from mpl_toolkits.mplot3d import Axes3D
 
-from mascot_mj.io import atomic_path
+from mascot_mj.io import atomic_path, unpack_states
 from mascot_mj.scenario import Obstacle, Scenario
 from mascot_mj.scenario.obstacles import OBSTACLES
 from mascot_mj.show.safety import places
@@ -458,11 +458,6 @@ def keyframe_strip_png(scenario: Scenario, positions: np.ndarray, path: str | Pa
 # The figures of a run directory
 
 
-def state_positions(states: np.ndarray) -> np.ndarray:
-    """Positions (T, N, d) of states (T, N, 2d) in a run's layout (positions, then velocities)."""
-    return states[..., : states.shape[-1] // 2]
-
-
 def write_run_figures(scenario: Scenario, plan: Mapping[str, np.ndarray],
                       sim: Mapping[str, np.ndarray] | None,
                       tracked: Mapping[str, np.ndarray] | None, *, directory: Path,
@@ -476,14 +471,14 @@ def write_run_figures(scenario: Scenario, plan: Mapping[str, np.ndarray],
     keyframes), ``cost_history.png`` and ``deviation.png`` (distance from the plan over time,
     when a MuJoCo stage ran).
     """
-    plan_positions = state_positions(plan["states"])
+    plan_positions = unpack_states(plan["states"])[0]
     files.append(trajectories_png(scenario, plan_positions, directory / "trajectories.png",
                                   title=f"{scenario.name}: plan"))
     physics = tracked if tracked is not None else sim
     if physics is not None:
         label = "tracked" if tracked is not None else "open-loop replay"
         files.append(trajectories_png(
-            scenario, state_positions(physics["states"]), directory / "trajectories_physics.png",
+            scenario, unpack_states(physics["states"])[0], directory / "trajectories_physics.png",
             title=f"{scenario.name}: MuJoCo, {label}"))
     if len(scenario.keyframes) > 1:
         files.append(keyframe_strip_png(scenario, plan_positions, directory / "keyframes.png",
@@ -506,6 +501,6 @@ def _deviation_curves(plan_positions: np.ndarray, sim: Mapping[str, np.ndarray] 
         curves["open loop, nominal world"] = sim["deviation"].max(axis=1)
     if tracked is not None:
         curves["open loop, disturbed"] = np.linalg.norm(
-            state_positions(tracked["open_loop_states"]) - plan_positions, axis=-1).max(axis=1)
+            unpack_states(tracked["open_loop_states"])[0] - plan_positions, axis=-1).max(axis=1)
         curves["tracked"] = tracked["deviations"]
     return curves

@@ -45,9 +45,8 @@ from PIL import Image, ImageDraw, ImageFont
 from tqdm.auto import tqdm
 
 from mascot_mj.errors import MascotError
-from mascot_mj.io import atomic_path
+from mascot_mj.io import atomic_path, unpack_states
 from mascot_mj.media import glbackend
-from mascot_mj.media.figures import state_positions
 from mascot_mj.media.offscreen import Offscreen
 from mascot_mj.physics.scene import (
     HIDDEN_RGBA,
@@ -543,18 +542,18 @@ def _stage_videos(plan: Mapping[str, np.ndarray], sim: Mapping[str, np.ndarray] 
     """The videos the stages a run holds allow, by their ``video.videos`` kind (side by side
     apart): the plan; the open loop among the disturbances when the tracking stage ran, else in
     the nominal world; the tracked run, else the replay."""
-    videos = {"plan": _StageVideo("plan.mp4", state_positions(plan["states"]), "plan",
+    videos = {"plan": _StageVideo("plan.mp4", unpack_states(plan["states"])[0], "plan",
                                   plan["assignment"], ())}
     if tracked is not None:
         videos["open-loop"] = _StageVideo("open_loop.mp4",
-                                          state_positions(tracked["open_loop_states"]),
+                                          unpack_states(tracked["open_loop_states"])[0],
                                           "open loop", None, ())
-        videos["physics"] = _StageVideo("video.mp4", state_positions(tracked["states"]),
+        videos["physics"] = _StageVideo("video.mp4", unpack_states(tracked["states"])[0],
                                         "tracking", None, tuple(tracked["resolve_times"]))
     elif sim is not None:
-        videos["open-loop"] = _StageVideo("open_loop.mp4", state_positions(sim["states"]),
+        videos["open-loop"] = _StageVideo("open_loop.mp4", unpack_states(sim["states"])[0],
                                           "open loop, nominal world", None, ())
-        videos["physics"] = _StageVideo("video.mp4", state_positions(sim["states"]),
+        videos["physics"] = _StageVideo("video.mp4", unpack_states(sim["states"])[0],
                                         "open loop", None, ())
     return videos
 

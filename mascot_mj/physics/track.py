@@ -55,6 +55,7 @@ import torch
 from tqdm.auto import tqdm
 
 from mascot_mj import metrics
+from mascot_mj.io import pack_states
 from mascot_mj.physics.disturbances import Disturbances
 from mascot_mj.physics.sensing import Discovery, ObstacleSensor, discovery_report
 from mascot_mj.physics.simulate import ContactLog, Simulator, check_array
@@ -192,7 +193,7 @@ class TrackResult:
     @property
     def states(self) -> np.ndarray:
         """Positions then velocities, (S + 1, N, 2d): the layout of plan.npz."""
-        return np.concatenate([self.positions, self.velocities], axis=-1)
+        return pack_states(self.positions, self.velocities)
 
     @property
     def resolve_steps(self) -> np.ndarray:

@@ -62,10 +62,19 @@ class Trajectory:
     #: one order, the same in every evaluation).
     path: torch.Tensor = field(init=False)
     path_velocities: torch.Tensor = field(init=False)
+    _keyframe_states: dict[str, torch.Tensor] = field(init=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         self.path = self.positions[1:]
         self.path_velocities = self.velocities[1:]
+
+    def keyframe_states(self, problem: Problem, group) -> torch.Tensor:
+        """The states of a keyframe group (:meth:`Problem.keyframe_states`), gathered once per
+        evaluation for every term that costs them."""
+        if group.key not in self._keyframe_states:
+            self._keyframe_states[group.key] = problem.keyframe_states(
+                group, self.positions, self.final_positions)
+        return self._keyframe_states[group.key]
 
 
 class CostTerm:
@@ -128,8 +137,7 @@ class TerminalShape(CostTerm):
     def value(self, trajectory: Trajectory) -> torch.Tensor:
         problem, total = self.problem, trajectory.controls.new_zeros(())
         for group in problem.keyframe_groups:
-            states = problem.keyframe_states(group, trajectory.positions,
-                                             trajectory.final_positions)
+            states = trajectory.keyframe_states(problem, group)
             match = problem.match(states, group.references, key=group.key,
                                   transport=problem.terminal_transport,
                                   plans=trajectory.plans.get(group.key))
@@ -163,8 +171,7 @@ class TerminalMean(ElementwiseTerm):
     def value(self, trajectory: Trajectory) -> torch.Tensor:
         problem, total = self.problem, trajectory.controls.new_zeros(())
         for group in problem.keyframe_groups:
-            states = problem.keyframe_states(group, trajectory.positions,
-                                             trajectory.final_positions)
+            states = trajectory.keyframe_states(problem, group)
             total = total + self.weight_value * (
                 (states.mean(dim=-2) - group.mean_target) ** 2).sum()
         return total

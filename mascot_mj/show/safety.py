@@ -22,6 +22,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
+from mascot_mj.io import unpack_states
 from mascot_mj.plan.transport import exact_plans
 from mascot_mj.scenario import Scenario, Shape
 from mascot_mj.show.baseline import Trajectory
@@ -157,11 +158,10 @@ def from_states(times: np.ndarray, states: np.ndarray, dt: float,
                 accelerations: np.ndarray | None = None) -> Trajectory:
     """A :class:`Trajectory` from states in the plan layout (T, N, 2d); accelerations default to
     the velocity change over each step / ``dt``."""
-    d = states.shape[-1] // 2
-    velocities = states[..., d:]
+    positions, velocities = unpack_states(states)
     if accelerations is None:
         accelerations = np.diff(velocities, axis=0) / dt
-    return Trajectory(times, states[..., :d], velocities, accelerations)
+    return Trajectory(times, positions, velocities, accelerations)
 
 
 def safety_report(scenario: Scenario, runs: dict[str, Trajectory], baseline: Trajectory, *,
