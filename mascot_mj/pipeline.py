@@ -241,8 +241,7 @@ def track_plan(directory: str | Path, *, mode: str | None = None, progress: bool
     with rundir.lock(directory, create=False) as directory:
         scenario, plan = load_run(directory)
         stamp = rundir.plan_stamp(directory)
-        positions = io.unpack_states(plan["states"])[0]
-        velocities = plan["states"][..., positions.shape[-1]:]
+        positions, velocities = io.unpack_states(plan["states"])
         arguments = (scenario, plan["controls"], positions, velocities)
         open_loop = track.track(*arguments, mode="open-loop", progress=False)
         tracked = track.track(*arguments, mode=mode, progress=progress)

@@ -55,6 +55,8 @@ BAD = {
                            "is not valid under any of the given schemas"),
     "count as a string": (lambda d: d["agents"].update(count="25"), "'25' is not of type"),
     "negative effort": (lambda d: d["costs"].update(effort=-1.0), "less than the minimum"),
+    "radius beyond the magnitudes": (lambda d: d["agents"].update(radius=1e12),
+                                     "greater than the maximum"),
     "unknown method": (lambda d: d.setdefault("optimiser", {}).update(method="newton"),
                        "is not one of"),
     "no agents": (lambda d: d.pop("agents"), "'agents' is a required property"),

@@ -159,8 +159,8 @@ class _AgentTemplate:
         # Fresh elements carry MuJoCo's defaults, as the scene's own do (arena.xml sets none).
         scratch = mujoco.MjSpec()
         fresh_body = scratch.worldbody.add_body()
-        fresh = {"body": fresh_body, "geom": fresh_body.add_geom(),
-                 "joint": fresh_body.add_joint(), "actuator": scratch.add_actuator()}
+        fresh = {"body": fresh_body, "joint": fresh_body.add_joint(),
+                 "actuator": scratch.add_actuator()}
 
         def entry(element, kind: str) -> tuple[str, dict[str, object]]:
             return element.name, _template_attributes(element, fresh[kind])

@@ -271,6 +271,14 @@ def predict_state(positions: np.ndarray, velocities: np.ndarray, controls: np.nd
     return x, v
 
 
+def feedback_command(u: np.ndarray, plan_x: np.ndarray, plan_v: np.ndarray, x: np.ndarray,
+                     v: np.ndarray, *, gains: tuple[float, float], bound: float) -> np.ndarray:
+    """The tracking law: ``u + kp (x_plan - x) + kv (v_plan - v)`` clipped to ``bound``, all
+    (N, d)."""
+    kp, kv = gains
+    return np.clip(u + kp * (plan_x - x) + kv * (plan_v - v), -bound, bound)
+
+
 def continue_plan(positions: np.ndarray, velocities: np.ndarray, controls: np.ndarray,
                   plan_positions: np.ndarray, plan_velocities: np.ndarray, *, gains: tuple,
                   bound: float, dt: float, substeps: int, integrator: str
@@ -288,13 +296,12 @@ def continue_plan(positions: np.ndarray, velocities: np.ndarray, controls: np.nd
     positions, velocities : np.ndarray
         (N, d) after the K steps.
     """
-    kp, kv = gains
     c = position_gain(dt=dt, substeps=substeps, integrator=integrator)
     x, v = positions.copy(), velocities.copy()
     commands = np.empty(np.shape(controls))
     for k, (u, xp, vp) in enumerate(zip(controls, plan_positions, plan_velocities,
                                         strict=True)):
-        commands[k] = np.clip(u + kp * (xp - x) + kv * (vp - v), -bound, bound)
+        commands[k] = feedback_command(u, xp, vp, x, v, gains=gains, bound=bound)
         x, v = x + dt * v + c * commands[k], v + dt * commands[k]
     return commands, x, v
 
@@ -533,14 +540,14 @@ class _Loop:
             self.unplanned_discovery))
         if reason is not None:
             self.start_resolve(step, reason, bar)
-        kp, kv = self.gains
-        command = self.controls[step] + kp * (self.plan_x[step] - x) + kv * (self.plan_v[step] - v)
-        bound = self.scenario.agents.max_accel
-        self.commands[step] = np.clip(command, -bound, bound)
-        self.simulator.step(self.commands[step] + self.disturbances.noise[step],
-                            forces=self.disturbances.forces[step])
-        self.positions.append(self.simulator.positions.copy())
-        self.velocities.append(self.simulator.velocities.copy())
+        self.commands[step] = feedback_command(
+            self.controls[step], self.plan_x[step], self.plan_v[step], x, v, gains=self.gains,
+            bound=self.scenario.agents.max_accel)
+        # The simulator's positions and velocities are fresh arrays at every step.
+        x, v = self.simulator.step(self.commands[step] + self.disturbances.noise[step],
+                                   forces=self.disturbances.forces[step])
+        self.positions.append(x)
+        self.velocities.append(v)
 
     def start_resolve(self, step: int, reason: str, bar: tqdm) -> None:
         """Start a re-solve at control ``step`` from the measured state, unless its planned

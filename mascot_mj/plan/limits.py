@@ -14,7 +14,6 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from mascot_mj.scenario import Scenario
 from mascot_mj.scenario.schema import SCHEMA
 
 #: Margin of the altitude term without a [safety] table: the schema's safety.margin default.
@@ -56,40 +55,25 @@ def separation_penalty(positions: torch.Tensor, min_distance: float) -> torch.Te
     return (excess(-torch.linalg.vector_norm(gaps, dim=-1), -min_distance) ** 2).sum()
 
 
-def applies(name: str, scenario: Scenario) -> bool:
-    """Whether the limit term ``name`` (separation, speed_limit, accel_limit, altitude) has a
-    bound to keep in ``scenario``: a ``[safety]`` table, or for altitude, altitude bounds in 3D."""
-    if name == "altitude":
-        low, high = scenario.altitude_bounds
-        return scenario.dimension == 3 and (low is not None or high is not None)
-    return scenario.safety is not None
+def speed_penalty(velocities: torch.Tensor, safety, *, dimension: int) -> torch.Tensor:
+    """Squared excess of velocities (S, N, d) over ``safety``'s horizontal (planar in 2D) and
+    vertical speed bounds, each ``safety.margin`` inside, summed: a () tensor."""
+    inside = 1.0 - safety.margin
+    total = (norm_excess(velocities[..., :2], inside * safety.max_speed_xy) ** 2).sum()
+    if dimension == 3:
+        total = total + (excess(velocities[..., 2].abs(), inside * safety.max_speed_z) ** 2).sum()
+    return total
 
 
-def penalty(name: str, scenario: Scenario, positions: torch.Tensor, velocities: torch.Tensor,
-            controls: torch.Tensor) -> torch.Tensor:
-    """The unweighted limit penalty ``name`` (one that :func:`applies`), a () tensor.
+def accel_penalty(controls: torch.Tensor, safety) -> torch.Tensor:
+    """Squared excess of |u| for controls (S, N, d) over ``safety.max_accel`` less the margin."""
+    return (norm_excess(controls, (1.0 - safety.margin) * safety.max_accel) ** 2).sum()
 
-    Parameters
-    ----------
-    positions, velocities : torch.Tensor
-        States x_1 .. x_S and v_1 .. v_S, (S, N, d).
-    controls : torch.Tensor
-        Accelerations (S, N, d).
-    """
-    safety = scenario.safety
-    if name == "separation":
-        return separation_penalty(positions, safety.min_distance * (1.0 + safety.margin))
-    if name == "speed_limit":
-        inside = 1.0 - safety.margin
-        total = (norm_excess(velocities[..., :2], inside * safety.max_speed_xy) ** 2).sum()
-        if scenario.dimension == 3:
-            total = total + (excess(velocities[..., 2].abs(), inside * safety.max_speed_z) ** 2
-                             ).sum()
-        return total
-    if name == "accel_limit":
-        return (norm_excess(controls, (1.0 - safety.margin) * safety.max_accel) ** 2).sum()
-    low, high = scenario.altitude_bounds
-    margin = DEFAULT_MARGIN if safety is None else safety.margin
+
+def altitude_penalty(positions: torch.Tensor, low: float | None, high: float | None, *,
+                     margin: float) -> torch.Tensor:
+    """Squared excursion of heights (positions (S, N, 3)) below ``low`` or above ``high``, each
+    ``margin`` inside: a () tensor."""
     heights = positions[..., 2]
     total = heights.new_zeros(())
     if low is not None:

@@ -265,15 +265,18 @@ class KeyframeHold(ElementwiseTerm):
 
 
 class LimitTerm(ElementwiseTerm):
-    """A soft show limit of :mod:`mascot_mj.plan.limits`, costed when its bound is set."""
+    """A soft show limit (:mod:`mascot_mj.plan.limits`) of the ``[safety]`` table, costed
+    when the scenario has one: ``dt`` x its :meth:`penalty`."""
 
     def applies(self) -> bool:
-        return super().applies() and limits.applies(self.name, self.problem.scenario)
+        return super().applies() and self.problem.scenario.safety is not None
 
     def value(self, trajectory: Trajectory) -> torch.Tensor:
-        return self.weight_value * trajectory.dt * limits.penalty(
-            self.name, self.problem.scenario, trajectory.path, trajectory.path_velocities,
-            trajectory.controls)
+        return self.weight_value * trajectory.dt * self.penalty(trajectory)
+
+    def penalty(self, trajectory: Trajectory) -> torch.Tensor:
+        """The unweighted penalty over the path, a () tensor."""
+        raise NotImplementedError
 
 
 @COST_TERMS.register
@@ -282,6 +285,11 @@ class Separation(LimitTerm):
     weight = weight("weight of dt sum_s sum over pairs closer than safety.min_distance of the "
                     "squared shortfall")
 
+    def penalty(self, trajectory: Trajectory) -> torch.Tensor:
+        safety = self.problem.scenario.safety
+        return limits.separation_penalty(trajectory.path,
+                                         safety.min_distance * (1.0 + safety.margin))
+
 
 @COST_TERMS.register
 class SpeedLimit(LimitTerm):
@@ -289,19 +297,41 @@ class SpeedLimit(LimitTerm):
     weight = weight("weight of dt sum_s sum_i squared excess over safety.max_speed_xy and "
                     "max_speed_z")
 
+    def penalty(self, trajectory: Trajectory) -> torch.Tensor:
+        scenario = self.problem.scenario
+        return limits.speed_penalty(trajectory.path_velocities, scenario.safety,
+                                    dimension=scenario.dimension)
+
 
 @COST_TERMS.register
 class AccelLimit(LimitTerm):
     name = "accel_limit"
     weight = weight("weight of dt sum_s sum_i squared excess of |u| over safety.max_accel")
 
+    def penalty(self, trajectory: Trajectory) -> torch.Tensor:
+        return limits.accel_penalty(trajectory.controls, self.problem.scenario.safety)
+
 
 @COST_TERMS.register
 class Altitude(LimitTerm):
+    """Costed in 3D whenever there is a bound: the floor of ``arena.ground`` or the safety
+    altitudes (with or without a ``[safety]`` table)."""
+
     name = "altitude"
     weight = weight("weight of dt sum_s sum_i squared excursion below the floor (z < "
                     "agents.radius with arena.ground) or outside safety.min/max_altitude",
                     1000.0)
+
+    def applies(self) -> bool:
+        low, high = self.problem.scenario.altitude_bounds
+        return (self.weight_value > 0 and self.problem.scenario.dimension == 3
+                and (low is not None or high is not None))
+
+    def penalty(self, trajectory: Trajectory) -> torch.Tensor:
+        scenario = self.problem.scenario
+        margin = limits.DEFAULT_MARGIN if scenario.safety is None else scenario.safety.margin
+        return limits.altitude_penalty(trajectory.path, *scenario.altitude_bounds,
+                                       margin=margin)
 
 
 def cost_fields() -> dict[str, Field]:

@@ -34,9 +34,11 @@ _VECTOR = {"type": "array", "items": _NUMBER, "minItems": 2, "maxItems": 3}
 
 
 def _scalar(field: Field) -> dict[str, Any]:
-    kind = "integer" if field.kind == "int" else "number"
-    schema: dict[str, Any] = {"type": kind}
+    """An int, or a float within +-MAX_MAGNITUDE (the loader's bound on every float), within
+    the field's own bounds."""
+    schema: dict[str, Any] = {"type": "integer"} if field.kind == "int" else dict(_NUMBER)
     if field.minimum is not None:
+        schema.pop("minimum", None)
         schema["exclusiveMinimum" if field.strict_minimum else "minimum"] = field.minimum
     if field.maximum is not None:
         schema["maximum"] = field.maximum
