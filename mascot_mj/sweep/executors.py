@@ -169,7 +169,17 @@ def _await_server(context: multiprocessing.context.BaseContext) -> None:
 
 
 class Executor:
-    """A context manager with nothing to release unless a subclass says (a cluster, a pool)."""
+    """A registered executor: ``name`` (its ``--executor`` choice) and ``help``, built from the
+    CLI's options by :meth:`from_options`; a context manager with nothing to release unless a
+    subclass says (a cluster, a pool)."""
+
+    name: str
+    help: str
+
+    @classmethod
+    def from_options(cls, *, workers: int):
+        """The executor of the CLI's options (``workers`` defaults to the cores)."""
+        return cls(workers=workers)
 
     def __enter__(self):
         return self
@@ -189,11 +199,6 @@ class LocalExecutor(Executor):
 
     name = "local"
     help = "local worker processes"
-
-    @classmethod
-    def from_options(cls, *, workers: int) -> LocalExecutor:
-        """The executor of the CLI's options (``workers`` defaults to the cores)."""
-        return cls(workers=workers)
 
     def __init__(self, *, workers: int):
         if not isinstance(workers, int) or workers < 1:
@@ -263,14 +268,10 @@ class DaskExecutor(Executor):
     name = "dask"
     help = "a Dask LocalCluster (or, with --scheduler, a running cluster)"
 
-    @classmethod
-    def from_options(cls, *, workers: int) -> DaskExecutor:
-        if workers < 1:
-            raise MascotError(f"--workers must be a positive integer, got {workers}")
-        return cls(workers=workers)
-
     def __init__(self, *, workers: int | None = None, scheduler: str | None = None,
                  timeout: float = 10.0):
+        if workers is not None and workers < 1:
+            raise MascotError(f"--workers must be a positive integer, got {workers}")
         if scheduler is not None:
             check_scheduler(scheduler)
             check_timeout(timeout)
