@@ -24,7 +24,7 @@ PIP_TORCH = $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX)) "$(TORCH_SPEC)"
 # spinning two OpenMP threads each on two cores were measured 10x slower.
 PYTEST = OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} $(1)/python -m pytest
 
-.PHONY: setup demo all test test-all test-latest test-mujoco-oldest lock bench lint clean
+.PHONY: setup demo all test test-all test-latest test-mujoco-oldest lock bench lint docs docs-quick clean
 
 setup: $(STAMP)
 
@@ -59,7 +59,7 @@ test-latest:
 	$(LATEST_VENV)/bin/pip install --quiet $(PIP_TORCH)
 	$(LATEST_VENV)/bin/pip freeze | grep -i "^torch==" > $(LATEST_VENV)/torch.txt
 	$(LATEST_VENV)/bin/pip install --quiet --upgrade --upgrade-strategy eager \
-		--constraint $(LATEST_VENV)/torch.txt -e ".[test,dask]"
+		--constraint $(LATEST_VENV)/torch.txt -e ".[test,dask,docs]"
 	$(LATEST_VENV)/bin/pip list --format freeze > $(LATEST_VENV)/versions.txt
 	$(call PYTEST,$(LATEST_VENV)/bin) -m "not slow" -n $(WORKERS) -p no:cacheprovider
 
@@ -81,7 +81,7 @@ lock:
 	$(VENV)-lock/bin/pip install --quiet "pip-tools==7.6.2"
 	echo "$(TORCH_SPEC)" > $(VENV)-lock/torch.txt
 	CUSTOM_COMPILE_COMMAND="make lock" $(VENV)-lock/bin/pip-compile --quiet --upgrade \
-		--extra test --extra dask --strip-extras --no-emit-index-url --no-emit-find-links \
+		--extra test --extra dask --extra docs --strip-extras --no-emit-index-url --no-emit-find-links \
 		--unsafe-package torch --constraint $(VENV)-lock/torch.txt \
 		$(if $(TORCH_INDEX),--extra-index-url $(TORCH_INDEX)) --output-file $(LOCK) pyproject.toml
 	rm -rf $(VENV)-lock
@@ -97,8 +97,18 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_mujoco_releases.py
 	$(BIN)/python benchmarks/bench_keyframes.py
 
+# The documentation site into docs/_build/html: generated pages rewritten, the gallery and the
+# notebook executed; any warning (a broken link, an unknown reference, a failing example) fails.
+docs: $(STAMP)
+	OMP_NUM_THREADS=1 MUJOCO_GL=$${MUJOCO_GL:-egl} $(BIN)/python -m sphinx -W --keep-going -n \
+		-b html docs docs/_build/html
+
+# The prose only, for editing it: no gallery, no notebook run (still warnings as errors).
+docs-quick: $(STAMP)
+	MASCOT_DOCS_QUICK=1 $(BIN)/python -m sphinx -W --keep-going -n -b html docs docs/_build/quick
+
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
 clean:
-	rm -rf $(OUT) .pytest_cache
+	rm -rf $(OUT) .pytest_cache docs/_build docs/auto_examples docs/jupyter_execute
