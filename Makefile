@@ -20,8 +20,8 @@ WORKERS ?= 2
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.mascot-installed
 PIP_TORCH = $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX)) "$(TORCH_SPEC)"
-# One torch thread per test process: the problems in the suite are small, and two processes
-# spinning two OpenMP threads each on two cores were measured 10x slower.
+# One torch thread per test process: the problems in the suite are small, and processes that
+# each spin several OpenMP threads on the same cores oversubscribe them.
 PYTEST = OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} $(1)/python -m pytest
 
 .PHONY: setup demo all test test-all test-latest test-mujoco-oldest lock bench lint docs docs-quick clean
@@ -86,16 +86,21 @@ lock:
 		$(if $(TORCH_INDEX),--extra-index-url $(TORCH_INDEX)) --output-file $(LOCK) pyproject.toml
 	rm -rf $(VENV)-lock
 
+# Every benchmark but bench_startup.py, which compares with another checkout (--baseline DIR).
+# Each writes benchmarks/results/NAME.json, from which the docs' benchmarks page is generated.
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_optimiser.py
-	$(BIN)/python benchmarks/bench_tracking.py
-	$(BIN)/python benchmarks/bench_render.py
-	$(BIN)/python benchmarks/bench_separation.py
-	$(BIN)/python benchmarks/bench_memory.py
-	$(BIN)/python benchmarks/bench_scene.py
-	$(BIN)/python benchmarks/bench_sweep.py
-	$(BIN)/python benchmarks/bench_mujoco_releases.py
+	OMP_NUM_THREADS=1 $(BIN)/python benchmarks/bench_tracking.py
+	OMP_NUM_THREADS=1 $(BIN)/python benchmarks/bench_tracking.py --parts
+	OMP_NUM_THREADS=1 $(BIN)/python benchmarks/bench_render.py
+	OMP_NUM_THREADS=1 $(BIN)/python benchmarks/bench_separation.py
+	OMP_NUM_THREADS=1 $(BIN)/python benchmarks/bench_memory.py
+	OMP_NUM_THREADS=1 $(BIN)/python benchmarks/bench_scene.py
+	OMP_NUM_THREADS=1 $(BIN)/python benchmarks/bench_sweep.py
+	OMP_NUM_THREADS=1 $(BIN)/python benchmarks/bench_mujoco_releases.py
 	$(BIN)/python benchmarks/bench_keyframes.py
+	$(BIN)/python benchmarks/bench_show.py
+	OMP_NUM_THREADS=1 $(BIN)/python benchmarks/bench_scale.py --quick --evaluations 3
 
 # The documentation site into docs/_build/html: generated pages rewritten, the gallery and the
 # notebook executed; any warning (a broken link, an unknown reference, a failing example) fails.

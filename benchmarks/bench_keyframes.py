@@ -31,6 +31,7 @@ from unittest import mock
 
 import numpy as np
 import torch
+from record import Record, Table
 
 from mascot_mj.plan.costs import Problem
 from mascot_mj.plan.transport import ExactTransport, References
@@ -109,7 +110,7 @@ def seconds_per_evaluation(objective, controls: torch.Tensor, repeats: int
     return statistics.median(times[1:]), value.item(), gradient
 
 
-def row(family: str, keyframes: int, repeats: int) -> None:
+def row(table: Table, family: str, keyframes: int, repeats: int) -> None:
     points = FAMILIES[family]
     lifted = keyframes * points > load.MAX_POINTS
     document = show(keyframes, points)
@@ -133,9 +134,8 @@ def row(family: str, keyframes: int, repeats: int) -> None:
     assert abs(value - loop_value) <= 1e-12 * abs(loop_value)
     assert (gradient - loop_gradient).abs().max() <= 1e-12 * loop_gradient.abs().max()
     label = f"{family}{' (limit lifted)' if lifted else ''}"
-    print(f"{label:26s} {keyframes:6d} {loaded:8.2f} {checks:8.3f} {looped_checks:8.3f} "
-          f"{looped_checks / checks:6.1f}x {batched:8.3f} {looped:8.3f} {looped / batched:6.1f}x",
-          flush=True)
+    table.add(label, keyframes, loaded, checks, looped_checks, looped_checks / checks, batched,
+              looped, looped / batched)
 
 
 def main() -> None:
@@ -143,12 +143,19 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[100, 1000, 10000])
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
-    print(f"{AGENTS} agents; seconds; 'loop' = one keyframe at a time, measured in this run")
-    print(f"{'family':26s} {'frames':>6s} {'load':>8s} {'checks':>8s} {'loop':>8s} "
-          f"{'ratio':>7s} {'eval':>8s} {'loop':>8s} {'ratio':>7s}")
+    record = Record(__file__, __doc__)
+    table = record.table("Shows of many keyframes against the per-keyframe loop", [
+        ("family", "", 25), ("keyframes", "d"), ("load (s)", ".2f"), ("checks (s)", ".3f"),
+        ("looped checks (s)", ".3f"), ("checks: looped / batched", ".1f"),
+        ("evaluation (s)", ".3f"), ("looped evaluation (s)", ".3f"),
+        ("evaluation: looped / batched", ".1f")],
+        note=f"{AGENTS} agents; an evaluation is the objective and its gradient, the median of "
+        f"{args.repeats} after a warm-up (the looped one: one after its warm-up); looped = one "
+        "keyframe at a time, measured in the same run")
     for family in FAMILIES:
         for keyframes in args.sizes:
-            row(family, keyframes, args.repeats)
+            row(table, family, keyframes, args.repeats)
+    record.write()
 
 
 if __name__ == "__main__":

@@ -14,6 +14,8 @@ import json
 import subprocess
 import sys
 
+from record import Record
+
 CASES = {
     "N=400 ring, S=40, congestion, lbfgs": {
         "agents.count": 400, "grid": (20, 20), "ring": 400, "steps": 40, "congestion": 1.0,
@@ -58,13 +60,18 @@ print(json.dumps({"estimate": estimate, "peak": peak}))
 
 
 def main() -> None:
-    print(f"{'case':40s} {'estimate':>10s} {'measured':>10s} {'ratio':>6s}")
+    record = Record(__file__, __doc__)
+    table = record.table("Estimate against measured peak", [
+        ("case", "", 36), ("estimate (MB)", ".0f"), ("measured peak (MB)", ".0f"),
+        ("estimate / measured", ".2f")], note="peak resident memory (`ru_maxrss`) of a fresh "
+        "interpreter that loads, optimises for 3 iterations and replays the case")
     for name, case in CASES.items():
         result = subprocess.run([sys.executable, "-c", CHILD, json.dumps(case)],
                                 capture_output=True, text=True, check=True)
         figures = json.loads(result.stdout.strip().splitlines()[-1])
-        print(f"{name:40s} {figures['estimate'] / 1e6:8.0f} MB {figures['peak'] / 1e6:8.0f} MB "
-              f"{figures['estimate'] / figures['peak']:6.2f}")
+        table.add(name, figures["estimate"] / 1e6, figures["peak"] / 1e6,
+                  figures["estimate"] / figures["peak"])
+    record.write()
 
 
 if __name__ == "__main__":

@@ -9,18 +9,13 @@ agents meet where their lines cross; the figure is wall-clock microseconds per p
 the median over ``--repeats`` replays.
 
     python benchmarks/bench_mujoco_releases.py [--releases 4.0.1 4.1.0] [--repeats 3]
-        [--json benchmarks/results/mujoco_releases.json]
-
-``--json`` writes the figures with the command, commit, machine and date they were measured on.
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -28,6 +23,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from record import Record
 
 from mascot_mj.scenario import load_scenario
 from mascot_mj.show.baseline import baseline_controls
@@ -80,16 +76,16 @@ def main() -> None:
     parser.add_argument("--releases", nargs=2, default=RELEASES, metavar="VERSION")
     parser.add_argument("--scenarios", nargs="+", default=SCENARIOS)
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     parser.add_argument("--cache", type=Path,
                         default=Path(tempfile.gettempdir()) / "mascot-mj-mujoco-releases")
     args = parser.parse_args()
     folders = {release: install(release, args.cache) for release in args.releases}
     old, new = args.releases
-    print(f"microseconds per physics step, median of {args.repeats} replays "
-          f"(straight-line baseline controls, contacts on)")
-    print(f"{'scenario':24s} {old:>10s} {new:>10s} {old + ' / ' + new:>16s}")
-    rows = []
+    record = Record(__file__, __doc__)
+    table = record.table("Microseconds per physics step", [
+        ("scenario", "", 24), (f"mujoco {old}", ".1f"), (f"mujoco {new}", ".1f"),
+        (f"{old} / {new}", ".2f")], note=f"median of {args.repeats} replays, each in a fresh "
+        "interpreter, the releases taking turns; straight-line baseline controls, contacts on")
     with tempfile.TemporaryDirectory() as scratch:
         for name in args.scenarios:
             controls = Path(scratch) / f"{name}.npy"
@@ -103,26 +99,8 @@ def main() -> None:
                                          f"{figure['version']}")
                     times[release].append(figure["us_per_step"])
             medians = {release: statistics.median(values) for release, values in times.items()}
-            print(f"{name:24s} {medians[old]:10.1f} {medians[new]:10.1f} "
-                  f"{medians[old] / medians[new]:15.2f}x")
-            rows.append({"scenario": name, "us_per_step": medians, "samples": times})
-    if args.json:
-        write_record(args.json, rows, repeats=args.repeats)
-
-
-def write_record(path: Path, rows: list[dict], *, repeats: int) -> None:
-    """The figures with what they were measured on, as JSON."""
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                            cwd=Path(__file__).parent).stdout.strip() or None
-    record = {"benchmark": Path(__file__).name, "command": " ".join(sys.argv),
-              "commit": commit, "date": datetime.datetime.now(datetime.UTC).isoformat(
-                  timespec="seconds"),
-              "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
-                          "python": platform.python_version(),
-                          "load_average": list(os.getloadavg())},
-              "repeats": repeats, "rows": rows}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
+            table.add(name, medians[old], medians[new], medians[old] / medians[new])
+    record.write()
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import ot
 import torch
+from record import Record
 
 from mascot_mj import pipeline
 from mascot_mj.plan import optimise
@@ -41,6 +42,10 @@ PAPER_SCENARIOS = ("circle-in-circle", "split", "flying-v", "pincer", "pincer-co
 TERMINAL_ONLY = ("circle-in-circle", "split")
 #: Shipped scenarios up to this many agents are solved to convergence here.
 PAPER_SCALE_AGENTS = 50
+#: The columns of a solve's row (:func:`solve_row`), after a label column.
+SOLVE_COLUMNS = [("method", ""), ("iterations", "d"), ("evaluations", "d"), ("seconds", ".2f"),
+                 ("ms per iteration", ".2f"), ("stop", "", 10), ("relative gradient", ".1e"),
+                 ("converged", "", 9), ("J", ".6g")]
 
 
 def paper_style_cost(scenario, controls: torch.Tensor) -> torch.Tensor:
@@ -109,13 +114,10 @@ def adam_iteration(controls: torch.Tensor, cost_function):
     return step
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=30)
-    parser.add_argument("--skip-cold", action="store_true",
-                        help="skip the fresh-process solves")
-    args = parser.parse_args()
-
+def iteration_against_paper(record: Record, repeats: int) -> None:
+    """Check that ours and the paper-style loop give the same J on ``flying-v-obstacle``, then
+    time one iteration of each (median of ``repeats``, a tenth of them for the slow baseline)
+    with the torch thread count a solve of this problem uses."""
     scenario = pipeline.load(SCENARIO)
     problem = Problem(scenario)
     controls = torch.tensor(np.random.default_rng(0).normal(scale=1.0, size=problem.shape),
@@ -123,26 +125,49 @@ def main() -> None:
     ours, _, _ = problem.evaluate(controls)
     baseline = paper_style_cost(scenario, controls)
     relative = abs(ours.item() - baseline.item()) / abs(baseline.item())
-    print(f"{SCENARIO}: N = {scenario.agents.count}, S = {scenario.horizon.steps}, "
-          f"substeps = {scenario.horizon.substeps}")
-    print(f"J at the same controls: ours {ours.item():.12g}, baseline {baseline.item():.12g}, "
-          f"relative difference {relative:.1e} ({'ok' if relative < 1e-9 else 'MISMATCH'})")
+    table = record.table("Same cost at the same controls", [
+        ("scenario", "", 18), ("N", "d"), ("S", "d"), ("substeps", "d"), ("J ours", ".12g"),
+        ("J paper-style", ".12g"), ("relative difference", ".1e")],
+        note="random controls; the iterations are timed only when the relative "
+        "difference is below 1e-9")
+    table.add(SCENARIO, scenario.agents.count, scenario.horizon.steps, scenario.horizon.substeps,
+              ours.item(), baseline.item(), relative)
     if relative >= 1e-9:
         raise SystemExit("the two costs disagree; the timing comparison would be meaningless")
 
+    baseline_repeats = max(3, repeats // 10)
     with optimise.intra_op_threads(problem):
         ours_seconds = time_iterations(
-            adam_iteration(controls, lambda: problem.evaluate(controls)[0]), args.repeats)
+            adam_iteration(controls, lambda: problem.evaluate(controls)[0]), repeats)
         baseline_seconds = time_iterations(
             adam_iteration(controls, lambda: paper_style_cost(scenario, controls)),
-            max(3, args.repeats // 10))
-    print(f"one iteration (cost + gradient + Adam step), median: ours {ours_seconds * 1e3:.2f} "
-          f"ms, paper-style {baseline_seconds * 1e3:.1f} ms, ratio "
-          f"{baseline_seconds / ours_seconds:.1f}x (target >= 50x)")
+            baseline_repeats)
+    table = record.table("One iteration against the paper-style loop", [
+        ("ours (ms)", ".2f"), ("paper-style (ms)", ".1f"), ("paper-style / ours", ".1f")],
+        note=f"cost, gradient and Adam step; medians of {repeats} (paper-style: "
+        f"{baseline_repeats}) after two warm-up calls; target: at least 50")
+    table.add(ours_seconds * 1e3, baseline_seconds * 1e3, baseline_seconds / ours_seconds)
 
-    print("\ntime to a converged plan (shipped settings):")
-    print(f"{'scenario':31s} {'method':6s} {'iters':>6s} {'evals':>6s} {'seconds':>8s} "
-          f"{'ms/iter':>8s} {'stop':12s} {'rel. grad':>9s} {'conv':5s} {'J':>12s}")
+
+def solve_row(solution) -> tuple:
+    """A solve's figures in the order of :data:`SOLVE_COLUMNS`."""
+    return (solution.method, solution.iterations, solution.evaluations, solution.wall_seconds,
+            solution.wall_seconds / max(solution.iterations, 1) * 1e3, solution.stop_reason,
+            solution.relative_gradient, solution.converged, solution.costs["total"])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--skip-cold", action="store_true",
+                        help="skip the fresh-process solves")
+    args = parser.parse_args()
+    record = Record(__file__, __doc__)
+    iteration_against_paper(record, args.repeats)
+
+    table = record.table("Time to a converged plan", [("scenario", "", 22), *SOLVE_COLUMNS],
+                         note=f"every shipped scenario up to {PAPER_SCALE_AGENTS} agents, "
+                         "shipped settings, solved in this process")
     warm = {}
     for name in shipped_scenarios():
         scenario = pipeline.load(name)
@@ -150,36 +175,32 @@ def main() -> None:
             continue  # bench_scale.py, bench_show.py and bench_tracking.py time the large ones
         solution = solve(Problem(scenario), progress=False)
         warm[name] = solution.wall_seconds
-        print_solve(name, solution)
+        table.add(name, *solve_row(solution))
 
-    print("\nmethods with their defaults on the terminal-only scenarios (J / L-BFGS's J - 1):")
+    table = record.table("Methods on the terminal-only scenarios", [
+        ("scenario", "", 16), *SOLVE_COLUMNS, ("J / J of L-BFGS - 1", "+.1e")],
+        note="each method with its default settings")
     for name in TERMINAL_ONLY:
         best = None
         for method in ("lbfgs", "gd", "adam"):
             solution = solve(Problem(pipeline.load(name, overrides={
                 "optimiser.method": method})), progress=False)
             best = best or solution.costs["total"]
-            print_solve(name, solution, f"  {solution.costs['total'] / best - 1:+.1e}")
+            table.add(name, *solve_row(solution), solution.costs["total"] / best - 1)
 
     if not args.skip_cold:
-        cold_solves(warm)
+        cold_solves(record, warm)
+    record.write()
 
 
-def print_solve(label: str, solution, suffix: str = "") -> None:
-    print(f"{label:31s} {solution.method:6s} {solution.iterations:6d} {solution.evaluations:6d} "
-          f"{solution.wall_seconds:8.2f} "
-          f"{solution.wall_seconds / max(solution.iterations, 1) * 1e3:8.2f} "
-          f"{solution.stop_reason:12s} {solution.relative_gradient:9.1e} "
-          f"{str(solution.converged):5s} {solution.costs['total']:12.6g}{suffix}")
-
-
-def cold_solves(warm: dict[str, float]) -> None:
+def cold_solves(record: Record, warm: dict[str, float]) -> None:
     """``mascot-mj optimise NAME`` in fresh processes: the report's solve time, the same solve
     warm in this process (the difference is the one-off toll of a fresh process), and the whole
     process's wall time (imports, scenario, solve, writing)."""
-    print("\ncold: mascot-mj optimise NAME --out DIR --quiet, each in a fresh process")
-    print(f"{'scenario':24s} {'plan.wall_seconds':>17s} {'warm here':>10s} "
-          f"{'process seconds':>16s} {'stop':12s}")
+    table = record.table("Cold solves", [
+        ("scenario", "", 18), ("plan.wall_seconds", ".2f"), ("warm here (s)", ".2f"),
+        ("process (s)", ".2f"), ("stop", "")],
+        note="`mascot-mj optimise NAME --out DIR --quiet`, each in a fresh process")
     command = [sys.executable, "-m", "mascot_mj"]
     for name in PAPER_SCENARIOS:
         with tempfile.TemporaryDirectory() as out:
@@ -188,8 +209,7 @@ def cold_solves(warm: dict[str, float]) -> None:
                            stdout=subprocess.DEVNULL)
             process = time.perf_counter() - started
             plan = json.loads((Path(out) / "report.json").read_text())["plan"]
-        print(f"{name:24s} {plan['wall_seconds']:17.2f} {warm[name]:10.2f} {process:16.2f} "
-              f"{plan['stop_reason']:12s}")
+        table.add(name, plan["wall_seconds"], warm[name], process, plan["stop_reason"])
 
 
 if __name__ == "__main__":

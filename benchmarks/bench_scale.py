@@ -40,7 +40,8 @@ import torch
 from scipy.optimize import linear_sum_assignment
 
 sys.path.insert(0, str(Path(__file__).parent))
-from bench_optimiser import adam_iteration, paper_style_cost, time_iterations  # noqa: E402
+from bench_optimiser import iteration_against_paper  # noqa: E402
+from record import Record  # noqa: E402
 
 from mascot_mj import pipeline  # noqa: E402
 from mascot_mj.plan import Problem, solve  # noqa: E402
@@ -200,21 +201,6 @@ def _child(*arguments: str) -> dict:
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
-def paper_ratio(repeats: int) -> None:
-    scenario = pipeline.load("flying-v-obstacle")
-    problem = Problem(scenario)
-    controls = torch.tensor(np.random.default_rng(0).normal(scale=1.0, size=problem.shape),
-                            requires_grad=True)
-
-    ours = time_iterations(adam_iteration(controls, lambda: problem.evaluate(controls)[0]),
-                           repeats)
-    baseline = time_iterations(
-        adam_iteration(controls, lambda: paper_style_cost(scenario, controls)),
-        max(3, repeats // 10))
-    print(f"N = 25 full-cost iteration (flying-v-obstacle): ours {ours * 1e3:.2f} ms, "
-          f"paper-style {baseline * 1e3:.1f} ms, ratio {baseline / ours:.1f}x (target >= 50x)")
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="sizes up to 400, no N = 1000 "
@@ -234,12 +220,15 @@ def main() -> None:
         print(json.dumps(assignment_engines(args.assignments, args.evaluations)))
         return
 
-    paper_ratio(repeats=10 if args.quick else 30)
+    record = Record(__file__, __doc__)
+    iteration_against_paper(record, repeats=10 if args.quick else 30)
     sizes = [n for n in SIZES if n <= 400] if args.quick else SIZES
-    print(f"\nper evaluation (cost + gradient), S = 100, M = N running shape, congestion; "
-          f"median of {args.evaluations} after a cold first one:")
-    print(f"{'N':>5s} {'solver':9s} {'first (s)':>10s} {'median (s)':>11s} {'peak RSS (GB)':>14s}"
-          f" {'vs fresh':>9s}")
+    table = record.table("Per evaluation, by transport solver", [
+        ("N", "d"), ("solver", ""), ("first (s)", ".3f"), ("median (s)", ".4f"),
+        ("peak RSS (GB)", ".2f"), ("fresh / this", ".1f")],
+        note=f"cost and gradient, S = 100, running shape = terminal shape (M = N), congestion; "
+        f"median of {args.evaluations} after a cold first one (one at N >= 1000 for fresh); "
+        "each configuration in its own process")
     for count in sizes:
         fresh = None
         for solver in SOLVERS:
@@ -247,38 +236,39 @@ def main() -> None:
             evaluations = 1 if solver == "fresh" and count >= 1000 else args.evaluations
             row = _child("--one", str(count), solver, "--evaluations", str(evaluations))
             if "error" in row:
-                print(f"{count:5d} {solver:9s} failed: {row['error']}")
+                table.remark(f"N = {count} {solver} failed: {row['error']}")
                 continue
             fresh = row["median"] if solver == "fresh" else fresh
-            ratio = f"{fresh / row['median']:8.1f}x" if fresh else ""
-            print(f"{count:5d} {solver:9s} {row['first']:10.3f} {row['median']:11.4f} "
-                  f"{row['peak_rss_gb']:14.2f} {ratio:>9s}")
+            table.add(count, solver, row["first"], row["median"], row["peak_rss_gb"],
+                      fresh / row["median"] if fresh else None)
 
-    print("\nseconds in the exact engine's plans per evaluation, assignments by lapx's batch "
-          "against the warm-started simplex (interleaved, same controls; median after a cold "
-          "first one):")
-    print(f"{'N':>5s} {'lapx':>9s} {'warm simplex':>13s} {'lapx / warm':>12s}")
+    table = record.table("Exact engine's plans: lapx batch against warm simplex", [
+        ("N", "d"), ("lapx (s)", ".3f"), ("warm simplex (s)", ".3f"), ("lapx / warm", ".2f")],
+        note="seconds in the plans per evaluation, the two interleaved along the same "
+        "controls; median after a cold first one")
     for count in [n for n in ASSIGNMENT_SIZES if n <= 400] if args.quick else ASSIGNMENT_SIZES:
         row = _child("--assignments", str(count), "--evaluations",
                      str(min(args.evaluations, 2) if count >= 700 else args.evaluations))
         if "error" in row:
-            print(f"{count:5d} failed: {row['error']}")
+            table.remark(f"N = {count} failed: {row['error']}")
             continue
         lapx, warm = row["lapx"]["median"], row["warm simplex"]["median"]
-        print(f"{count:5d} {lapx:9.3f} {warm:13.3f} {lapx / warm:12.2f}")
+        table.add(count, lapx, warm, lapx / warm)
 
     names = ["scale-200"] + ([] if args.quick else ["pincer-1000", "circle-in-circle-1000"])
-    print("\ntime to a converged plan (exact engine, shipped settings; targets: 10 s at 200, "
-          "5 min and 4 GB at 1000):")
-    print(f"{'scenario':24s} {'iters':>6s} {'evals':>6s} {'seconds':>8s} {'stop':12s} "
-          f"{'J':>12s} {'peak RSS (GB)':>14s}")
+    table = record.table("Time to a converged plan", [
+        ("scenario", "", 22), ("iterations", "d"), ("evaluations", "d"), ("seconds", ".1f"),
+        ("stop", "", 10), ("J", ".6g"), ("peak RSS (GB)", ".2f")],
+        note="exact engine, shipped settings, each in its own process; targets: 10 s at "
+        "N = 200, 5 minutes and 4 GB at N = 1000")
     for name in names:
         row = _child("--solve", name)
         if "error" in row:
-            print(f"{name:24s} failed: {row['error']}")
+            table.remark(f"{name} failed: {row['error']}")
             continue
-        print(f"{name:24s} {row['iterations']:6d} {row['evaluations']:6d} {row['seconds']:8.1f} "
-              f"{row['stop']:12s} {row['J']:12.6g} {row['peak_rss_gb']:14.2f}")
+        table.add(name, row["iterations"], row["evaluations"], row["seconds"], row["stop"],
+                  row["J"], row["peak_rss_gb"])
+    record.write()
 
 
 if __name__ == "__main__":

@@ -3,8 +3,7 @@
 For N = 25, 100, 400, 1000, 2000 agents on a square grid (planar, a ring of N reference
 markers) prints the median over a few repeats of :func:`~mascot_mj.physics.scene.build_spec`
 (agents copied from ``models/agent.xml`` into one spec), of ``MjSpec.compile`` and of both, and
-the time per agent, which stays flat when building is linear in N. The README quotes the
-quadratic ``MjSpec.attach`` route this replaced, measured by running this file on that code.
+the time per agent, which stays flat when building is linear in N.
 
     python benchmarks/bench_scene.py
 """
@@ -15,6 +14,8 @@ import math
 import statistics
 import time
 
+from record import Record
+
 from mascot_mj.physics.scene import build_spec
 from mascot_mj.scenario import resolve
 
@@ -23,20 +24,24 @@ REPEATS = 3
 
 
 def grid_scenario(count: int):
-    """``count`` agents on a near-square grid 0.3 m apart moving to a ring of ``count`` points."""
+    """``count`` agents on a near-square grid 0.3 m apart moving to a ring of ``count`` points
+    as far apart."""
     rows = max(r for r in range(1, math.isqrt(count) + 1) if count % r == 0)
     spacing = 0.3
     return resolve({
         "agents": {"count": count, "start": {"layout": "grid", "rows": rows,
                                              "cols": count // rows, "spacing": spacing}},
         "horizon": {"duration": 2.0, "steps": 100},
-        "terminal": {"shape": {"kind": "ring", "radius": spacing * count // rows,
+        "terminal": {"shape": {"kind": "ring", "radius": spacing * count / (2 * math.pi),
                                "count": count}},
     }, name=f"grid-{count}")
 
 
 def main() -> None:
-    print(f"{'N':>6s} {'build s':>9s} {'compile s':>10s} {'total s':>9s} {'us/agent':>9s}")
+    record = Record(__file__, __doc__)
+    table = record.table("Scene build and compile", [
+        ("N", "d"), ("build (s)", ".4f"), ("compile (s)", ".4f"), ("total (s)", ".4f"),
+        ("us per agent", ".1f")], note=f"seconds are medians of {REPEATS} repeats")
     for count in COUNTS:
         scenario = grid_scenario(count)
         builds, compiles = [], []
@@ -49,7 +54,8 @@ def main() -> None:
             compiles.append(time.perf_counter() - built)
         build, compiled = statistics.median(builds), statistics.median(compiles)
         total = build + compiled
-        print(f"{count:6d} {build:9.4f} {compiled:10.4f} {total:9.4f} {total / count * 1e6:9.1f}")
+        table.add(count, build, compiled, total, total / count * 1e6)
+    record.write()
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ import argparse
 import time
 
 import numpy as np
+from record import Record
 from scipy.spatial.distance import pdist
 
 from mascot_mj.metrics import min_centre_distance
@@ -37,14 +38,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--instants", type=int, default=400)
     args = parser.parse_args()
-    print(f"{'agents':>6s} {'instants':>8s} {'KD blocks':>10s} {'all pairs':>10s} {'ratio':>6s}")
+    record = Record(__file__, __doc__)
+    table = record.table("Smallest separation over a trajectory", [
+        ("agents", "d"), ("instants", "d"), ("KD blocks (ms)", ".1f"), ("all pairs (ms)", ".1f"),
+        ("all pairs / KD blocks", ".1f")])
     for count in (25, 200, 1000, 2000):
         positions = trajectory(count, args.instants)
         fast, fast_seconds = timed(min_centre_distance, positions)
         dense, dense_seconds = timed(lambda p: min(pdist(x).min() for x in p), positions)
         assert abs(fast - dense) <= 1e-12 * dense, (fast, dense)
-        print(f"{count:6d} {args.instants:8d} {fast_seconds * 1e3:8.1f} ms "
-              f"{dense_seconds * 1e3:8.1f} ms {dense_seconds / fast_seconds:6.1f}")
+        table.add(count, args.instants, fast_seconds * 1e3, dense_seconds * 1e3,
+                  dense_seconds / fast_seconds)
+    record.write()
 
 
 if __name__ == "__main__":

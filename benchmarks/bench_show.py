@@ -17,16 +17,17 @@ import tempfile
 import time
 
 import torch
+from record import Record, Table
 
 from mascot_mj import pipeline
 from mascot_mj.plan.costs import Problem
 from mascot_mj.show import baseline, safety
 
 
-def _timed(label: str, function, *args, **kwargs):
+def _timed(stages: Table, label: str, function, *args, **kwargs):
     started = time.perf_counter()
     result = function(*args, **kwargs)
-    print(f"{label:34s} {time.perf_counter() - started:8.2f} s")
+    stages.add(label, time.perf_counter() - started)
     return result
 
 
@@ -36,12 +37,10 @@ def main() -> None:
     parser.add_argument("--iterations", type=int)
     args = parser.parse_args()
     overrides = {} if args.iterations is None else {"optimiser.iterations": args.iterations}
-    scenario = _timed("load (shapes, checks)", pipeline.load, args.scenario,
+    record = Record(__file__, __doc__)
+    stages = record.table("Stages", [("stage", "", 32), ("seconds", ".2f")])
+    scenario = _timed(stages, "load (shapes, checks)", pipeline.load, args.scenario,
                       overrides=overrides)
-    horizon = scenario.horizon
-    print(f"{scenario.name}: N = {scenario.agents.count}, S = {horizon.steps}, "
-          f"T = {horizon.duration:g} s, {len(scenario.keyframes)} keyframes, "
-          f"{scenario.optimiser.method} x {scenario.optimiser.iterations}")
     problem = Problem(scenario)
     controls = problem.tensor(baseline.baseline_controls(scenario)).requires_grad_(True)
 
@@ -49,23 +48,34 @@ def main() -> None:
         total, _, _ = problem.evaluate(controls)
         total.backward()
 
-    _timed("cost + gradient (one evaluation)", evaluation)
+    _timed(stages, "cost + gradient (one evaluation)", evaluation)
     with tempfile.TemporaryDirectory() as out:
-        solution = _timed("optimise", pipeline.optimise, scenario, out, progress=False)
-        print(f"  {solution.iterations} iterations, {solution.evaluations} evaluations, "
-              f"stop: {solution.stop_reason}")
-        _timed("MuJoCo replay", pipeline.replay_plan, out)
-        _timed("tracking", pipeline.track_plan, out, progress=False)
-        report = _timed("safety check", pipeline.check_safety, out)
-    print("safety:", "all limits pass" if report["pass"] else
-          "FAIL " + ", ".join(report["failures"]))
+        solution = _timed(stages, "optimise", pipeline.optimise, scenario, out, progress=False)
+        _timed(stages, "MuJoCo replay", pipeline.replay_plan, out)
+        _timed(stages, "tracking", pipeline.track_plan, out, progress=False)
+        report = _timed(stages, "safety check", pipeline.check_safety, out)
+
+    horizon = scenario.horizon
+    table = record.table("The show", [
+        ("scenario", "", 10), ("N", "d"), ("S", "d"), ("T (s)", "g"), ("keyframes", "d"),
+        ("method", ""), ("iteration cap", "d"), ("iterations", "d"), ("evaluations", "d"),
+        ("stop", "", 10), ("safety", "")])
+    table.add(scenario.name, scenario.agents.count, horizon.steps, horizon.duration,
+              len(scenario.keyframes), scenario.optimiser.method, scenario.optimiser.iterations,
+              solution.iterations, solution.evaluations, solution.stop_reason,
+              "all limits pass" if report["pass"] else "FAIL " + ", ".join(report["failures"]))
+
     plan, line = report["comparison"]["plan"], report["comparison"]["baseline"]
-    print(f"{'':16s} {'plan':>10s} {'baseline':>10s} {'plan/baseline':>14s}")
-    for key in ("min_distance", "max_accel", "effort", "max_speed_xy", "max_speed_z"):
-        if key in plan:
-            print(f"{key:16s} {plan[key]:10.4g} {line[key]:10.4g} {plan[key] / line[key]:14.3f}")
     reference = safety.show_figures(scenario, baseline.straight_line_baseline(scenario))
     assert reference == line  # the report's baseline is the one defined here
+    table = record.table("Plan against the straight-line baseline", [
+        ("figure", "", 14), ("plan", ".4g"), ("baseline", ".4g"), ("plan / baseline", ".3f")],
+        note="the safety report's figures of the plan and of straight lines between "
+        "the same keyframes")
+    for key in ("min_distance", "max_accel", "effort", "max_speed_xy", "max_speed_z"):
+        if key in plan:
+            table.add(key, plan[key], line[key], plan[key] / line[key])
+    record.write()
 
 
 if __name__ == "__main__":

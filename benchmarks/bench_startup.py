@@ -8,22 +8,21 @@ turns, so a change in the machine's load falls on both; the figures are medians 
 seconds and their ratio.
 
     python benchmarks/bench_startup.py --baseline /tmp/base [--repeats 7]
-        [--command optimise circle-in-circle] [--json benchmarks/results/startup.json]
+        [--command optimise circle-in-circle]
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime
-import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from record import Record, describe
 
 HERE = Path(__file__).resolve().parents[1]
 
@@ -46,10 +45,10 @@ def main() -> int:
                         help="checkout of the baseline revision")
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--command", nargs="+", default=["optimise", "circle-in-circle"])
-    parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     if not (args.baseline / "mascot_mj" / "__init__.py").is_file():
         parser.error(f"--baseline {args.baseline}: not a mascot-mj checkout")
+    record = Record(__file__, __doc__)
     checkouts = {"baseline": args.baseline.resolve(), "this": HERE}
     seconds: dict[str, list[float]] = {name: [] for name in checkouts}
     for checkout in checkouts.values():  # warm the file cache for both, untimed
@@ -57,21 +56,17 @@ def main() -> int:
     for _ in range(args.repeats):
         for name, checkout in checkouts.items():
             seconds[name].append(timed(checkout, args.command))
-    medians = {name: statistics.median(values) for name, values in seconds.items()}
-    ratio = medians["this"] / medians["baseline"]
-    print(f"mascot-mj {' '.join(args.command)}, whole process, median of {args.repeats}:")
+    table = record.table("Whole process", [
+        ("checkout", "", 8), ("commit", "", 18), ("median (s)", ".3f"), ("min (s)", ".3f"),
+        ("max (s)", ".3f"), ("this / baseline", ".3f")],
+        note=f"`mascot-mj {' '.join(args.command)}`, median of {args.repeats} fresh processes, "
+        "one torch thread, the two checkouts taking turns")
+    baseline = statistics.median(seconds["baseline"])
     for name, values in seconds.items():
-        print(f"  {name:8s} {medians[name]:7.3f} s  (min {min(values):.3f}, max "
-              f"{max(values):.3f})")
-    print(f"  this / baseline = {ratio:.3f}")
-    if args.json:
-        revision = subprocess.run(["git", "-C", str(HERE), "rev-parse", "--short", "HEAD"],
-                                  capture_output=True, text=True).stdout.strip()
-        args.json.write_text(json.dumps({
-            "command": " ".join(sys.argv), "measured": " ".join(args.command),
-            "seconds": seconds, "medians": medians, "ratio": ratio, "commit": revision,
-            "machine": platform.platform(), "cores": os.cpu_count(),
-            "date": datetime.date.today().isoformat()}, indent=1) + "\n", encoding="utf-8")
+        median = statistics.median(values)
+        table.add(name, describe(checkouts[name]), median, min(values), max(values),
+                  median / baseline)
+    record.write()
     return 0
 
 

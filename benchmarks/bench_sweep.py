@@ -33,6 +33,7 @@ import time
 from pathlib import Path
 
 import tomli_w
+from record import Record
 
 from mascot_mj.sweep.executors import make_executor
 from mascot_mj.sweep.run import RESULTS_FILE, run_sweep
@@ -100,32 +101,35 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=600)
     parser.add_argument("--skip-dask", action="store_true")
     args = parser.parse_args()
+    record = Record(__file__, __doc__)
     document = _sweep_document(args.iterations)
     sweep, _ = sweep_from_document(document, folder=Path.cwd())
     cases = len(sweep.cases)
-    print(f"control: 2 busy-loop processes run {_control():.2f}x the work of 1 in the same "
-          "time (2.00 on two free cores)")
-    print(f"{cases} cases of pincer-congestion, {args.iterations} iterations each")
+    control = record.table("Control", [("2 processes / 1", ".2f")],
+                           note="the work 2 busy-loop processes do in the time 1 does alone: "
+                           "2.00 on two free cores")
+    control.add(_control())
     runs = [("local", 1), ("local", 2)] + ([] if args.skip_dask else [("dask", 2)])
     with tempfile.TemporaryDirectory() as temporary:
         folder = Path(temporary)
         sweep_file = folder / "sweep.toml"
         sweep_file.write_text(tomli_w.dumps(document))
-        for label, timed in (
-                ("in process", lambda kind, n: _timed_in_process(sweep, kind, n, folder)),
-                ("command", lambda kind, n: _timed_command(sweep_file, kind, n, folder,
+        for title, timed in (
+                ("In process", lambda kind, n: _timed_in_process(sweep, kind, n, folder)),
+                ("Command", lambda kind, n: _timed_command(sweep_file, kind, n, folder,
                                                            cases))):
+            table = record.table(title, [
+                ("executor", ""), ("workers", "d"), ("seconds", ".1f"),
+                ("local 1 worker / this", ".2f"), ("this / local 2 workers", ".2f")],
+                note=f"{cases} cases of pincer-congestion, {args.iterations} iterations each; "
+                "targets: local 1 / local 2 at least 1.7, Dask / local 2 at most 1.10")
             seconds = {}
             for kind, workers in runs:
                 seconds[kind, workers] = timed(kind, workers)
-                print(f"{label:10s} {kind:5s} {workers} worker{'s' if workers > 1 else ' '}: "
-                      f"{seconds[kind, workers]:6.1f} s", flush=True)
-            two = seconds["local", 2]
-            print(f"{label:10s} speed-up of 2 workers over 1: {seconds['local', 1] / two:.2f}x "
-                  "(target >= 1.7x)")
-            if ("dask", 2) in seconds:
-                print(f"{label:10s} Dask LocalCluster / local, 2 workers each: "
-                      f"{seconds['dask', 2] / two:.2f} (target <= 1.10)")
+            for (kind, workers), value in seconds.items():
+                table.add(kind, workers, value, seconds["local", 1] / value,
+                          value / seconds["local", 2])
+    record.write()
 
 
 if __name__ == "__main__":

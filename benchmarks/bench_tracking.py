@@ -15,7 +15,8 @@ optionally a receding ``tracking.horizon``. Printed per run: latency mode, re-so
 worst latency in control steps, the largest compute / simulated ratio of a re-solve
 (``max_resolve_seconds_per_simulated_second``) and the total (``real_time_ratio``), the terminal
 EMD and its ratio to the undisturbed plan's, agent-agent contacts, agents that touched a hidden
-obstacle and the deepest penetration, then the targets of issue 10 as PASS / FAIL.
+obstacle and the deepest penetration; then the targets of issue 10 that apply to each run, met
+or not, and the hidden obstacles each run discovered.
 
 Wall-clock figures depend on the machine's load: compare runs of one invocation only.
 
@@ -26,6 +27,8 @@ Wall-clock figures depend on the machine's load: compare runs of one invocation 
 from __future__ import annotations
 
 import argparse
+
+from record import Record
 
 from mascot_mj import metrics, pipeline
 from mascot_mj.physics.track import track, tracking_report
@@ -46,25 +49,29 @@ REAL_TIME = ("split-push", "flying-v-wind", "pincer-hidden-obstacle", "circle-he
              "flying-v-100-gusts")
 
 
-def parts() -> None:
+def parts(record: Record) -> None:
     names = [name for name, path in shipped_scenarios().items()
              if pipeline.load(path).disturbances
              or any(not o.modelled for o in pipeline.load(path).obstacles)]
-    print(f"{'scenario':24s} {'variant':15s} {'EMD (m^2)':>10s} {'x plan':>8s} "
-          f"{'resolves':>8s} {'solve s':>8s}")
+    table = record.table("What each part of the loop buys", [
+        ("scenario", "", 22), ("variant", "", 15), ("terminal EMD (m^2)", ".3g"),
+        ("EMD / plan's", ".2f"), ("re-solves", "d"), ("re-solve seconds", ".2f")],
+        note="the plan run among the disturbances; EMD / plan's is against the undisturbed "
+        "plan's terminal shape EMD")
+    warm_cold = []
     for name in names:
         scenario = pipeline.load(name)
         plan = solve(Problem(scenario), progress=False)
         plan_emd = metrics.terminal_shape_emd(scenario, plan.positions[-1])
-        print(f"{name:24s} {'undisturbed':15s} {plan_emd:10.3g} {1.0:8.2f}")
+        table.add(name, "undisturbed", plan_emd, 1.0, None, None)
         first_resolve = None
         for label, (overrides, mode) in VARIANTS.items():
             variant = pipeline.load(name, overrides=overrides)
             result = track(variant, plan.controls, plan.positions, plan.velocities, mode=mode,
                            progress=False)
             emd = metrics.terminal_shape_emd(variant, result.positions[-1])
-            print(f"{'':24s} {label:15s} {emd:10.3g} {emd / plan_emd:8.2f} "
-                  f"{len(result.resolves):8d} {result.resolve_seconds.sum():8.2f}")
+            table.add(name, label, emd, emd / plan_emd, len(result.resolves),
+                      result.resolve_seconds.sum())
             if label == "tracked" and result.resolves:
                 first_resolve = result.resolves[0]
         if first_resolve is not None:
@@ -72,8 +79,12 @@ def parts() -> None:
                                 velocities=first_resolve.velocities[0],
                                 steps=scenario.horizon.steps - first_resolve.step)
             cold = solve(remaining, progress=False)
-            print(f"{'':24s} first re-solve: {first_resolve.iterations} iterations warm, "
-                  f"{cold.iterations} cold")
+            warm_cold.append((name, first_resolve.iterations, cold.iterations))
+    table = record.table("First re-solve, warm-started against cold", [
+        ("scenario", "", 22), ("warm iterations", "d"), ("cold iterations", "d")],
+        note="the tracked run's first re-solve, and a cold solve of the same remaining problem")
+    for row in warm_cold:
+        table.add(*row)
 
 
 def _hidden_agents(scenario, report: dict) -> int:
@@ -81,8 +92,9 @@ def _hidden_agents(scenario, report: dict) -> int:
     return len({agent for agent, k in report["obstacle_contact_pairs"] if k in hidden})
 
 
-def _targets(name: str, label: str, report: dict, ratio: float, touched: int) -> list[str]:
-    """Issue 10's targets that apply to this run, as 'PASS target' / 'FAIL target'."""
+def _targets(name: str, label: str, report: dict, ratio: float, touched: int
+             ) -> list[tuple[str, bool]]:
+    """Issue 10's targets that apply to this run: (target, met) pairs."""
     checks = []
     if label.startswith("wall"):
         checks += [("all re-solves in time", report["all_applied_in_time"]),
@@ -95,25 +107,30 @@ def _targets(name: str, label: str, report: dict, ratio: float, touched: int) ->
                        ("EMD <= 1.25x plan", ratio <= 1.25)]
         if name == "flying-v-100-gusts":
             checks.append(("no agent-agent contact", report["agent_contacts"] == 0))
-    return [f"{'PASS' if ok else 'FAIL'} {what}" for what, ok in checks]
+    return checks
 
 
-def real_time(names: list[str], *, budget: float, horizon: float | None,
+def real_time(record: Record, names: list[str], *, budget: float, horizon: float | None,
               baseline: bool) -> None:
     wall = {"tracking.latency": "wall", "tracking.solve_budget": budget}
     runs = {"none": {}} if baseline else {}
     runs[f"wall {budget:g} s"] = wall
     if horizon is not None:
         runs[f"wall {budget:g} s, H {horizon:g} s"] = {**wall, "tracking.horizon": horizon}
-    print(f"{'scenario':24s} {'latency':20s} {'resolves':>8s} {'dropped':>7s} {'lat st':>6s} "
-          f"{'max c/s':>7s} {'total c/s':>9s} {'EMD':>9s} {'x plan':>6s} {'agent c':>7s} "
-          f"{'hidden':>6s} {'pen mm':>6s}")
+    table = record.table("The loop in real time", [
+        ("scenario", "", 22), ("latency", "", 16), ("re-solves", "d"), ("dropped", "d"),
+        ("latency (steps)", "d"), ("max compute / simulated", ".2f"),
+        ("total compute / simulated", ".2f"), ("terminal EMD (m^2)", ".4g"),
+        ("EMD / plan's", ".2f"), ("agent contacts", "d"), ("agents on hidden obstacle", "d"),
+        ("penetration (mm)", ".1f")],
+        note="compute / simulated: a re-solve's wall time over the simulated time it covers "
+        "(max: the largest; total: the whole run); latency (steps): the worst, in control steps")
+    targets, discoveries = [], []
     for name in names:
         scenario = pipeline.load(name)
         plan = solve(Problem(scenario), progress=False)
         plan_emd = metrics.terminal_shape_emd(scenario, plan.positions[-1])
-        print(f"{name:24s} {'undisturbed plan':20s} {'':8s} {'':7s} {'':6s} {'':7s} {'':9s} "
-              f"{plan_emd:9.4g} {1.0:6.2f}")
+        table.add(name, "undisturbed plan", *[None] * 5, plan_emd, 1.0, *[None] * 3)
         for label, overrides in runs.items():
             variant = pipeline.load(name, overrides=overrides)
             result = track(variant, plan.controls, plan.positions, plan.velocities,
@@ -121,20 +138,26 @@ def real_time(names: list[str], *, budget: float, horizon: float | None,
             report = tracking_report(variant, result, open_loop_terminal_shape_emd=float("nan"))
             emd = report["terminal_shape_emd"]
             touched = _hidden_agents(variant, report)
-            print(f"{'':24s} {label:20s} {report['resolves']:8d} {report['dropped_resolves']:7d} "
-                  f"{report['max_latency_steps']:6d} "
-                  f"{report['max_resolve_seconds_per_simulated_second']:7.2f} "
-                  f"{report['real_time_ratio']:9.2f} {emd:9.4g} {emd / plan_emd:6.2f} "
-                  f"{report['agent_contacts']:7d} {touched:6d} "
-                  f"{1e3 * report['max_penetration']:6.1f}")
-            for line in _targets(name, label, report, emd / plan_emd, touched):
-                print(f"{'':26s}{line}")
-            for found in report["discoveries"]:
-                size = ("kind differs" if found["size_error"] is None
-                        else f"{found['size_error']:.2g} m")
-                print(f"{'':26s}discovered obstacle {found['obstacle']} at {found['time']:.2f} s:"
-                      f" {found['estimate']['kind']}, centre error {found['centre_error']:.2g} m,"
-                      f" size error {size}")
+            table.add(name, label, report["resolves"], report["dropped_resolves"],
+                      report["max_latency_steps"],
+                      report["max_resolve_seconds_per_simulated_second"],
+                      report["real_time_ratio"], emd, emd / plan_emd, report["agent_contacts"],
+                      touched, 1e3 * report["max_penetration"])
+            targets += [(name, label, *target)
+                        for target in _targets(name, label, report, emd / plan_emd, touched)]
+            discoveries += [(name, label, found["obstacle"], found["time"],
+                             found["estimate"]["kind"], found["centre_error"],
+                             found["size_error"]) for found in report["discoveries"]]
+    table = record.table("Targets of issue 10", [
+        ("scenario", "", 22), ("latency", "", 16), ("target", "", 30), ("met", "", 5)])
+    for row in targets:
+        table.add(*row)
+    table = record.table("Hidden obstacles discovered", [
+        ("scenario", "", 22), ("latency", "", 16), ("obstacle", "d"), ("time (s)", ".2f"),
+        ("estimated kind", "", 14), ("centre error (m)", ".2g"), ("size error (m)", ".2g")],
+        note="a blank size error: the estimated kind differs from the obstacle's")
+    for row in discoveries:
+        table.add(*row)
 
 
 def main() -> None:
@@ -146,11 +169,14 @@ def main() -> None:
     parser.add_argument("--no-baseline", action="store_true",
                         help='skip the latency = "none" runs (unbudgeted re-solves)')
     args = parser.parse_args()
+    # The two parts keep their figures in separate files.
+    record = Record(__file__, __doc__, variant="parts" if args.parts else "")
     if args.parts:
-        parts()
+        parts(record)
     else:
-        real_time(args.names, budget=args.budget, horizon=args.horizon,
+        real_time(record, args.names, budget=args.budget, horizon=args.horizon,
                   baseline=not args.no_baseline)
+    record.write()
 
 
 if __name__ == "__main__":

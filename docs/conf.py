@@ -50,7 +50,8 @@ nb_execution_mode = "force"
 nb_execution_raise_on_error = True
 nb_execution_timeout = 600
 
-autodoc_default_options = {"members": True, "show-inheritance": False}
+# Any value, False included, switches an autodoc option on: leave show-inheritance out.
+autodoc_default_options = {"members": True}
 autodoc_typehints = "none"
 autosummary_generate = True
 numpydoc_show_class_members = False
@@ -75,10 +76,8 @@ sphinx_gallery_conf = {
 
 # MASCOT_DOCS_QUICK=1 (make docs-quick) builds the prose only: no gallery, no notebook run.
 if os.environ.get("MASCOT_DOCS_QUICK") == "1":
-    extensions.remove("sphinx_gallery.gen_gallery")
-    exclude_patterns.append("auto_examples")
+    sphinx_gallery_conf["plot_gallery"] = "False"
     nb_execution_mode = "off"
-    suppress_warnings = ["toc.not_readable"]
 
 
 def setup(app) -> None:

@@ -1,3 +1,3 @@
 """MASCOT: Multi-Agent Shape Control with Optimal Transport, validated in MuJoCo."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

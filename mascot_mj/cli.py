@@ -226,7 +226,9 @@ def _add_show_commands(commands) -> None:
     check.set_defaults(run=_cmd_check)
     export = commands.add_parser("export", help="trajectories as CSV or Skybrush JSON")
     export.add_argument("directory", type=Path, help="run directory")
-    export.add_argument("--format", choices=("csv", "skybrush-json"), default="csv")
+    from mascot_mj.show.export import FORMATS
+
+    export.add_argument("--format", choices=FORMATS, default=FORMATS[0])
     export.add_argument("--source", choices=pipeline.EXPORT_SOURCES, default="physics",
                         help="physics (tracked run, else the replay; default), simulation, "
                         "tracking or plan")
@@ -271,7 +273,7 @@ def _add_sweep_parser(commands) -> None:
 
     sweep = commands.add_parser("sweep", help="run a scenario over a grid of fields and seeds, "
                                 "locally or on a Dask cluster")
-    sweep.add_argument("sweep", type=Path, help="sweep file (.toml; see README, Sweeps)")
+    sweep.add_argument("sweep", type=Path, help="sweep file (.toml; see the sweeps guide)")
     # A string, not a Path: Path("") is ".", and an empty --out must be refused.
     sweep.add_argument("--out", required=True, help="sweep folder to write: new, or one "
                        "mascot-mj sweep wrote (never a run directory)")
@@ -293,7 +295,7 @@ def _add_sweep_parser(commands) -> None:
 
 def _add_solve_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--iterations", type=int, help="override optimiser.iterations")
-    parser.add_argument("--method", choices=("gd", "adam", "lbfgs"),
+    parser.add_argument("--method", choices=SCHEMA["optimiser"]["method"].choices,
                         help="override optimiser.method")
     parser.add_argument("--device", help="override optimiser.device (cpu, cuda, ...)")
     parser.add_argument("--seed", type=int, help="override seed")
@@ -348,7 +350,8 @@ def _parser() -> argparse.ArgumentParser:
         run=_cmd_list)
     schema = commands.add_parser("schema", help="every scenario field with unit and default")
     form = schema.add_mutually_exclusive_group()
-    form.add_argument("--markdown", action="store_true", help="as the README's Markdown table")
+    form.add_argument("--markdown", action="store_true",
+                      help="as a Markdown table (the scenario reference page)")
     form.add_argument("--json", action="store_true", help="as a JSON Schema, for editors")
     schema.set_defaults(run=_cmd_schema)
     optimise = commands.add_parser("optimise", help="solve a scenario into a run directory")
@@ -366,7 +369,7 @@ def _parser() -> argparse.ArgumentParser:
     track = commands.add_parser("track", help="follow a run's plan in MuJoCo, re-solving when "
                                 "the simulation diverges")
     track.add_argument("directory", type=Path, help="run directory written by optimise")
-    track.add_argument("--mode", choices=("divergence", "receding", "open-loop"),
+    track.add_argument("--mode", choices=SCHEMA["tracking"]["mode"].choices,
                        help="override tracking.mode")
     track.add_argument("--quiet", action="store_true", help="no progress bar")
     track.set_defaults(run=_cmd_track)

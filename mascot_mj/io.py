@@ -22,7 +22,7 @@ from mascot_mj.errors import MascotError
 
 SCENARIO_FILE = "scenario.toml"
 REPORT_FILE = "report.json"
-#: Random names tried for a temporary file before giving up (as :mod:`tempfile` does).
+#: Random names tried for a temporary file before giving up (as ``tempfile`` does).
 TEMPORARY_ATTEMPTS = 100
 
 
@@ -63,11 +63,13 @@ def write_npz(path: Path, **arrays: Any) -> None:
 
 
 def write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` (UTF-8) atomically."""
     with atomic_path(path) as temporary:
         temporary.write_text(text, encoding="utf-8")
 
 
 def write_toml(path: Path, document: dict) -> None:
+    """Write ``document`` to ``path`` as TOML, atomically."""
     write_text(path, tomli_w.dumps(document))
 
 

@@ -127,7 +127,7 @@ def load_run(directory: str | Path) -> tuple[Scenario, dict[str, np.ndarray]]:
     """The resolved scenario and the plan arrays of a run directory written by :func:`optimise`.
 
     The plan is checked against the scenario (:func:`mascot_mj.runcheck.check_plan`): a
-    damaged directory is a one-line :class:`MascotError` naming the file.
+    damaged directory is a one-line :class:`~mascot_mj.errors.MascotError` naming the file.
     """
     directory = Path(directory)
     if not directory.is_dir():
@@ -259,7 +259,7 @@ def track_plan(directory: str | Path, *, mode: str | None = None, progress: bool
 
 @dataclass(frozen=True)
 class VideoOptions:
-    """Overrides of the scenario's ``[video]`` table (:class:`~mascot_mj.scenario.Video`) for
+    """Overrides of the scenario's ``[video]`` table (:class:`~mascot_mj.scenario.load.Video`) for
     one render; None keeps the scenario's value. ``side_by_side`` adds ``plan_vs_physics.mp4``
     to the videos.
 
@@ -437,7 +437,7 @@ def check_safety(directory: str | Path, *, baseline_profile: str = "smooth") -> 
     and compare the plan with the straight-line baseline; writes the report's ``safety``
     section (see :func:`mascot_mj.show.safety.safety_report`). The directory is checked as
     :func:`render_run` checks it first: a damaged or foreign plan, sim.npz or track.npz is a
-    one-line :class:`MascotError` naming the file and the stage to re-run."""
+    one-line :class:`~mascot_mj.errors.MascotError` naming the file and the stage to re-run."""
     with rundir.lock(directory, create=False) as directory:
         return _check_safety(directory, baseline_profile=baseline_profile)
 

@@ -4,8 +4,8 @@ A registry maps a name (the ``kind`` a scenario file writes, a CLI choice) to th
 implements it. The schema, the CLI's choices, the documentation and the loader all read the
 registry, so a registered class is everywhere at once.
 
-Examples
---------
+A registry of one entry:
+
 >>> from mascot_mj.registry import Registry
 >>> solvers = Registry("transport solver")
 >>> @solvers.register
@@ -62,6 +62,7 @@ class Registry(Generic[T]):
         return tuple(self._entries)
 
     def items(self):
+        """(name, class) pairs, in registration order."""
         return self._entries.items()
 
     def __getitem__(self, name: str) -> type[T]:

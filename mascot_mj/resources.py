@@ -46,7 +46,7 @@ def shipped_scenarios() -> dict[str, Path]:
 
 
 def shipped_sweeps() -> dict[str, Path]:
-    """Shipped sweep files (pipelines/sweeps/*.toml) by name, sorted by name."""
+    """Shipped sweep files (``pipelines/sweeps/*.toml``) by name, sorted by name."""
     return {p.stem: p for p in sorted((pipelines_dir() / "sweeps").glob("*.toml"))}
 
 

@@ -36,9 +36,9 @@ def _describe(expected: Shape) -> str:
 
 def check_arrays(path: Path, arrays: Mapping[str, np.ndarray], expected: Mapping[str, Shape], *,
                  finite: Iterable[str] = (), integer: Iterable[str] = (), fix: str) -> None:
-    """Raise a one-line :class:`MascotError` naming ``path`` unless every key of ``expected`` is
-    present with that shape, the ``finite`` ones hold no NaN or infinity and the ``integer``
-    ones are integers; ``fix`` ends the message (what to re-run)."""
+    """Raise a one-line :class:`~mascot_mj.errors.MascotError` naming ``path`` unless every
+    key of ``expected`` is present with that shape, the ``finite`` ones hold no NaN or infinity
+    and the ``integer`` ones are integers; ``fix`` ends the message (what to re-run)."""
     missing = [key for key in expected if key not in arrays]
     if missing:
         raise MascotError(f"{path} lacks {', '.join(missing)}; it is damaged or was not written "

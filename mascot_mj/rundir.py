@@ -41,8 +41,8 @@ from mascot_mj.errors import MascotError
 PLAN_FILE = "plan.npz"
 #: Key of the stamp in derived .npz files and report sections: the SHA-256 (hex) of plan.npz.
 STAMP_KEY = "plan_sha256"
-#: What :func:`io.atomic_path` names its temporary files, ``.NAME.XXXXXXXX.part.EXT``, and
-#: :func:`make_staging` its folders, ``.NAME.XXXXXXXX.part``.
+#: What :func:`~mascot_mj.io.atomic_path` names its temporary files,
+#: ``.NAME.XXXXXXXX.part.EXT``, and :func:`make_staging` its folders, ``.NAME.XXXXXXXX.part``.
 PART_PATTERN = re.compile(r"^\..+\.[a-z0-9_]{8}\.part(\.[^.]*)?$")
 
 

@@ -9,7 +9,7 @@ caused (a video encoder killed by the same Ctrl-C makes its writer raise ``Runti
 :func:`deferred` holds both signals back while a group of files that belong together is
 written, so an interrupt never splits them.
 
-Both install one handler, :func:`_handler`, which queues a signal instead of raising while a
+Both install one handler, ``_handler``, which queues a signal instead of raising while a
 deferred block runs or while handlers are being changed: a ``KeyboardInterrupt`` can then never
 leave a handler half-swapped (``signal.signal`` itself runs the handlers of signals that have
 just come) or a signal held by a block that has already ended. Python runs a handler between
@@ -60,7 +60,7 @@ def _handler(signum: int, _frame) -> None:
     raise _Hold.raised
 
 
-#: Seconds after a finalizer swallowed :func:`_handler`'s KeyboardInterrupt that the signal is
+#: Seconds after a finalizer swallowed ``_handler``'s KeyboardInterrupt that the signal is
 #: simulated again: the finalizer is over by then (if not, it is swallowed and simulated again).
 AGAIN_AFTER = 0.01
 

@@ -7,6 +7,7 @@ overlaps by at most v tc / e. Measured overlaps are about 0.6 of that bound.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -15,17 +16,16 @@ import numpy as np
 import pytest
 import torch
 
+from mascot_mj.physics.agent_models import AGENT_MODELS, MODEL_TEXT, PointMass, agent_prefix
 from mascot_mj.physics.scene import (
-    AXES,
     SceneIndex,
-    agent_prefix,
     build_spec,
     compile_scene,
     obstacle_name,
-    plane_height,
     write_scene_xml,
 )
 from mascot_mj.physics.simulate import Simulator, replay, simulation_report
+from mascot_mj.physics.world import AXES, plane_height
 from mascot_mj.plan.costs import Problem
 from mascot_mj.plan.dynamics import rollout
 from mascot_mj.plan.optimise import solve
@@ -379,10 +379,11 @@ def test_scene_layout_follows_the_scenario():
     bodies = model.geom_bodyid[index.geom_agent >= 0]
     np.testing.assert_array_equal(model.body_mass[bodies], 2.0 * agents.mass)
     np.testing.assert_array_equal(model.geom_size[index.geom_agent >= 0, 0], agents.radius)
-    np.testing.assert_array_equal(model.actuator_gear[index.actuators, 0], agents.mass)
-    np.testing.assert_array_equal(model.actuator_ctrlrange[index.actuators],
+    actuators = index.agents.actuators
+    np.testing.assert_array_equal(model.actuator_gear[actuators, 0], agents.mass)
+    np.testing.assert_array_equal(model.actuator_ctrlrange[actuators],
                                   np.broadcast_to([-agents.max_accel, agents.max_accel],
-                                                  (*index.actuators.shape, 2)))
+                                                  (*actuators.shape, 2)))
     assert model.opt.gravity.tolist() == [0.0, 0.0, 0.0]
     assert model.vis.global_.offwidth == 1920 and model.vis.global_.offheight == 1080
     for camera in ("top", "perspective"):
@@ -493,3 +494,77 @@ def test_floor_and_markers_do_not_collide_without_ground():
     inert = np.flatnonzero((index.geom_agent < 0) & (index.geom_obstacle < 0))
     assert len(inert) == 1 + 2  # the floor and two markers
     assert not model.geom_contype[inert].any() and not model.geom_conaffinity[inert].any()
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ForceDrivenPointMass(PointMass):
+    """A point mass whose motors take forces (gear 1), so commands are scaled by the mass: a
+    different MJCF and a different command map, the same physics as :class:`PointMass`."""
+
+    name = "force-driven-point-mass"
+    help = "a point mass whose motors take forces"
+    mass: float = 1.0
+
+    @classmethod
+    def add_to(cls, spec, scenario, mass_scales):
+        super().add_to(spec, scenario, mass_scales)
+        mass, bound = scenario.agents.mass, scenario.agents.max_accel
+        for actuator in spec.actuators:
+            actuator.gear[0] = 1.0
+            actuator.ctrlrange = [-mass * bound, mass * bound]
+
+    @classmethod
+    def locate(cls, model, scenario):
+        return dataclasses.replace(super().locate(model, scenario), mass=scenario.agents.mass)
+
+    def command(self, data, accelerations):
+        super().command(data, self.mass * np.asarray(accelerations))
+
+    def open_loop_controls(self, model, accelerations):
+        return self.mass * super().open_loop_controls(model, accelerations)
+
+    def saturated_steps(self, model, accelerations):
+        return super().saturated_steps(model, self.mass * np.asarray(accelerations))
+
+
+@pytest.fixture
+def force_driven():
+    AGENT_MODELS.register(ForceDrivenPointMass)
+    yield ForceDrivenPointMass
+    AGENT_MODELS.unregister(ForceDrivenPointMass.name)
+
+
+def test_a_registered_agent_model_builds_replays_and_steps_as_its_physics_says(force_driven):
+    # Reference: the default point mass; the force-driven one differs only in how a command
+    # reaches MuJoCo, so both must move alike to rounding.
+    scenario = point_scenario([[0.0, 0.0], [1.0, 0.5]], steps=12, substeps=3, mass=2.5,
+                              max_accel=4.0)
+    rng = np.random.default_rng(3)
+    controls = rng.uniform(-5.0, 5.0, size=(12, 2, 2))  # some beyond max_accel: saturated
+    model = compile_scene(scenario, agent_model=force_driven)
+    assert isinstance(SceneIndex.from_model(model, scenario).agents, force_driven)
+    np.testing.assert_array_equal(model.actuator_gear[:, 0], 1.0)
+    reference = replay(scenario, controls)
+    driven = replay(scenario, controls, model=model)
+    np.testing.assert_allclose(driven.positions, reference.positions, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(driven.velocities, reference.velocities, rtol=0, atol=1e-12)
+    assert driven.saturated_steps == reference.saturated_steps > 0
+    stepped, plain = Simulator(scenario, model=model), Simulator(scenario)
+    for control in controls:
+        np.testing.assert_allclose(stepped.step(control)[0], plain.step(control)[0],
+                                   rtol=0, atol=1e-12)
+
+
+def test_a_scene_records_its_agent_model(force_driven):
+    scenario = point_scenario([[0.0, 0.0], [1.0, 0.5]])
+    default = compile_scene(scenario)
+    assert type(SceneIndex.from_model(default, scenario).agents) is PointMass
+    spec = build_spec(scenario, agent_model=force_driven)
+    assert spec.to_xml().count(f'name="{MODEL_TEXT}" data="{force_driven.name}"') == 1
+    model = spec.compile()
+    AGENT_MODELS.unregister(force_driven.name)
+    try:
+        with pytest.raises(ValueError, match="force-driven-point-mass.*not registered"):
+            SceneIndex.from_model(model, scenario)
+    finally:
+        AGENT_MODELS.register(force_driven)

@@ -45,15 +45,15 @@ def crossing():
 def substep_positions(scenario, controls):
     """Positions (S * substeps + 1, N, d) from a plain mj_step loop."""
     model = compile_scene(scenario)
-    index = SceneIndex.from_model(model, scenario)
+    agents = SceneIndex.from_model(model, scenario).agents  # point masses: qpos is position
     data = mujoco.MjData(model)
-    data.qpos[index.qpos] = scenario.agents.start
-    positions = [data.qpos[index.qpos].copy()]
+    data.qpos[agents.qpos] = scenario.agents.start
+    positions = [data.qpos[agents.qpos].copy()]
     for control in controls:
-        data.ctrl[index.actuators] = control
+        data.ctrl[agents.actuators] = control
         for _ in range(scenario.horizon.substeps):
             mujoco.mj_step(model, data)
-            positions.append(data.qpos[index.qpos].copy())
+            positions.append(data.qpos[agents.qpos].copy())
     return np.array(positions)
 
 

@@ -267,6 +267,8 @@ def trajectories_figure(scenario: Scenario, positions: np.ndarray, *, title: str
     Returns
     -------
     Figure
+        A matplotlib figure on its own Agg canvas (:func:`new_figure`); :func:`save_png` writes
+        it.
     """
     positions = np.asarray(positions, dtype=float)
     d = scenario.dimension

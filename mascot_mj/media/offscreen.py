@@ -1,10 +1,10 @@
 """Offscreen rendering of a MuJoCo model into RGB frames, in an OpenGL context of our choosing.
 
-:class:`mujoco.Renderer` creates its context from the backend mujoco picked at its first import
+``mujoco.Renderer`` creates its context from the backend mujoco picked at its first import
 (whoever imported it, whatever ``MUJOCO_GL`` said then). :class:`Offscreen` makes the same
 public rendering calls (``MjvScene``, ``MjrContext`` on the offscreen buffer, ``mjv_updateScene``,
 ``mjr_render``, ``mjr_readPixels``, the same vertical flip and freeing order) in a context of the
-class it is given, so the pixels are those of :class:`mujoco.Renderer` with that backend.
+class it is given, so the pixels are those of ``mujoco.Renderer`` with that backend.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from mascot_mj.media.glbackend import import_mujoco
 # Not `import mujoco`: a MUJOCO_GL that mujoco refuses must not stop this import (physics too).
 mujoco = import_mujoco()
 
-#: Font scale of the context's text, as :class:`mujoco.Renderer` uses by default.
+#: Font scale of the context's text, as ``mujoco.Renderer`` uses by default.
 FONT_SCALE = mujoco.mjtFontScale.mjFONTSCALE_150
 
 
@@ -56,7 +56,7 @@ class Offscreen:
     width, height : int
         Frame size in pixels.
     max_geom : int
-        Geoms the scene holds (the model's and any added to :attr:`scene`).
+        Geoms the scene holds (the model's and any added to ``scene``).
 
     Raises
     ------
@@ -65,9 +65,9 @@ class Offscreen:
 
     Notes
     -----
-    Shadows and reflections are off: they cost about 4x per frame in software rendering and show
-    nothing in these scenes (agents float just above a plain floor). Use as a context manager, or
-    call :meth:`close`.
+    Shadows and reflections are off: they multiply the frame time in software rendering and
+    show nothing in these scenes (agents float just above a plain floor). Use as a context
+    manager, or call :meth:`close`.
     """
 
     def __init__(self, model: mujoco.MjModel, context_class: type, *, width: int, height: int,
@@ -107,7 +107,7 @@ class Offscreen:
         return view
 
     def update_scene(self, data: mujoco.MjData, camera: int | str = -1) -> None:
-        """Fill :attr:`scene` with the model's geoms as placed in ``data``, seen from ``camera``."""
+        """Fill ``scene`` with the model's geoms as placed in ``data``, seen from ``camera``."""
         mujoco.mjv_updateScene(self._model, data, self._option, None, self._camera(camera),
                                mujoco.mjtCatBit.mjCAT_ALL.value, self.scene)
 

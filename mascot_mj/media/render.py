@@ -3,7 +3,7 @@
 Frames are kinematic playback: positions are written into ``qpos`` of the scenario's scene
 (:func:`~mascot_mj.physics.scene.compile_scene`, unmodelled obstacles included, drawn
 translucent red)
-and :func:`mujoco.mj_forward` places the geoms, so any (T, N, d) position array renders the same
+and ``mujoco.mj_forward`` places the geoms, so any (T, N, d) position array renders the same
 way whatever produced it. Agents are coloured by the reference point they are assigned to (a
 qualitative palette without the colours of markers and obstacles, so a split shows as two
 colours) and leave fading trails; a caption gives the time, the stage and the number of re-solves
@@ -18,8 +18,8 @@ context can be created, :class:`RenderUnavailable` says why in one line.
 
 :func:`write_run_videos` chooses and writes the videos of a run directory's stages.
 
-Examples
---------
+A video of the agents standing at the start:
+
 >>> from mascot_mj.scenario import load_scenario
 >>> scenario = load_scenario("split")
 >>> still = np.repeat(scenario.agents.start[None], 2, axis=0)
@@ -56,8 +56,8 @@ from mascot_mj.physics.scene import (
     SceneIndex,
     compile_scene,
     scene_bounds,
-    to_world,
 )
+from mascot_mj.physics.world import to_world
 from mascot_mj.plan.costs import Problem
 from mascot_mj.scenario import Scenario, Video
 from mascot_mj.show.phases import formation_index
@@ -101,14 +101,14 @@ TRAIL_GEOMS = 2000
 TRAIL_ALPHA = 0.6
 TRAIL_CROWD = 100
 #: Trail line width in pixels per pixel of frame height (3 px at 480), at most the agent's drawn
-#: radius. Lines, not capsules: 250 translucent capsules made a 640 x 480 frame 5x dearer in
-#: software rendering.
+#: radius. Lines, not capsules: translucent capsules cost far more per frame in software
+#: rendering.
 TRAIL_WIDTH = 1 / 160
 
 
 #: Sphere and cylinder tessellation: slices per pixel of drawn agent radius, from MIN_SLICES
-#: (obstacles stay round) to MuJoCo's default; 28 slices on 2-pixel spheres made a 1000-agent
-#: frame 3x dearer in software rendering.
+#: (obstacles stay round) to MuJoCo's default: finer slices on spheres a few pixels wide cost
+#: render time and show nothing (``benchmarks/bench_render.py`` times frames at N = 1000).
 SLICES_PER_PIXEL = 4
 MIN_SLICES = 12
 
@@ -127,8 +127,8 @@ CAPTION_HEIGHT = 1 / 28
 CAPTION_MIN_PIXELS = 10
 CAPTION_BACKGROUND = (0, 0, 0, 150)
 
-#: x264 speed preset: "veryfast" encodes a 1280 x 720 frame of these scenes in 60 % of the CPU
-#: time of the default ("medium"), for files about 30 % larger.
+#: x264 speed preset: "veryfast" encodes these scenes in less CPU time than the default
+#: ("medium"), for somewhat larger files.
 ENCODER_PRESET = "veryfast"
 
 #: Fix offered when the cause of a failed OpenGL context is not known more precisely.
@@ -339,7 +339,7 @@ def _caption(frame: np.ndarray, text: str) -> np.ndarray:
 def _pixels_per_metre(model: mujoco.MjModel, data: mujoco.MjData, scenario: Scenario,
                       camera: int, height: int) -> float:
     """Image pixels per metre, for a frame ``height`` pixels high, at the centre of the scene's
-    bounding box seen from camera id ``camera`` (``data`` after :func:`mujoco.mj_forward`)."""
+    bounding box seen from camera id ``camera`` (``data`` after ``mujoco.mj_forward``)."""
     centre = np.mean(scene_bounds(scenario), axis=0)
     distance = np.linalg.norm(data.cam_xpos[camera] - centre)
     return height / 2 / np.tan(np.radians(model.cam_fovy[camera]) / 2) / distance
@@ -361,10 +361,8 @@ def _frames(scenario: Scenario, panels: Sequence[_Panel], *, fps: float, width: 
     camera_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
     if camera_id < 0:
         raise ValueError(f"camera must be 'top' or 'perspective', got {camera!r}")
-    index = SceneIndex.from_model(model, scenario)
-    is_agent = index.geom_agent >= 0
-    agent_geoms = np.empty(scenario.agents.count, dtype=int)
-    agent_geoms[index.geom_agent[is_agent]] = np.flatnonzero(is_agent)
+    agents = SceneIndex.from_model(model, scenario).agents
+    agent_geoms = agents.geoms
     own_colours = model.geom_rgba[agent_geoms].copy()
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
@@ -387,7 +385,7 @@ def _frames(scenario: Scenario, panels: Sequence[_Panel], *, fps: float, width: 
                 positions, trail, colours, caption = panel.sample(t)
                 colours = own_colours if colours is None else colours
                 model.geom_rgba[agent_geoms] = colours
-                data.qpos[index.qpos] = positions
+                agents.set_state(data, positions)
                 mujoco.mj_forward(model, data)
                 renderer.update_scene(data, camera)
                 if trail is not None:
@@ -479,7 +477,7 @@ def render_trajectory(scenario: Scenario, positions: np.ndarray, times: np.ndarr
         Length of each agent's fading trail, s; 0 for none.
     samples : int
         Multisample anti-aliasing samples per pixel (MuJoCo's ``vis.quality.offsamples``); 0
-        for none. In software rendering, 4 samples cost a quarter to 40 % of a 1280 x 720 frame.
+        for none. Each sample adds to the frame time in software rendering.
 
     Returns
     -------

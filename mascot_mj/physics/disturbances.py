@@ -2,16 +2,16 @@
 
 A scenario's ``[[disturbances]]`` (the kinds of :mod:`mascot_mj.scenario.disturbance_kinds`:
 push, wind, mass, actuator_noise, gusts) act on the MuJoCo scene and never on the optimiser's
-:class:`~mascot_mj.plan.costs.Problem`, so they are exactly what plan does not know about.
-Unmodelled obstacles (``[[obstacles]] modelled = false``) are the fifth kind: the scene always
+:class:`~mascot_mj.plan.costs.Problem`, so they are exactly what the plan does not know about.
+Unmodelled obstacles (``[[obstacles]] modelled = false``) are one more: the scene always
 contains them and the problem never does.
 
 Everything is fixed before the first step, the actuator noise included (drawn from the
 scenario's seed), so two runs of the same scenario, open-loop or tracked, meet the very same
 disturbances.
 
-Examples
---------
+The disturbances of a shipped scenario with heavier agents:
+
 >>> from mascot_mj.scenario import load_scenario
 >>> disturbances = Disturbances.of(load_scenario("circle-heavy"))
 >>> float(disturbances.mass_scale.min())

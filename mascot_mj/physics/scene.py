@@ -1,18 +1,14 @@
 """The MuJoCo scene of a scenario: agents, obstacles and reference markers on the arena.
 
-Each agent is a copy of ``models/agent.xml`` (its body, joints, geom and motors, every attribute
-read from the file) with the names prefixed ``agent<i>/``. Its body sits at the start position
-and every slide joint's ``ref`` is the start coordinate, so ``qpos`` is the world position (the
-plan's coordinates) and :func:`mujoco.mj_resetData` puts the agents at the start.
-A planar (d = 2) scene keeps the x and y joints and moves the agents in the plane z = radius,
-just above the visual floor. Motors have ``gear = mass``, so ``ctrl`` is an acceleration in
-m/s^2, and ``ctrlrange = +-max_accel``.
+The agents are those of the scenario's agent model (:mod:`mascot_mj.physics.agent_models`),
+their elements named with the prefix ``agent<i>/``; the model says how their state and
+actuators map to the plan's positions, velocities and accelerations.
 
 Obstacles are static world geoms named ``obstacle<k>``, or ``hidden<k>`` (translucent red) for
 those the optimiser does not model, ``k`` being the index in ``scenario.obstacles``.
 
-Examples
---------
+The scene of a shipped scenario, one slide joint and one motor per agent and axis:
+
 >>> from mascot_mj.scenario import load_scenario
 >>> scenario = load_scenario("split")
 >>> model = compile_scene(scenario)
@@ -26,18 +22,22 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import partial
 from pathlib import Path
 from xml.etree import ElementTree
 
 import mujoco
 import numpy as np
 
+from mascot_mj.physics.agent_models import (
+    AgentModel,
+    record_agent_model,
+    recorded_agent_model,
+    scenario_agent_model,
+)
+from mascot_mj.physics.world import to_world
 from mascot_mj.resources import models_dir
 from mascot_mj.scenario import Obstacle, Scenario
 from mascot_mj.scenario.obstacles import OBSTACLES
-
-AXES = "xyz"
 
 #: The MJCF default class (models/collider.xml) that sets the contact parameters of every
 #: geom that collides: agents, obstacles and a collidable floor.
@@ -65,28 +65,9 @@ CAMERA_MARGIN = 1.2
 PERSPECTIVE_ELEVATION = math.radians(50.0)
 
 
-def agent_prefix(agent: int) -> str:
-    """Name prefix of agent ``agent``'s body, joints, geom and actuators."""
-    return f"agent{agent}/"
-
-
 def obstacle_name(index: int, obstacle: Obstacle) -> str:
     """Geom name of ``scenario.obstacles[index]``: ``obstacle<k>`` or ``hidden<k>``."""
     return f"{'obstacle' if obstacle.modelled else 'hidden'}{index}"
-
-
-def plane_height(scenario: Scenario) -> float:
-    """World z of a planar scene's agents (the floor is at z = 0)."""
-    return scenario.agents.radius
-
-
-def to_world(scenario: Scenario, points: np.ndarray) -> np.ndarray:
-    """Embed scenario coordinates (..., d) in world coordinates (..., 3)."""
-    points = np.asarray(points, dtype=float)
-    if scenario.dimension == 3:
-        return points
-    height = np.full((*points.shape[:-1], 1), plane_height(scenario))
-    return np.concatenate([points, height], axis=-1)
 
 
 def _mass_scales(scenario: Scenario, mass_scale) -> np.ndarray:
@@ -98,124 +79,6 @@ def _mass_scales(scenario: Scenario, mass_scale) -> np.ndarray:
         raise ValueError(f"mass_scale must be a positive number or {count} positive numbers "
                          f"(one per agent), got {mass_scale!r}")
     return scales
-
-
-#: Attributes a copied element never takes from the template: names are prefixed per agent,
-#: a default class or plugin belongs to the template's own spec, a motor's target is the copied
-#: joint, and ``info`` is the template's line number.
-_NOT_COPIED = frozenset({"name", "classname", "plugin", "target", "info"})
-
-
-def _same(value, fresh) -> bool:
-    """Whether an MjSpec attribute value equals ``fresh``'s: arrays (NaN equal to NaN),
-    numbers, enums and strings, vectors (``userdata``), and compounds (an orientation) field by
-    field."""
-    if isinstance(value, np.ndarray):
-        return value.shape == np.shape(fresh) and np.array_equal(value, fresh, equal_nan=True)
-    if isinstance(value, (bool, int, float, str)):  # enums are ints
-        return value == fresh
-    if hasattr(value, "__len__"):
-        return list(value) == list(fresh)
-    fields = [name for name, member in vars(type(value)).items() if isinstance(member, property)]
-    return bool(fields) and all(_same(getattr(value, name), getattr(fresh, name))
-                                for name in fields)
-
-
-def _template_attributes(element, fresh) -> dict[str, object]:
-    """The writable attributes of MjSpec element ``element`` whose values differ from those of
-    ``fresh``, a new element of the same kind: what a copy must set.
-
-    Setting only these keeps the copy cheap (a setattr costs microseconds, and an element has
-    20 to 40 attributes).
-    """
-    changed = {}
-    for name, member in vars(type(element)).items():
-        if isinstance(member, property) and member.fset is not None and name not in _NOT_COPIED:
-            value = getattr(element, name)
-            if not _same(value, getattr(fresh, name)):
-                changed[name] = value.copy() if isinstance(value, np.ndarray) else value
-    return changed
-
-
-@dataclass(frozen=True)
-class _AgentTemplate:
-    """What an agent copies from ``models/agent.xml``: the body's, its geom's, and (per axis,
-    axes beyond d dropped) the joints' and motors' attributes, with the element names.
-
-    The geom's attributes are those it sets beyond its default class, whose name
-    :attr:`geom_class` gives; the scene's copy is made in the scene's class of that name.
-    """
-
-    body: tuple[str, dict[str, object]]
-    geom: tuple[str, dict[str, object]]
-    geom_class: str
-    joints: tuple[tuple[str, dict[str, object]], ...]
-    #: Name, attributes and the name of the joint it drives, per motor.
-    motors: tuple[tuple[str, dict[str, object], str], ...]
-
-    @classmethod
-    def read(cls, dimension: int) -> _AgentTemplate:
-        spec = mujoco.MjSpec.from_file(str(models_dir() / "agent.xml"))
-        # Fresh elements carry MuJoCo's defaults, as the scene's own do (arena.xml sets none).
-        scratch = mujoco.MjSpec()
-        fresh_body = scratch.worldbody.add_body()
-        fresh = {"body": fresh_body, "joint": fresh_body.add_joint(),
-                 "actuator": scratch.add_actuator()}
-
-        def entry(element, kind: str) -> tuple[str, dict[str, object]]:
-            return element.name, _template_attributes(element, fresh[kind])
-
-        body = spec.body("body")
-        (geom,) = body.geoms
-        # Compared with a fresh geom of the same class, so that the class's values stay the
-        # class's and are not copied as the geom's own.
-        fresh["geom"] = spec.worldbody.add_body().add_geom(default=geom.classname)
-        axes = AXES[:dimension]
-        return cls(entry(body, "body"), entry(geom, "geom"), geom.classname.name,
-                   tuple(entry(spec.joint(axis), "joint") for axis in axes),
-                   tuple((*entry(spec.actuator(axis), "actuator"), spec.actuator(axis).target)
-                         for axis in axes))
-
-
-def _new(add, name: str, attributes: dict[str, object]):
-    """A new element made by ``add()``, named ``name``, with ``attributes`` set."""
-    element = add()
-    element.name = name
-    for attribute, value in attributes.items():
-        setattr(element, attribute, value)
-    return element
-
-
-def _add_agents(spec: mujoco.MjSpec, scenario: Scenario, scales: np.ndarray) -> None:
-    """Add the N agents to ``spec``, each a copy of agent.xml's elements set for the scenario.
-
-    Copying into the one spec is linear in N; ``MjSpec.attach`` of N templates was quadratic in
-    mujoco 4.0.1 (2.4 s at N = 1000).
-    """
-    template = _AgentTemplate.read(scenario.dimension)
-    geom_class = spec.find_default(template.geom_class)
-    if geom_class is None:
-        raise ValueError(f"models/arena.xml has no default class {template.geom_class!r}, "
-                         "which models/agent.xml's geom uses; include the file that defines it")
-    agents = scenario.agents
-    for agent, (start, scale) in enumerate(zip(agents.start, scales, strict=True)):
-        prefix = agent_prefix(agent)
-        name, attributes = template.body
-        body = _new(spec.worldbody.add_body, prefix + name, attributes)
-        body.pos = to_world(scenario, start)
-        # The true mass may differ from the controller's belief (mass_scale): the gear stays
-        # the nominal mass, so a mass mismatch scales the realised acceleration by 1 / scale.
-        body.mass = agents.mass * scale
-        for (name, attributes), coordinate in zip(template.joints, start, strict=True):
-            _new(body.add_joint, prefix + name, attributes).ref = coordinate
-        name, attributes = template.geom
-        _new(partial(body.add_geom, default=geom_class), prefix + name,
-             attributes).size[0] = agents.radius
-        for name, attributes, joint in template.motors:
-            motor = _new(spec.add_actuator, prefix + name, attributes)
-            motor.target = prefix + joint
-            motor.gear[0] = agents.mass
-            motor.ctrlrange = [-agents.max_accel, agents.max_accel]
 
 
 def _obstacle_geometry(scenario: Scenario, obstacle: Obstacle, heights: tuple[float, float]
@@ -268,7 +131,8 @@ def _frame_cameras(spec: mujoco.MjSpec, low: np.ndarray, high: np.ndarray) -> No
 
 
 def build_spec(scenario: Scenario, *, include_unmodelled: bool = True,
-               mass_scale: float | np.ndarray | None = None) -> mujoco.MjSpec:
+               mass_scale: float | np.ndarray | None = None,
+               agent_model: type[AgentModel] | None = None) -> mujoco.MjSpec:
     """Assemble the MuJoCo scene of a scenario.
 
     Parameters
@@ -280,6 +144,10 @@ def build_spec(scenario: Scenario, *, include_unmodelled: bool = True,
     mass_scale : float or np.ndarray, optional
         True mass / nominal mass, one number or (N,) per agent; the motors keep the nominal
         gear, so a scale other than one is a model mismatch. Default 1.
+    agent_model : type[AgentModel], optional
+        The vehicle of every agent, a registered
+        :class:`~mascot_mj.physics.agent_models.AgentModel`; default the scenario's.
+        The scene records it, so :meth:`SceneIndex.from_model` finds the agents again.
 
     Returns
     -------
@@ -295,7 +163,9 @@ def build_spec(scenario: Scenario, *, include_unmodelled: bool = True,
                               else low[2]]
     _frame_cameras(spec, low, high)
 
-    _add_agents(spec, scenario, scales)
+    vehicle = scenario_agent_model(scenario) if agent_model is None else agent_model
+    vehicle.add_to(spec, scenario, scales)
+    record_agent_model(spec, vehicle)
 
     collider = spec.find_default(COLLIDER_CLASS)
     if scenario.ground:
@@ -327,10 +197,11 @@ def _collidable_floor(floor: mujoco.MjsGeom, collider: mujoco.MjsDefault) -> Non
 
 
 def compile_scene(scenario: Scenario, *, include_unmodelled: bool = True,
-                  mass_scale: float | np.ndarray | None = None) -> mujoco.MjModel:
+                  mass_scale: float | np.ndarray | None = None,
+                  agent_model: type[AgentModel] | None = None) -> mujoco.MjModel:
     """Compiled :func:`build_spec` (same options)."""
-    return build_spec(scenario, include_unmodelled=include_unmodelled,
-                      mass_scale=mass_scale).compile()
+    return build_spec(scenario, include_unmodelled=include_unmodelled, mass_scale=mass_scale,
+                      agent_model=agent_model).compile()
 
 
 def write_scene_xml(scenario: Scenario, path: str | Path, *, include_unmodelled: bool = True,
@@ -376,9 +247,9 @@ def _refine_numbers(element: ElementTree.Element, source, renamed: dict[str, str
 def exact_xml(spec: mujoco.MjSpec) -> str:
     """``spec.to_xml()`` with the floating-point attributes written exactly.
 
-    MuJoCo's XML writer keeps 6 significant digits (no option in mujoco 4.0.1), so a random
-    start position or a timestep such as 2/300 would reload about 1e-7 off and a replay from the
-    file would differ from the plan. Every number of a named body, joint, geom, camera, light,
+    MuJoCo's XML writer keeps 6 significant digits, so a random start position or a timestep
+    such as 2/300 would reload about 1e-7 off and a replay from the file would differ from the
+    plan. Every number of a named body, joint, geom, camera, light,
     actuator, of ``<inertial>`` and of ``<option>`` is rewritten from the (compiled) spec with
     Python's shortest round-trip representation.
     """
@@ -399,16 +270,12 @@ def exact_xml(spec: mujoco.MjSpec) -> str:
 
 @dataclass(frozen=True)
 class SceneIndex:
-    """Where each agent lives in a compiled scene.
+    """Where the agents and the obstacles are in a compiled scene.
 
     Attributes
     ----------
-    qpos : np.ndarray
-        (N, d) qpos addresses; ``data.qpos[qpos]`` is the (N, d) positions.
-    dofs : np.ndarray
-        (N, d) dof addresses (qvel, qfrc_applied).
-    actuators : np.ndarray
-        (N, d) actuator ids; ``data.ctrl[actuators] = controls``.
+    agents : AgentModel
+        The scenario's agents located in the model: their state, actuators and geoms.
     geom_agent : np.ndarray
         (ngeom,) agent of each geom, -1 for geoms that are not agents.
     geom_obstacle : np.ndarray
@@ -417,9 +284,7 @@ class SceneIndex:
         Geom id of the floor (agents collide with it only with ``arena.ground``).
     """
 
-    qpos: np.ndarray
-    dofs: np.ndarray
-    actuators: np.ndarray
+    agents: AgentModel
     geom_agent: np.ndarray
     geom_obstacle: np.ndarray
     floor: int = -1
@@ -427,28 +292,14 @@ class SceneIndex:
     @classmethod
     def from_model(cls, model: mujoco.MjModel, scenario: Scenario) -> SceneIndex:
         """Look the agents and obstacles of ``scenario`` up by name in ``model``."""
-        def lookup(kind: mujoco.mjtObj, name: str) -> int:
-            found = mujoco.mj_name2id(model, kind, name)
-            if found < 0:
-                raise ValueError(f"model has no {kind.name[6:].lower()} named {name!r}; build it "
-                                 "with mascot_mj.physics.scene.compile_scene from the same "
-                                 "scenario")
-            return found
-
-        count, d = scenario.agents.count, scenario.dimension
-        joints = np.array([[lookup(mujoco.mjtObj.mjOBJ_JOINT, agent_prefix(i) + axis)
-                            for axis in AXES[:d]] for i in range(count)])
-        actuators = np.array([[lookup(mujoco.mjtObj.mjOBJ_ACTUATOR, agent_prefix(i) + axis)
-                               for axis in AXES[:d]] for i in range(count)])
+        agents = recorded_agent_model(model, scenario).locate(model, scenario)
         geom_agent = np.full(model.ngeom, -1)
-        for i in range(count):
-            geom_agent[lookup(mujoco.mjtObj.mjOBJ_GEOM, agent_prefix(i) + "sphere")] = i
+        geom_agent[agents.geoms] = np.arange(len(agents.geoms))
         geom_obstacle = np.full(model.ngeom, -1)
         for k, obstacle in enumerate(scenario.obstacles):
             # Absent when the scene was built without the unmodelled obstacles.
             geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, obstacle_name(k, obstacle))
             if geom >= 0:
                 geom_obstacle[geom] = k
-        return cls(qpos=model.jnt_qposadr[joints], dofs=model.jnt_dofadr[joints],
-                   actuators=actuators, geom_agent=geom_agent, geom_obstacle=geom_obstacle,
+        return cls(agents=agents, geom_agent=geom_agent, geom_obstacle=geom_obstacle,
                    floor=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "floor"))

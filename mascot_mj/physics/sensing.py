@@ -1,7 +1,7 @@
 """Obstacle discovery: agents sense unmodelled obstacles in MuJoCo and fit a model to them.
 
 Each control step every agent casts ``tracking.sensing_rays`` rays of length
-``tracking.sensing_range`` from its centre with :func:`mujoco.mj_multiRay`, evenly spread over the
+``tracking.sensing_range`` from its centre with ``mujoco.mj_multiRay``, evenly spread over the
 circle (2D, in the agents' plane) or a Fibonacci sphere (3D). The rays select the obstacle geom
 group only (:data:`~mascot_mj.physics.scene.OBSTACLE_GROUP`; agents and markers live in other
 groups), so agents neither see nor occlude one another; the floor is in that group too, and its
@@ -36,7 +36,8 @@ import mujoco
 import numpy as np
 from scipy.optimize import least_squares
 
-from mascot_mj.physics.scene import OBSTACLE_GROUP, SceneIndex, to_world
+from mascot_mj.physics.scene import OBSTACLE_GROUP, SceneIndex
+from mascot_mj.physics.world import to_world
 from mascot_mj.scenario import Obstacle, Scenario
 from mascot_mj.scenario.obstacles import OBSTACLES
 
@@ -102,7 +103,7 @@ def fit_obstacle(points: np.ndarray) -> tuple[Obstacle, dict[str, float]]:
     Returns
     -------
     obstacle : Obstacle
-        ``modelled = True`` (it is now known).
+        ``modelled = True``: a re-solve plans with it.
     criteria : dict
         BIC of each candidate kind (lower is better).
     """

@@ -1,7 +1,7 @@
 """Run plans in MuJoCo: open-loop replay, a stepping simulator, and the physics report.
 
 Both paths record contacts with :class:`ContactLog`. :func:`replay` takes the state trajectory
-from :func:`mujoco.rollout.rollout` and then collides each substep's start configuration: the
+from ``mujoco.rollout.rollout`` and then collides each substep's start configuration: the
 contacts ``mj_step`` uses are computed from the configuration at the start of the step, so the
 second pass sees exactly what the stepping :class:`Simulator` sees. Both also measure separation
 and obstacle clearance (:class:`SeparationLog`) at every simulator substep, where contacts are
@@ -151,14 +151,6 @@ def check_array(name: str, array, shape: tuple[int | None, ...]) -> np.ndarray:
     return array
 
 
-def saturated_steps(model: mujoco.MjModel, index: SceneIndex, controls: np.ndarray) -> int:
-    """Control steps of ``controls`` (S, N, d) where some control reaches its ctrlrange bound."""
-    bounds = model.actuator_ctrlrange[index.actuators]
-    limited = model.actuator_ctrllimited[index.actuators].astype(bool)
-    at_bound = limited & ((controls <= bounds[..., 0]) | (controls >= bounds[..., 1]))
-    return int(at_bound.reshape(len(controls), -1).any(axis=1).sum())
-
-
 def mujoco_warnings(data: mujoco.MjData) -> dict[str, int]:
     """MuJoCo's warning counters that are non-zero, by name (e.g. ``mjWARN_CONTACTFULL``)."""
     return {mujoco.mjtWarning(i).name: int(data.warning[i].number)
@@ -195,17 +187,17 @@ class Simulator:
     @property
     def shape(self) -> tuple[int, int]:
         """Shape (N, d) of positions, velocities, controls and forces."""
-        return self.index.qpos.shape
+        return self.scenario.agents.count, self.scenario.dimension
 
     @property
     def positions(self) -> np.ndarray:
         """Current positions (N, d), world coordinates."""
-        return self.data.qpos[self.index.qpos]
+        return self.index.agents.positions(self.data.qpos)
 
     @property
     def velocities(self) -> np.ndarray:
         """Current velocities (N, d)."""
-        return self.data.qvel[self.index.dofs]
+        return self.index.agents.velocities(self.data.qvel)
 
     @property
     def time(self) -> float:
@@ -228,9 +220,9 @@ class Simulator:
         """
         mujoco.mj_resetData(self.model, self.data)
         start = self.scenario.agents.start if positions is None else positions
-        self.data.qpos[self.index.qpos] = check_array("positions", start, self.shape)
-        if velocities is not None:
-            self.data.qvel[self.index.dofs] = check_array("velocities", velocities, self.shape)
+        self.index.agents.set_state(
+            self.data, check_array("positions", start, self.shape),
+            None if velocities is None else check_array("velocities", velocities, self.shape))
         self.contacts = ContactLog(separation=SeparationLog(self.scenario.agents.radius,
                                                             self.scenario.obstacles))
         self.contacts.separation.record(self.positions[None])
@@ -243,7 +235,8 @@ class Simulator:
         Parameters
         ----------
         controls : np.ndarray
-            Accelerations (N, d), m/s^2, held over the step; MuJoCo clips them to ctrlrange.
+            Accelerations (N, d), m/s^2, held over the step; the agent model turns them into
+            actuator controls, which MuJoCo clips to their ctrlrange.
         forces : np.ndarray, optional
             External forces (N, d), N, on each agent, held over the step (pushes, wind).
 
@@ -253,9 +246,10 @@ class Simulator:
             The state (N, d) at the end of the step.
         """
         controls = check_array("controls", controls, self.shape)
-        self.data.ctrl[self.index.actuators] = controls
-        self.data.qfrc_applied[self.index.dofs] = (
-            0.0 if forces is None else check_array("forces", forces, self.shape))
+        agents = self.index.agents
+        agents.command(self.data, controls)
+        agents.push(self.data, None if forces is None else check_array("forces", forces,
+                                                                         self.shape))
         substep_positions = np.empty((self.scenario.horizon.substeps, *self.shape))
         for substep in range(self.scenario.horizon.substeps):
             started = self.data.time
@@ -263,7 +257,7 @@ class Simulator:
             self.contacts.record(self.index, self.data, started)
             substep_positions[substep] = self.positions
         self.contacts.separation.record(substep_positions)
-        self.saturated_steps += saturated_steps(self.model, self.index, controls[None])
+        self.saturated_steps += agents.saturated_steps(self.model, controls[None])
         return self.positions, self.velocities
 
 
@@ -304,6 +298,8 @@ def replay(scenario: Scenario, controls: np.ndarray, *, model: mujoco.MjModel | 
     Returns
     -------
     Replay
+        The states at the control instants, with the contacts, separation and warnings of
+        every simulator step.
     """
     started = time.perf_counter()
     simulator = Simulator(scenario, model=model)
@@ -314,8 +310,10 @@ def replay(scenario: Scenario, controls: np.ndarray, *, model: mujoco.MjModel | 
 
     initial = np.empty(mujoco.mj_stateSize(model, FULL_PHYSICS))
     mujoco.mj_getState(model, data, initial, FULL_PHYSICS)
-    ctrl = np.zeros((len(controls), model.nu))
-    ctrl[:, index.actuators.ravel()] = controls.reshape(len(controls), -1)
+    ctrl = index.agents.open_loop_controls(model, controls)
+    if ctrl is None:
+        raise ValueError(f"agents of model {index.agents.name!r} need feedback to follow a "
+                         "plan: run the tracker (mascot_mj.physics.track) instead of a replay")
     rollout_data = mujoco.MjData(model)
     states, _ = mujoco.rollout.rollout(model, rollout_data, initial,
                                        np.repeat(ctrl, substeps, axis=0)[None])
@@ -330,13 +328,14 @@ def replay(scenario: Scenario, controls: np.ndarray, *, model: mujoco.MjModel | 
         mujoco.mj_kinematics(model, data)
         mujoco.mj_collision(model, data)
         simulator.contacts.record(index, data, times[step])
-    simulator.contacts.separation.record(qpos[1:, index.qpos])  # the start is recorded
+    simulator.contacts.separation.record(index.agents.positions(qpos[1:]))  # start recorded
 
     controlled = slice(None, None, substeps)
     return Replay(
-        positions=qpos[controlled][:, index.qpos], velocities=qvel[controlled][:, index.dofs],
+        positions=index.agents.positions(qpos[controlled]),
+        velocities=index.agents.velocities(qvel[controlled]),
         times=times[controlled], contacts=simulator.contacts,
-        saturated_steps=saturated_steps(model, index, controls),
+        saturated_steps=index.agents.saturated_steps(model, controls),
         warnings=mujoco_warnings(rollout_data), wall_seconds=time.perf_counter() - started)
 
 
@@ -355,17 +354,12 @@ def simulation_report(scenario: Scenario, plan_positions: np.ndarray, replay: Re
     Returns
     -------
     dict
-        ``max_deviation`` and ``terminal_deviation`` (m, largest |p_sim - p_plan| over all
-        instants and agents, and at T); ``terminal_shape_emd`` and ``plan_terminal_shape_emd``
-        (un-weighted EMD of the final positions to the terminal shape, as the optimiser measures
-        it); ``agent_contacts`` / ``agent_contact_pairs`` (distinct agent pairs that touched,
-        ``[i, j]``) and ``obstacle_contacts`` / ``obstacle_contact_pairs`` (``[agent, k]``,
-        k indexing ``scenario.obstacles``); ``first_contact_time`` (s or None);
-        ``max_penetration`` (m); ``min_separation`` (smallest centre distance minus two radii
-        over every simulator substep, m, None for one agent); ``obstacle_clearance`` (smallest
-        surface gap to any obstacle, hidden ones included, over every substep, m, None without
-        obstacles);
-        ``saturated_steps``; ``mujoco_warnings``; ``wall_seconds`` (replay time, s).
+        The deviation from the plan (``max_deviation``, ``terminal_deviation``, m); the
+        :func:`~mascot_mj.metrics.outcome` figures of the replay, with ``min_separation`` and
+        ``obstacle_clearance`` over every simulator substep (hidden obstacles included), and
+        the plan's own ``plan_terminal_shape_emd``; the contacts (:meth:`ContactLog.summary`);
+        ``saturated_steps``, ``mujoco_warnings`` and ``wall_seconds`` (the replay's, s). The
+        user guide's Physics page describes each key.
     """
     plan_positions = check_array("plan_positions", plan_positions, replay.positions.shape)
     deviation = np.linalg.norm(replay.positions - plan_positions, axis=-1)

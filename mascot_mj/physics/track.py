@@ -64,8 +64,10 @@ from mascot_mj.plan.dynamics import position_gain, rollout
 from mascot_mj.plan.optimise import solve
 from mascot_mj.plan.receding import RecedingProblem
 from mascot_mj.scenario import Horizon, Obstacle, Scenario, TrackingOptions
+from mascot_mj.scenario.schema import SCHEMA
 
-MODES = ("divergence", "receding", "open-loop")
+#: The tracking modes, ``tracking.mode``'s choices.
+MODES = SCHEMA["tracking"]["mode"].choices
 
 #: Relative slack when converting a latency to control steps, so 0.06 s at dt = 0.02 s is 3 steps.
 STEP_ROUNDING = 1e-9
@@ -385,8 +387,8 @@ def roll_out(positions: np.ndarray, velocities: np.ndarray, controls: np.ndarray
 def warm_up_optimiser(method: str) -> None:
     """Pay the optimiser's one-off start-up before the clock runs, as a real-time planner is
     initialised before it is started: a torch optimiser (``gd``, ``adam``) imports
-    ``torch._dynamo`` at its first step (several seconds on a loaded machine), which would
-    otherwise land on the first re-solve's latency. ``lbfgs`` (scipy's) has no such toll."""
+    ``torch._dynamo`` at its first step, which would otherwise land on the first re-solve's
+    latency. ``lbfgs`` (scipy's) has no such toll."""
     if method != "lbfgs":
         parameter = torch.zeros(1, requires_grad=True)
         parameter.grad = torch.zeros(1)
@@ -628,6 +630,8 @@ def track(scenario: Scenario, plan_controls: np.ndarray, plan_positions: np.ndar
     Returns
     -------
     TrackResult
+        The simulated states, the commands, the plan in force at each instant, the re-solves
+        and the contacts.
     """
     mode = scenario.tracking.mode if mode is None else mode
     if mode not in MODES:
@@ -662,21 +666,14 @@ def tracking_report(scenario: Scenario, result: TrackResult, *,
     Returns
     -------
     dict
-        ``mode``; ``resolves`` (count), ``resolve_times`` (s), ``resolve_iterations``,
-        ``resolve_converged``; ``max_deviation`` (m, from the plan in force, before re-solving)
-        and ``terminal_deviation``; ``terminal_shape_emd`` and ``open_loop_terminal_shape_emd``
-        (m^2); ``split_fractions`` (fraction of agents nearest each point of the terminal shape,
-        placed as the agents must end) and ``terminal_weights``; ``terminal_mean_error`` (m,
-        placement = "mean" only); ``agent_contacts``, ``agent_contact_pairs``,
-        ``obstacle_contacts``, ``obstacle_contact_pairs`` (hidden obstacles included),
-        ``max_penetration`` (m); ``min_separation`` (m, None for one agent);
-        ``obstacle_clearance`` over the run and ``final_obstacle_clearance`` at T (smallest
-        surface gap to any obstacle, m, None without obstacles); ``saturated_steps``; the
-        re-solves' compute time against simulated time (:func:`_solve_timing`);
-        ``simulated_seconds``, ``wall_seconds``, ``mujoco_warnings``; ``latency``
-        (``tracking.latency``); the re-solves one by one and their outcomes
-        (:func:`_resolve_outcomes`); ``discoveries``
-        (:func:`~mascot_mj.physics.sensing.discovery_report`).
+        ``mode``; the :func:`~mascot_mj.metrics.outcome` figures of the tracked run and its
+        contacts (hidden obstacles included), as in the simulation report, with
+        ``final_obstacle_clearance`` (m, at T); the deviation from the plan in force
+        (``max_deviation``, before re-solving, and ``terminal_deviation``, m); the re-solves
+        (count, times, iterations, convergence), their compute time against the simulated
+        time and their outcomes one by one (``resolve_events``); ``latency``; ``discoveries``
+        (:func:`~mascot_mj.physics.sensing.discovery_report`). The user guide's Tracking page
+        describes each key.
     """
     horizon = scenario.horizon
     return {
@@ -761,16 +758,10 @@ def _resolve_outcomes(result: TrackResult, dt: float) -> dict:
 
 
 def _event(resolve: Resolve, dt: float) -> dict:
-    """One entry of ``resolve_events``: ``started_step``/``started_time`` (s), ``planned_step``
-    (the take-over it planned from), ``applied_step``/``applied_time`` (None when it never took
-    over: dropped or rejected), ``latency_steps``, ``arrived_step`` (when its result was
-    ready), ``late`` (took over after its planned step), ``dropped`` (arrived after the horizon
-    it was meant for), ``late_steps`` (``arrived_step - planned_step``), ``rejected`` (not
-    cheaper: the plan in force was kept), ``cost`` and ``in_force_cost`` (the re-solve's
-    objective and that of the plan in force continued with feedback from the same state),
-    ``budget`` (the optimiser's wall-clock budget, s, None for none), ``seconds``,
-    ``iterations``, ``stop_reason``, ``reason`` (divergence, schedule or discovery),
-    ``obstacles_known`` and ``obstacle_weight``."""
+    """One entry of ``resolve_events``: the :class:`Resolve`'s steps and times (``planned_step``
+    is the take-over it planned from; ``applied_*`` None when it never took over), its outcome
+    (``late``, ``dropped``, ``rejected``), its objective against the plan in force's, and its
+    optimiser's figures (``budget``, s, None for none)."""
     applied = resolve.applied
     return {
         "started_step": resolve.started, "started_time": resolve.started * dt,

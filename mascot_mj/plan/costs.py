@@ -34,7 +34,7 @@ from mascot_mj.scenario.geometry import surface_distances
 OBSTACLE_SHARPNESS = 8.0
 #: Largest block of keyframe cost matrices the terminal engine builds at once (bytes): below
 #: glibc's 32 MiB mmap ceiling, so the blocks of a many-keyframe show reuse heap memory instead
-#: of page-faulting fresh maps (1000 keyframes of 64 agents: 180 ms at 32 MiB, 40 ms at 4 MiB).
+#: of page-faulting fresh maps (``benchmarks/bench_keyframes.py``).
 KEYFRAME_CHUNK_BYTES = 4 * 2 ** 20
 #: Largest block of congestion kernels built at once (bytes); below it the kernel is dense.
 CONGESTION_CHUNK_BYTES = 64 * 2 ** 20
@@ -60,8 +60,8 @@ def box_normalised(points: torch.Tensor) -> torch.Tensor:
 class GaussianCongestion(torch.autograd.Function):
     """Pairwise Gaussian kernel sum with its gradient in closed form, in bounded memory.
 
-    For K_ij = exp(-|x_i - x_j|^2 / (2 sigma^2)), d/dx_i sum_{k != l} K_kl
-    = -(2 / sigma^2) sum_j K_ij (x_i - x_j), formed in the forward pass (the backward pass only
+    For ``K_ij = exp(-|x_i - x_j|^2 / (2 sigma^2))``, ``d/dx_i sum_{k != l} K_kl
+    = -(2 / sigma^2) sum_j K_ij (x_i - x_j)``, formed in the forward pass (the backward pass only
     scales it), so no (..., N, N) kernel outlives its chunk: memory O(S N d) plus one chunk.
     Dense: the kernels of a chunk of steps of at most ``budget`` bytes (a batch that fits is one
     chunk, the plain dense form). Neighbours: per step, the pairs closer than
@@ -72,6 +72,7 @@ class GaussianCongestion(torch.autograd.Function):
     @staticmethod
     def forward(ctx, positions: torch.Tensor, sigma: float, budget: int, neighbours: bool
                 ) -> torch.Tensor:
+        """Kernel sums (...) of positions (..., N, d); the gradient is kept for backward."""
         flat = positions.reshape(-1, *positions.shape[-2:])
         values = flat.new_empty(len(flat))
         gradient = torch.empty_like(flat) if ctx.needs_input_grad[0] else None
@@ -85,6 +86,7 @@ class GaussianCongestion(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad_output: torch.Tensor):
+        """The kept gradient scaled by ``grad_output`` (...); none for the other inputs."""
         (gradient,) = ctx.saved_tensors
         return grad_output[..., None, None] * gradient, None, None, None
 
@@ -171,7 +173,7 @@ class Problem:
     Attributes
     ----------
     terminal_transport, running_transport
-        The transport solvers (an exact :class:`~mascot_mj.plan.transport.ExactTransport`
+        The transport solvers (an exact :class:`~mascot_mj.plan.transport.warm.ExactTransport`
         for the terminal and keyframe shapes, the scenario's ``transport.solver`` for the
         running shape);
         they carry plans between evaluations, so replace them (not mutate the scenario) to
@@ -222,6 +224,7 @@ class Problem:
         return (self.steps, *self.x0.shape)
 
     def tensor(self, array) -> torch.Tensor:
+        """``array`` as a tensor of this problem's dtype, on its device."""
         return torch.as_tensor(np.asarray(array, dtype=float), dtype=self.dtype,
                                device=self.device)
 
@@ -392,7 +395,7 @@ class Problem:
         return self.running_transport.report(self, positions)
 
     def congestion(self, positions: torch.Tensor) -> torch.Tensor:
-        """sum_{i != j} exp(-|x_i - x_j|^2 / (2 sigma^2)) for positions (..., N, d) -> (...)."""
+        """``sum_{i != j} exp(-|x_i - x_j|^2 / (2 sigma^2))``: positions (..., N, d) -> (...)."""
         return GaussianCongestion.apply(positions, self.costs.congestion_sigma,
                                         self.congestion_budget, self.congestion_neighbours)
 

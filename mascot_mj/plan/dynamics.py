@@ -2,7 +2,7 @@
 
 One control step of length ``dt`` holds the control over ``k`` simulator substeps of
 ``h = dt / k``. MuJoCo's Euler integrator is semi-implicit (``v += h a; x += h v``); composing k
-such substeps gives, exactly,
+such substeps gives, exactly::
 
     v' = v + dt u,    x' = x + dt v + c u,    c = h^2 k (k + 1) / 2,
 
@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import torch
 
-INTEGRATORS = ("semi-implicit", "forward-euler")
+from mascot_mj.scenario.schema import SCHEMA
+
+INTEGRATORS = SCHEMA["horizon"]["integrator"].choices
 
 
 def position_gain(*, dt: float, substeps: int, integrator: str) -> float:

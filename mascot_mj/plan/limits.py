@@ -66,7 +66,8 @@ def speed_penalty(velocities: torch.Tensor, safety, *, dimension: int) -> torch.
 
 
 def accel_penalty(controls: torch.Tensor, safety) -> torch.Tensor:
-    """Squared excess of |u| for controls (S, N, d) over ``safety.max_accel`` less the margin."""
+    """Squared excess of ``|u|`` for controls (S, N, d) over ``safety.max_accel`` less the
+    margin."""
     return (norm_excess(controls, (1.0 - safety.margin) * safety.max_accel) ** 2).sum()
 
 

@@ -1,8 +1,9 @@
 """Direct shooting: the controls of a :class:`~mascot_mj.plan.costs.Problem` by L-BFGS (scipy's
 L-BFGS-B on torch gradients), backtracking gradient descent or Adam (torch.optim).
 
-L-BFGS is scipy's rather than torch's: every ``torch.optim`` step imports ``torch._dynamo``, a
-one-off 1.1-1.3 s here that was most of a paper-scale solve's time in a fresh process.
+L-BFGS is scipy's rather than torch's: a ``torch.optim`` optimiser imports ``torch._dynamo`` at
+its first step, a one-off cost that dominates a small solve in a fresh process
+(``benchmarks/bench_optimiser.py`` times cold solves).
 
 Controls stay inside the actuator bound by a clamp-free parameterisation,
 ``u = a tanh(theta / a)`` with ``a = agents.max_accel``: ``u ~ theta`` well inside the bound (so
@@ -31,7 +32,7 @@ from tqdm.auto import tqdm
 
 from mascot_mj.plan.costs import Problem
 
-#: Largest |u| / max_accel a warm start is mapped to (artanh is infinite at 1).
+#: Largest ``|u| / max_accel`` a warm start is mapped to (artanh is infinite at 1).
 WARM_START_LIMIT = 1.0 - 1e-9
 
 #: Most objective evaluations of one L-BFGS line search (scipy's ``maxls``). A search that gets a
@@ -50,8 +51,8 @@ ARMIJO_TRIALS = 40
 DIVERGENCE_FACTOR = 10.0
 
 #: Below this many agents a solve runs torch on one thread when ``optimiser.threads`` is 0:
-#: flying-v (N = 25) took 4.6 ms an evaluation on one thread, 59-62 ms on two while another
-#: process kept one of the 2 cores busy.
+#: parallel regions on such small tensors save nothing and stall behind any other load on the
+#: cores.
 THREADED_AGENTS = 200
 
 #: Seconds between progress lines when stderr is not a terminal (no tqdm bar there).
@@ -119,6 +120,8 @@ class ArmijoDescent(torch.optim.Optimizer):
 
     @torch.no_grad()
     def step(self, closure):  # type: ignore[override]
+        """One iteration; ``closure`` evaluates J and sets the gradient. Returns the J of the
+        accepted point (the start's when no trial step decreased it)."""
         closure = torch.enable_grad()(closure)
         loss = float(closure())
         parameters = [p for group in self.param_groups for p in group["params"]]
@@ -304,8 +307,7 @@ def _lbfgs(objective: _Objective, theta: torch.Tensor, *, options, cap: int, bar
 
     initial = theta.detach().to("cpu", torch.float64).numpy().ravel()
     # L-BFGS-B's vector operations go through scipy's OpenBLAS, whose idle threads spin between
-    # calls and take the cores from torch: 4.6 s against 0.75 s for 100 iterations of
-    # flying-v-obstacle on 2 cores. Its vectors are O(S N d): one thread is plenty.
+    # calls and take the cores from torch. Its vectors are O(S N d): one thread is plenty.
     # Imported here, not with the module: threadpoolctl's import sets KMP_DUPLICATE_LIB_OK in
     # os.environ, and importing this package must leave the environment alone.
     from threadpoolctl import threadpool_limits

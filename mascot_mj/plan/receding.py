@@ -4,7 +4,7 @@ The horizon [t, t + H] stops before T, where the terminal costs live. Dropping t
 the agents nothing to aim for; costing the horizon's end state against the terminal shape would
 ask them to arrive early. Instead the terminal terms are charged on the state at T that the end
 state leads to when the rest of the plan in force (its ``tail`` controls after t + H, held fixed)
-is followed. The dynamics are linear, so that state is exactly
+is followed. The dynamics are linear, so that state is exactly::
 
     x_T = x_e + tau v_e + dx_tail,    v_T = v_e + dv_tail,
 

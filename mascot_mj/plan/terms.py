@@ -6,8 +6,6 @@ other ``[costs]`` fields), and computes its weighted value on a :class:`Trajecto
 the schema, the README's field table, the cost history of ``plan.npz`` and the memory estimate
 all read the registry.
 
-Examples
---------
 A new term is one class (tests/test_registries.py optimises a scenario with one):
 
 >>> from mascot_mj.plan.terms import COST_TERMS, CostTerm
@@ -69,7 +67,8 @@ class Trajectory:
         self.path_velocities = self.velocities[1:]
 
     def keyframe_states(self, problem: Problem, group) -> torch.Tensor:
-        """The states of a keyframe group (:meth:`Problem.keyframe_states`), gathered once per
+        """The states of a keyframe group
+        (:meth:`~mascot_mj.plan.costs.Problem.keyframe_states`), gathered once per
         evaluation for every term that costs them."""
         if group.key not in self._keyframe_states:
             self._keyframe_states[group.key] = problem.keyframe_states(
@@ -115,6 +114,7 @@ class ElementwiseTerm(CostTerm):
 
     @classmethod
     def memory_bytes(cls, size: ProblemSize) -> int:
+        """0: the estimate's ``controls`` part holds the term's temporaries."""
         return 0
 
 
@@ -147,7 +147,8 @@ class TerminalShape(CostTerm):
 
     @classmethod
     def memory_bytes(cls, size: ProblemSize) -> int:
-        return 0  # counted with the match every keyframe needs (memory.peak_bytes "terminal")
+        """0: counted with the match every keyframe needs (the estimate's ``terminal`` part)."""
+        return 0
 
 
 @COST_TERMS.register
@@ -203,7 +204,8 @@ class RunningShape(CostTerm):
 
     @classmethod
     def memory_bytes(cls, size: ProblemSize) -> int:
-        return 0  # memory.peak_bytes "running"
+        """0: counted as the estimate's ``running`` part."""
+        return 0
 
 
 @COST_TERMS.register
@@ -221,7 +223,8 @@ class Congestion(CostTerm):
 
     @classmethod
     def memory_bytes(cls, size: ProblemSize) -> int:
-        return 5 * size.steps * size.agents ** 2 * size.dtype_bytes  # the (S, N, N) kernel
+        """The (S, N, N) kernel and the temporaries that build it."""
+        return 5 * size.steps * size.agents ** 2 * size.dtype_bytes
 
 
 @COST_TERMS.register
@@ -244,6 +247,7 @@ class ObstacleTerm(CostTerm):
 
     @classmethod
     def memory_bytes(cls, size: ProblemSize) -> int:
+        """The (S, N, K) surface distances to K obstacles and the penalty's temporaries."""
         return (2 * size.dimension + 6) * size.steps * size.agents * size.obstacles * (
             size.dtype_bytes)
 
@@ -281,6 +285,8 @@ class LimitTerm(ElementwiseTerm):
 
 @COST_TERMS.register
 class Separation(LimitTerm):
+    """Pairs of agents closer than ``safety.min_distance`` plus the margin."""
+
     name = "separation"
     weight = weight("weight of dt sum_s sum over pairs closer than safety.min_distance of the "
                     "squared shortfall")
@@ -293,6 +299,8 @@ class Separation(LimitTerm):
 
 @COST_TERMS.register
 class SpeedLimit(LimitTerm):
+    """Speeds beyond ``safety.max_speed_xy`` (horizontal) and ``max_speed_z``, less the margin."""
+
     name = "speed_limit"
     weight = weight("weight of dt sum_s sum_i squared excess over safety.max_speed_xy and "
                     "max_speed_z")
@@ -305,6 +313,8 @@ class SpeedLimit(LimitTerm):
 
 @COST_TERMS.register
 class AccelLimit(LimitTerm):
+    """Accelerations beyond ``safety.max_accel``, less the margin."""
+
     name = "accel_limit"
     weight = weight("weight of dt sum_s sum_i squared excess of |u| over safety.max_accel")
 

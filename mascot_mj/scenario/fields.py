@@ -33,7 +33,7 @@ class Field:
     (non-empty list of distinct integers >= 0), ``"float-or-choice"`` (one of ``choices`` or a
     number within the bounds), ``"choice-list"`` (a list of distinct ``choices``, kept as a
     tuple).
-    ``default`` may be a value, :data:`REQUIRED`, ``None`` (optional, no value) or a callable
+    ``default`` may be a value, ``REQUIRED``, ``None`` (optional, no value) or a callable
     taking the partly resolved table and the dimension (a derived default). The loader may put
     values of other tables into that table under dotted keys (``"horizon.dt"``), so a default
     can be derived from them.
@@ -49,6 +49,8 @@ class Field:
     maximum: float | None = None
 
     def describe_default(self) -> str:
+        """The default as the schema prints it: the value, ``required``, ``unset`` or the
+        derived default's docstring."""
         if self.default is REQUIRED:
             return "required"
         if self.default is None:

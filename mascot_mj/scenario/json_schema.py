@@ -5,8 +5,8 @@
 the loader still has the last word on what depends on other fields (a vector's length is the
 scenario's dimension, weights sum to one, ...).
 
-Examples
---------
+The schema of the top-level ``dimension`` field:
+
 >>> from mascot_mj.scenario.json_schema import json_schema
 >>> schema = json_schema()
 >>> schema["properties"]["dimension"]["enum"]

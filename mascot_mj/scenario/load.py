@@ -1,11 +1,11 @@
 """Scenario files: load a TOML problem, validate every field, resolve defaults.
 
-A scenario is a plain frozen object of numpy arrays and numbers; :attr:`Scenario.config` holds the
+A scenario is a plain frozen object of numpy arrays and numbers; ``Scenario.config`` holds the
 resolved TOML (every default filled in) so that a run can write it beside its outputs and reload
 exactly the same problem.
 
-Examples
---------
+A shipped scenario, loaded by name:
+
 >>> from mascot_mj.scenario import load_scenario
 >>> scenario = load_scenario("split")
 >>> scenario.agents.start.shape, scenario.terminal.shape.weights.tolist()
@@ -74,6 +74,10 @@ class Agents:
 
 @dataclass(frozen=True)
 class Horizon:
+    """The ``[horizon]`` table: ``duration`` (s) in ``steps`` control steps of ``substeps``
+    simulator steps each; ``integrator`` is the optimiser's dynamics (``"semi-implicit"``,
+    MuJoCo's Euler, or ``"forward-euler"``, the paper's)."""
+
     duration: float
     steps: int
     substeps: int
@@ -97,6 +101,9 @@ class Horizon:
 
 @dataclass(frozen=True)
 class Terminal:
+    """The ``[terminal]`` table: the target ``shape`` and its ``placement``, ``"absolute"`` or
+    ``"mean"`` (matched mean-centred, the agents' mean aimed at ``mean_target`` (d,))."""
+
     shape: Shape
     placement: str
     mean_target: np.ndarray
@@ -160,6 +167,10 @@ class Video:
 
 @dataclass(frozen=True)
 class Running:
+    """The ``[running]`` table: the ``shape`` the mean-centred path is matched to, and
+    ``normalise`` (``"box"``: positions and references divided by their bounding box's largest
+    side)."""
+
     shape: Shape
     normalise: str
 
@@ -207,6 +218,7 @@ class Costs:
         return Costs(**{**self._values, **changes})
 
     def as_dict(self) -> dict[str, float]:
+        """The values by field name."""
         return dict(self._values)
 
     def __reduce__(self):
@@ -219,6 +231,10 @@ def _costs(values: dict[str, float]) -> Costs:
 
 @dataclass(frozen=True)
 class OptimiserOptions:
+    """The ``[optimiser]`` table: the ``method`` (``"lbfgs"``, ``"gd"`` or ``"adam"``), its
+    iteration cap, step and stopping rules (:func:`~mascot_mj.plan.optimise.solve`), the torch
+    ``device``, ``dtype`` and ``threads``, and the ``initial`` controls."""
+
     method: str
     iterations: int
     learning_rate: float

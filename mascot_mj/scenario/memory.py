@@ -8,7 +8,8 @@ CUDA device), naming the estimate, the limit and the largest contributor, so a r
 killed part-way is refused up front.
 
 The estimate counts the arrays that are alive together at the peak of one optimiser iteration,
-with the temporaries of each step (as measured for the current implementation, rounded up):
+with the temporaries of each step, rounded up (``benchmarks/bench_memory.py`` sets it against
+the measured peak of optimise and replay):
 
 * controls, states and their gradients, ~16 arrays of (S, N, d), plus the optimiser's state
   (Adam 2, L-BFGS 2 x history_size + 4 arrays);
@@ -30,7 +31,7 @@ from pathlib import Path
 
 import torch
 
-#: The interpreter with torch, scipy, POT and MuJoCo imported, bytes (measured ~0.4 GB).
+#: The interpreter with torch, scipy, POT and MuJoCo imported, bytes, rounded up.
 BASELINE_BYTES = 512 * 2 ** 20
 #: cgroup v2 memory limit of the current process's group (absent outside containers).
 CGROUP_LIMIT = Path("/sys/fs/cgroup/memory.max")

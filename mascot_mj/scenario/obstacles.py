@@ -7,8 +7,6 @@ bounding box, a description of its MuJoCo geom and of its drawing. The physics a
 turn those descriptions into MuJoCo geoms and matplotlib artists, so this module imports
 neither.
 
-Examples
---------
 A new kind is one class (see tests/test_registries.py for one that a scenario then uses):
 
 >>> import numpy as np

@@ -5,8 +5,6 @@ points a table declares (read before anything is built, for the memory and size 
 its points are built. The schema, ``mascot-mj schema``, the loader and the README's field table
 all read the registry.
 
-Examples
---------
 A new kind is one class (see tests/test_registries.py for one that a scenario then uses):
 
 >>> import numpy as np

@@ -3,8 +3,8 @@
 Planar shapes (circle-in-circle, Flying V, grid, ring) lie in the plane through their centre
 parallel to x-y, so the same parameters describe a 2D shape and a 3D one.
 
-Examples
---------
+Four points on the unit circle:
+
 >>> import numpy as np
 >>> ring(centre=np.zeros(2), radius=1.0, count=4).round(6)
 array([[ 1.,  0.],

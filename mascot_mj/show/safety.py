@@ -143,7 +143,7 @@ def passed(results: dict) -> bool:
 def show_figures(scenario: Scenario, run: Trajectory) -> dict:
     """What the comparison with the baseline reports about a run: ``min_distance`` (m),
     ``max_speed_xy``, ``max_speed_z`` (m/s), ``max_accel`` (m/s^2) and ``effort``
-    (dt sum_s sum_i |a|^2 / 2, the plan's effort term unweighted)."""
+    (``dt sum_s sum_i |a|^2 / 2``, the plan's effort term unweighted)."""
     figures = {"min_distance": closest_pair(run.positions)[0] if run.positions.shape[1] > 1
                else None,
                "max_speed_xy": float(np.linalg.norm(run.velocities[..., :2], axis=-1).max()),
@@ -156,8 +156,8 @@ def show_figures(scenario: Scenario, run: Trajectory) -> dict:
 
 def from_states(times: np.ndarray, states: np.ndarray, dt: float,
                 accelerations: np.ndarray | None = None) -> Trajectory:
-    """A :class:`Trajectory` from states in the plan layout (T, N, 2d); accelerations default to
-    the velocity change over each step / ``dt``."""
+    """A :class:`~mascot_mj.show.baseline.Trajectory` from states in the plan layout
+    (T, N, 2d); accelerations default to the velocity change over each step / ``dt``."""
     positions, velocities = unpack_states(states)
     if accelerations is None:
         accelerations = np.diff(velocities, axis=0) / dt

@@ -41,7 +41,7 @@ _running: list[Path] = []
 
 
 CASE_PREFIX = "mascot-case-"
-#: Names :func:`case_directory` gives: the prefix and :mod:`tempfile`'s eight random characters.
+#: Names :func:`case_directory` gives: the prefix and ``tempfile``'s eight random characters.
 CASE_FOLDER = re.compile(rf"^{CASE_PREFIX}[a-z0-9_]{{8}}$")
 
 

@@ -35,8 +35,8 @@ from mascot_mj import signals
 from mascot_mj.errors import MascotError, OptionError
 from mascot_mj.registry import Registry
 
-#: Thread pools of the numeric libraries, one thread each per worker: two processes spinning
-#: two OpenMP threads each on two cores were measured 10x slower.
+#: Thread pools of the numeric libraries, one thread each per worker: workers whose idle
+#: OpenMP threads spin on the same cores slow every case down.
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 #: Every executor the CLI offers, by its ``--executor`` name.
 EXECUTORS: Registry = Registry("executor")
@@ -190,7 +190,8 @@ class Executor:
 
 @EXECUTORS.register
 class LocalExecutor(Executor):
-    """Worker processes on this machine, started from a fork server (see :func:`_start_context`).
+    """Worker processes on this machine, forked by a fork server that has imported the case
+    runner once (``spawn`` where the platform has no fork server; never plain ``fork``).
 
     At most ``workers`` cases are in flight, so a worker process that dies (a crash in native
     code, the out-of-memory killer) loses only the cases running at that moment; a fresh pool
@@ -208,6 +209,8 @@ class LocalExecutor(Executor):
 
     def map_unordered(self, function: Callable[[Any], Any], items: Iterable[Any]
                       ) -> Iterator[tuple[Any, Any]]:
+        """``(item, function(item))`` pairs as cases finish; a case lost with its worker
+        process yields the exception."""
         queue = list(items)[::-1]
         context = _start_context()
         _await_server(context)
@@ -248,7 +251,7 @@ def _stop_workers(pool: ProcessPoolExecutor) -> None:
     """Send SIGTERM to the pool's worker processes (each removes its running case's temporary
     folder and exits): ``shutdown`` alone lets running cases finish, and the interpreter would
     wait for them at exit."""
-    terminate = getattr(pool, "terminate_workers", None)  # Python 3.14
+    terminate = getattr(pool, "terminate_workers", None)  # Python >= 3.14
     if terminate is not None:
         terminate()
         return
@@ -315,8 +318,8 @@ class DaskExecutor(Executor):
                       ) -> Iterator[tuple[Any, Any]]:
         """Results as cases finish. As many cases are in flight as the cluster has worker
         threads, the next submitted when one finishes: the scheduler then never queues cases
-        behind a long one on a busy worker while another worker idles (measured: all 24 cases
-        submitted at once ran 1.3x slower than the local executor)."""
+        behind a long one on a busy worker while another worker idles
+        (``benchmarks/bench_sweep.py`` compares it with the local executor)."""
         token = uuid.uuid4().hex[:8]
         pending = enumerate(items)
         futures: dict = {}
@@ -417,6 +420,7 @@ class FuturesExecutor(Executor):
 
     def map_unordered(self, function: Callable[[Any], Any], items: Iterable[Any]
                       ) -> Iterator[tuple[Any, Any]]:
+        """``(item, result)`` pairs as the futures finish, at most ``in_flight`` submitted."""
         queue = list(items)[::-1]
         limit = self.in_flight or max(1, len(queue))
         running: dict = {}

@@ -70,7 +70,7 @@ class SweepOutcome:
 def check_folder(out: str | os.PathLike) -> Path:
     """Check, creating nothing, that ``out`` can be a sweep folder; one-line errors.
 
-    Refused: what :func:`rundir.check_writable` refuses, and a run directory.
+    Refused: what :func:`~mascot_mj.rundir.check_writable` refuses, and a run directory.
     """
     path = rundir.check_writable(out, kind="sweep folder")
     held = [name for name in RUN_FILES if (path / name).exists()]
@@ -228,7 +228,7 @@ def run_sweep(sweep: Sweep, out: str | Path, *, executor, force: bool = False,
     Parameters
     ----------
     sweep : Sweep
-        From :func:`mascot_mj.sweep.load_sweep`.
+        From :func:`mascot_mj.sweep.spec.load_sweep`.
     out : path
         Sweep folder; created if needed, locked while the sweep runs (see
         :func:`check_folder` for what is refused).

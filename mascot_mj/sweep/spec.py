@@ -344,7 +344,7 @@ def _resolve_case(base: dict, overrides: dict, parameters: dict, label: str,
         set_field(document, dotted, copy.deepcopy(value), where="overrides")
     for dotted, value in parameters.items():
         set_field(document, dotted, copy.deepcopy(value), where=label)
-    # Every path is absolute by now (anchored); the sweep file's folder is the fallback.
+    # Every path is absolute here (anchored); the sweep file's folder is the fallback.
     return resolve(document, name=name, base_dir=folder)
 
 

@@ -35,7 +35,7 @@ SOLVERS.register(SinkhornTransport)
 
 def make_transport(options):
     """The solver of a scenario's ``transport`` options
-    (:class:`~mascot_mj.scenario.TransportOptions`: ``solver`` and its ``options``)."""
+    (:class:`~mascot_mj.scenario.load.TransportOptions`: ``solver`` and its ``options``)."""
     if options.solver not in SOLVERS:
         raise ValueError(f"options.solver must be one of {', '.join(SOLVERS)}, got "
                          f"{options.solver!r}")

@@ -2,11 +2,11 @@
 
 Equal sizes with uniform weights are assignment problems, solved in one batch by lapx's native
 Jonker-Volgenant solver (:func:`solve_assignments`); every other case goes to POT's network
-simplex (``ot.emd``). Never POT's batched proximal solver: in POT 0.9.7 it returns near-uniform
-plans (PythonOT/POT#842).
+simplex (``ot.emd``). Never POT's batched proximal solver, whose plans come out near-uniform
+(PythonOT/POT#842).
 
-Examples
---------
+Two agents matched to two points of equal weight:
+
 >>> import numpy as np
 >>> costs = np.array([[[0.0, 1.0], [1.0, 0.0]]])
 >>> exact_plans(costs, np.full(2, 0.5), np.full(2, 0.5))
@@ -91,7 +91,7 @@ def exact_plans(costs: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         plans[np.arange(len(flat))[:, None], np.arange(len(a)), columns] = a[0]
         plans[np.isnan(totals)] = np.nan
     else:
-        import ot  # lazily: POT's import (scipy.stats, its backends) costs about 0.8 s
+        import ot  # lazily: POT's import (scipy.stats, its backends) is slow
         targets = np.broadcast_to(b, (*costs.shape[:-2], b.shape[-1])).reshape(len(flat), -1)
         for index, cost in enumerate(flat):
             plans[index] = ot.emd(a, targets[index], cost, numItermax=EMD_MAX_ITERATIONS)

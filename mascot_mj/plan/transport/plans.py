@@ -1,7 +1,7 @@
 """What the cost needs from a batch of transport plans, and the cost matrices they are solved on.
 
-A plan pi (N, M) enters the transport cost only through its row masses r = pi 1, the row targets
-t = pi z and the constant sum_j (pi^T 1)_j |z_j|^2:
+A plan pi (N, M) enters the transport cost only through its row masses ``r = pi 1``, the row
+targets ``t = pi z`` and, by the column masses ``c = pi^T 1``, the constant ``sum_j c_j |z_j|^2``::
 
     <pi, C> = sum_i r_i |x_i|^2 + sum_j c_j |z_j|^2 - 2 sum_i x_i . t_i,   C_ij = |x_i - z_j|^2,
 
@@ -24,7 +24,7 @@ CHUNK_BYTES = 32 * 2 ** 20
 @dataclass(frozen=True)
 class References:
     """A shape as the matching sees it: ``points`` (M, d) tensor, possibly centred and
-    normalised; ``weights`` (M,); ``spread`` = sum_j b_j |z_j|^2.
+    normalised; ``weights`` (M,); ``spread``, ``sum_j b_j |z_j|^2``.
 
     A batch of K shapes of M points each has ``points`` (K, M, d), ``weights`` (K, M) and
     ``spread`` (K,): problem k of a batch of positions (K, N, d) is matched to shape k.
@@ -64,8 +64,8 @@ class References:
 class TransportPlan:
     """Sufficient statistics of a batch of plans (leading shape ``...``).
 
-    ``targets`` (..., N, d) = pi z; ``row_mass`` (..., N) = pi 1; ``spread`` (...) =
-    sum_j (pi^T 1)_j |z_j|^2; ``offset`` (...) is added to the cost (the entropy part of an
+    ``targets`` (..., N, d), ``pi z``; ``row_mass`` (..., N), ``pi 1``; ``spread`` (...),
+    ``sum_j (pi^T 1)_j |z_j|^2``; ``offset`` (...) is added to the cost (the entropy part of an
     entropic value, zero for exact plans); ``assigned`` (..., N) is the reference carrying the
     largest share of each agent; ``value`` (...) the solver's transport value at the positions it
     was solved for; ``bound`` (...) an upper bound on ``|value - EMD|`` (zero for exact plans).
@@ -99,8 +99,8 @@ class TransportPlan:
 def squared_distances(points: torch.Tensor, references: torch.Tensor) -> torch.Tensor:
     """Squared Euclidean cost matrices: (..., N, d), (..., M, d) -> (..., N, M).
 
-    Expanded as |p|^2 + |r|^2 - 2 p.r so that no (..., N, M, d) temporary is built; clamped at
-    zero against the expansion's rounding.
+    Expanded as ``|p|^2 + |r|^2 - 2 p.r`` so that no (..., N, M, d) temporary is built; clamped
+    at zero against the expansion's rounding.
     """
     cross = points @ references.transpose(-1, -2)
     norms = (points ** 2).sum(dim=-1).unsqueeze(-1) + (references ** 2).sum(dim=-1).unsqueeze(-2)
@@ -124,7 +124,7 @@ def dense_plan(plans: np.ndarray | torch.Tensor, references: References, *,
     plans = torch.as_tensor(plans, dtype=points.dtype, device=points.device)
     columns = plans.sum(dim=-2)
     norms = (points ** 2).sum(dim=-1)
-    # One shape: the matrix-vector product the unbatched cost has always used (same rounding).
+    # One shape: a matrix-vector product, whose rounding the batched sum would not reproduce.
     spread = (columns * norms).sum(dim=-1) if references.batched else columns @ norms
     return TransportPlan(
         targets=plans @ points, row_mass=plans.sum(dim=-1), spread=spread,

@@ -4,14 +4,14 @@ GeomLoss (``SamplesLoss("sinkhorn", potentials=True)``) computes the dual potent
 epsilon-scaling, batched over steps; its potentials are accurate for the loss but leave the
 plan's marginals several per cent off (it ends on a symmetrised, extrapolated update), so
 log-domain Sinkhorn updates started from them polish the plan until its row marginals agree to
-:data:`MARGINAL_TOLERANCE` (POT's batched ``bregman_log_projection_batch`` does the same but was
-measured 50x slower here).
+:data:`MARGINAL_TOLERANCE` (POT's batched ``bregman_log_projection_batch`` does the same, far
+more slowly).
 
-GeomLoss's cost is |x - y|^2 / 2 with eps = blur^2; on this package's cost C = |x - z|^2 the
-plan is pi_ij = a_i b_j exp((f_i + g_j - C_ij) / reg) with reg = 2 blur^2 and f, g twice
-GeomLoss's potentials. The cost term is the entropic value OT_reg = <pi, C> + reg KL(pi | a b^T)
-(= <a, f> + <b, g> at convergence), whose gradient is <pi, dC/dx> by the envelope theorem, so value
-and gradient agree for line searches.
+GeomLoss's cost is ``|x - y|^2 / 2`` with ``eps = blur^2``; on this package's cost
+``C = |x - z|^2`` the plan is ``pi_ij = a_i b_j exp((f_i + g_j - C_ij) / reg)`` with
+``reg = 2 blur^2`` and f, g twice GeomLoss's potentials. The cost term is the entropic value
+OT_reg = <pi, C> + reg KL(pi | a b^T) (= <a, f> + <b, g> at convergence), whose gradient is
+<pi, dC/dx> by the envelope theorem, so value and gradient agree for line searches.
 
 :meth:`SinkhornTransport.bounds` brackets the exact EMD without solving it: the plan rounded onto
 the exact marginals (Altschuler, Weed and Rigollet, 2017) is feasible, so its cost is an upper
@@ -76,6 +76,7 @@ class SinkhornTransport:
 
     @classmethod
     def from_options(cls, options: dict) -> SinkhornTransport:
+        """The solver of a scenario's ``[transport]`` options (``blur``, ``scaling``)."""
         return cls(blur=options["blur"], scaling=options["scaling"])
 
     def report(self, problem, positions: torch.Tensor) -> dict:
@@ -83,8 +84,8 @@ class SinkhornTransport:
         ``reg``, ``blur`` and, for the terminal positions and the running path, the
         approximate EMD (the cost of the entropic plan rounded onto the marginals), a bound on
         its error (that upper bound minus a dual lower bound), and the exact EMD where
-        affordable (every terminal one; the running ones up to :data:`EXACT_REPORT_PAIRS`
-        agent-reference pairs)."""
+        affordable (every terminal one; the running ones up to
+        :data:`~mascot_mj.plan.transport.sinkhorn.EXACT_REPORT_PAIRS` agent-reference pairs)."""
         report = {"solver": self.name, "reg": self.reg, "blur": self.blur,
                   "scaling": self.scaling}
         terminal, running = problem.terminal_references, problem.running_references

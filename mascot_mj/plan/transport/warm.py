@@ -4,8 +4,8 @@ Between two evaluations of an optimiser only a few of the S + 1 plans change, so
 keeps, per cache key (``"terminal"``, ``"running"``, a keyframe ...), the previous plans and
 their LP duals, and per problem in the batch:
 
-- **Assignments** (N = M, uniform weights), with ``certify_assignments`` (measured slower
-  than solving afresh on the CPUs here, so not the default): the previous permutation sigma is
+- **Assignments** (N = M, uniform weights), with ``certify_assignments`` (off by default:
+  slower than solving afresh, see :class:`ExactTransport`): the previous permutation sigma is
   *certified* optimal for the new costs by duals. With u_i = C_i,sigma(i) - v_sigma(i) (tight on
   the plan) the column duals are repaired by Bellman-Ford passes v_j <- min_i (C_ij - u_i) on the
   residual graph, warm-started from the previous duals; when a pass moves no v_j by more than the
@@ -13,10 +13,12 @@ their LP duals, and per problem in the batch:
   tol (for any plan pi', <pi', C> >= sum_i a_i u_i + sum_j b_j v_j - tol = <pi, C> - tol).
   Problems not certified within ``repair_passes`` (a plan that really changed, a negative cycle)
   are re-solved by the network simplex warm-started from the repaired duals
-  (``ot.emd(..., potentials_init=...)``, POT PR #793), which returns fresh duals. Without it,
-  assignments below :data:`WARM_ASSIGNMENT_AGENTS` agents are solved afresh, all steps in one
-  native batch by lapx (:func:`solve_assignments`), and larger ones as the other weights are.
-- **Two references** (M = 2): the closed form by sorting (:func:`two_point_plans`).
+  (``ot.emd(..., potentials_init=...)``), which returns fresh duals. Without it, assignments
+  below :data:`WARM_ASSIGNMENT_AGENTS` agents are solved afresh, all steps in one native batch
+  by lapx (:func:`~mascot_mj.plan.transport.exact.solve_assignments`), and larger ones as the
+  other weights are.
+- **Two references** (M = 2): the closed form by sorting
+  (:func:`~mascot_mj.plan.transport.exact.two_point_plans`).
 - **Any other weights** (and large assignments): the network simplex, warm-started from the
   previous duals.
 
@@ -49,13 +51,9 @@ from mascot_mj.plan.transport.plans import (
 )
 
 #: From this many agents an assignment is re-solved by the network simplex warm-started from the
-#: previous evaluation's duals instead of lapx's batch from scratch. Seconds in the plans per
-#: evaluation (101 plans, grid to rings, slowly moving controls; ``bench_scale.py``, both
-#: interleaved in one process on 2 shared cores), lapx against the warm simplex, two threads:
-#: 0.27 / 0.39 and 0.12 / 0.25 at N = 200, 1.21 / 1.47 and 0.65 / 1.02 at 400, 3.09 / 2.12 and
-#: 1.70 / 2.31 at 550, 5.47 / 4.27 and 3.64 / 4.09 at 700, 17.0 / 10.8 and 10.4 / 10.3 at 1000
-#: (the first series under heavier load); one thread at 1000: 16.1 / 9.6. lapx wins below 500
-#: in every run; above, the serial simplex wins under load or with one thread (a sweep worker).
+#: previous evaluation's duals instead of lapx's batch from scratch: lapx is faster below it,
+#: the serial simplex above it under load or on one thread, as a sweep worker runs
+#: (``benchmarks/bench_scale.py`` times both, interleaved, along the same controls).
 WARM_ASSIGNMENT_AGENTS = 500
 #: Certificate tolerance relative to the largest cost of a problem: the certified plan's cost is
 #: within this of the optimum (far below the 1e-12 the solvers themselves agree to).
@@ -90,17 +88,16 @@ class ExactTransport:
         False solves every problem from scratch on every call (lapx's batch or ``ot.emd``).
     certify_assignments : bool
         Carry assignments (N = M, uniform weights) and certify them instead of solving each
-        afresh. Off by default: assignment duals are degenerate
-        (a tight spanning tree), so the repair needs about as many passes as the tree is deep;
-        measured here it certified 96 % of the plans at N = 25 but was slower than 101
-        assignments, needed up to 66 passes at N = 400, and certified none of the perturbed plans
-        at N = 1000 within 40 passes. The warm-started network simplex was no faster than
-        ``linear_sum_assignment`` either (35.6 against 31.6 ms at N = 400).
+        afresh. Off by default: assignment duals are degenerate (a tight spanning tree), so the
+        repair needs about as many passes as the tree is deep and is slower than solving
+        afresh, and the warm-started network simplex that re-solves what is not certified is
+        no faster than a fresh assignment.
     repair_passes : int
         Bellman-Ford passes tried before an assignment is re-solved.
     warm_assignment_agents : int
         Assignments of at least this many agents go to the warm-started network simplex, smaller
-        ones to lapx's batch from scratch (default :data:`WARM_ASSIGNMENT_AGENTS`).
+        ones to lapx's batch from scratch (default
+        :data:`~mascot_mj.plan.transport.warm.WARM_ASSIGNMENT_AGENTS`).
     chunk_bytes : int
         Largest block of cost matrices built at once, bytes (default
         :data:`~mascot_mj.plan.transport.plans.CHUNK_BYTES`); a block is one problem or more.
@@ -199,7 +196,7 @@ class ExactTransport:
         return dense_plan(plans, references, value=(plans * costs).sum(axis=(-2, -1))), None
 
     def _assignment(self, positions, references, a, state: _Duals, part: slice):
-        import ot  # lazily: POT's import (scipy.stats, its backends) costs about 0.8 s
+        import ot  # lazily: POT's import (scipy.stats, its backends) is slow
         costs = squared_distances(positions, references.points)
         tolerance = RELATIVE_TOLERANCE * costs.amax(dim=(-2, -1))
         if state.columns is None:
@@ -244,7 +241,7 @@ class ExactTransport:
         return pending, rows
 
     def _network_simplex(self, positions, references, a, state: _Duals, part: slice):
-        import ot  # lazily: POT's import (scipy.stats, its backends) costs about 0.8 s
+        import ot  # lazily: POT's import (scipy.stats, its backends) is slow
         costs = squared_distances(positions, references.points).cpu().numpy()
         plans = np.empty_like(costs)
         rows = np.empty(costs.shape[:-1])
