@@ -80,7 +80,7 @@ def paper_style_cost(scenario, controls: torch.Tensor) -> torch.Tensor:
         beta = OBSTACLE_SHARPNESS / costs.obstacle_margin
         for obstacle in scenario.obstacles:
             gap = torch.linalg.vector_norm(x - torch.tensor(obstacle.centre), dim=1) \
-                - obstacle.radius - agents.radius
+                - obstacle.size["radius"] - agents.radius
             soft = torch.nn.functional.softplus(beta * (costs.obstacle_margin - gap)) / beta
             total = total + costs.obstacle * horizon.dt * (soft ** 2).sum()
     y = x - x.mean(dim=0)

@@ -27,7 +27,7 @@ from mascot_mj.registry import Registry
 from mascot_mj.scenario import resolve
 from mascot_mj.scenario.fields import Field, zeros
 from mascot_mj.scenario.geometry import signed_distance
-from mascot_mj.scenario.obstacles import OBSTACLES, Obstacle, ObstacleKind
+from mascot_mj.scenario.obstacles import OBSTACLES, ObstacleKind
 from mascot_mj.scenario.shape_kinds import SHAPES, ShapeKind
 from mascot_mj.sweep.executors import EXECUTORS, FuturesExecutor
 
@@ -96,16 +96,15 @@ class Slab(ObstacleKind):
             from mascot_mj.errors import ScenarioError
 
             raise ScenarioError(f"{path}.kind", "a slab needs dimension = 3")
-        return Obstacle(cls.name, np.asarray(table["centre"], dtype=float),
-                        radius=table["half_thickness"], modelled=table["modelled"])
+        return super().build(table, path)
 
     @classmethod
     def signed_distance(cls, points, obstacle):
-        return (points[..., 2] - obstacle.centre[2]).abs() - obstacle.radius
+        return (points[..., 2] - obstacle.centre[2]).abs() - obstacle.size["half_thickness"]
 
     @classmethod
     def half_extents(cls, obstacle):
-        return np.array([0.0, 0.0, obstacle.radius])
+        return np.array([0.0, 0.0, obstacle.size["half_thickness"]])
 
 
 @pytest.fixture
@@ -229,7 +228,7 @@ LAYERED = {
 def test_a_registered_obstacle_kind_is_loaded_and_measured_as_written_here(extensions):
     scenario = resolve(LAYERED)
     (slab,) = scenario.obstacles
-    assert slab.kind == "slab" and slab.radius == 0.25
+    assert slab.kind == "slab" and slab.size == {"half_thickness": 0.25}
     assert scenario.config["obstacles"] == [{**SLAB, "modelled": True}]
     points = torch.tensor(np.random.default_rng(1).uniform(-4.0, 4.0, size=(50, 3)))
     expected = np.abs(points.numpy()[:, 2] - 2.0) - 0.25  # far from x, y: only z counts

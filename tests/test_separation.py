@@ -61,7 +61,7 @@ def dense_references(scenario, positions):
     separation = min(pdist(instant).min() for instant in positions) - 2 * RADIUS
     obstacle = scenario.obstacles[0]
     clearance = (np.linalg.norm(positions - obstacle.centre, axis=-1).min()
-                 - obstacle.radius - RADIUS)
+                 - obstacle.size["radius"] - RADIUS)
     return separation, clearance
 
 

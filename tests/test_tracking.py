@@ -814,7 +814,7 @@ def test_an_agent_driven_at_a_hidden_disc_discovers_it_and_goes_around(make_scen
     estimate, truth = discovery.estimate, hidden[0]
     assert estimate.kind == "cylinder"
     assert np.linalg.norm(estimate.centre - truth.centre) <= 0.02
-    assert abs(estimate.radius - truth.radius) <= 0.02
+    assert abs(estimate.size["radius"] - truth.size["radius"]) <= 0.02
     first = result.resolves[0]
     assert first.reason == "discovery" and first.started == discovery.step
     assert first.obstacles_known == 1 and first.obstacle_weight == 10 * 1000.0
@@ -836,7 +836,7 @@ def test_obstacle_model_selection():
     arc = np.stack([0.5 + 0.3 * np.cos(angles), -0.2 + 0.3 * np.sin(angles)], axis=1)
     disc, _ = fit_obstacle(arc)
     assert disc.kind == "cylinder"
-    np.testing.assert_allclose([*disc.centre, disc.radius], [0.5, -0.2, 0.3], atol=1e-9)
+    np.testing.assert_allclose([*disc.centre, disc.size["radius"]], [0.5, -0.2, 0.3], atol=1e-9)
     # Two faces of a box [0, 0.4] x [1, 1.2] seen from below-left.
     faces = np.concatenate([np.stack([rng.uniform(0, 0.4, 20), np.full(20, 1.0)], axis=1),
                             np.stack([np.zeros(15), rng.uniform(1.0, 1.2, 15)], axis=1)])
@@ -847,7 +847,7 @@ def test_obstacle_model_selection():
     directions = rng.normal(size=(40, 3))
     ball, _ = fit_obstacle([1.0, 2.0, 0.5] + 0.25 * directions / np.linalg.norm(
         directions, axis=1, keepdims=True))
-    assert ball.kind == "sphere" and ball.radius == pytest.approx(0.25, abs=1e-9)
+    assert ball.kind == "sphere" and ball.size["radius"] == pytest.approx(0.25, abs=1e-9)
 
 
 def test_sensing_defaults_follow_the_obstacles(make_scenario):

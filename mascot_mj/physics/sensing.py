@@ -115,14 +115,15 @@ def fit_obstacle(points: np.ndarray) -> tuple[Obstacle, dict[str, float]]:
     centre, radius, residuals = _round_fit(points[:, :2])
     # The optimiser's cylinder is infinite along z; its centre's z is the points' mean.
     centre = np.append(centre, points[:, 2].mean()) if d == 3 else centre
-    candidates["cylinder"] = (Obstacle("cylinder", centre, radius=radius),
+    candidates["cylinder"] = (Obstacle("cylinder", centre, {"radius": radius}),
                               _information(residuals, 3))
     if d == 3:
         centre, radius, residuals = _round_fit(points)
-        candidates["sphere"] = (Obstacle("sphere", centre, radius=radius),
+        candidates["sphere"] = (Obstacle("sphere", centre, {"radius": radius}),
                                 _information(residuals, 4))
     centre, half, residuals = _box_fit(points)
-    candidates["box"] = (Obstacle("box", centre, half_size=half), _information(residuals, 2 * d))
+    candidates["box"] = (Obstacle("box", centre, {"half_size": half}),
+                         _information(residuals, 2 * d))
     best = min(candidates, key=lambda kind: candidates[kind][1])
     return candidates[best][0], {kind: value for kind, (_, value) in candidates.items()}
 
@@ -238,13 +239,14 @@ def discovery_report(scenario: Scenario, discoveries: list[Discovery], dt: float
     """Report entries of discovered obstacles: when, estimate and truth, JSON types only.
 
     Each entry: ``obstacle`` (index in ``scenario.obstacles``), ``step``, ``time`` (s),
-    ``points``, ``estimate`` and ``first_estimate`` and ``truth`` (``kind``, ``centre``,
-    ``radius`` or ``half_size``), ``centre_error`` (m, latest estimate) and ``size_error`` (m:
-    radius difference, or largest half-size difference; None when the kinds differ).
+    ``points``, ``estimate`` and ``first_estimate`` and ``truth`` (``kind``, ``centre`` and
+    the kind's size fields, e.g. ``radius`` or ``half_size``), ``centre_error`` (m, latest
+    estimate) and ``size_error`` (m: the largest difference of a size field; None when the
+    two have different size fields).
     """
     def describe(obstacle: Obstacle) -> dict:
-        size = ({"radius": float(obstacle.radius)} if obstacle.half_size is None
-                else {"half_size": np.asarray(obstacle.half_size).tolist()})
+        size = {name: np.asarray(value, dtype=float).tolist()
+                for name, value in obstacle.size.items()}
         return {"kind": obstacle.kind, "centre": np.asarray(obstacle.centre).tolist(), **size}
 
     entries = []
@@ -254,10 +256,10 @@ def discovery_report(scenario: Scenario, discoveries: list[Discovery], dt: float
         # Along an axis the truth is unbounded on, its centre's coordinate is arbitrary.
         offset = np.delete(offset, [axis for axis in OBSTACLES[truth.kind].unbounded_axes
                                     if axis < scenario.dimension])
-        same = (truth.half_size is None) == (estimate.half_size is None)
-        size_error = None if not same else float(
-            abs(estimate.radius - truth.radius) if truth.half_size is None
-            else np.abs(estimate.half_size - truth.half_size).max())
+        same = truth.size.keys() == estimate.size.keys()
+        size_error = None if not same else max(
+            float(np.abs(np.asarray(estimate.size[name]) - truth.size[name]).max())
+            for name in truth.size)
         entries.append({
             "obstacle": discovery.obstacle, "step": discovery.step,
             "time": discovery.step * dt, "points": len(discovery.points),

@@ -21,7 +21,7 @@ A new kind is one class (see tests/test_registries.py for one that a scenario th
 ...     @classmethod
 ...     def build(cls, table, path):
 ...         return Obstacle(cls.name, np.asarray(table["centre"], dtype=float),
-...                         half_size=np.full(2, table["side"] / 2), modelled=table["modelled"])
+...                         {"half_size": np.full(2, table["side"] / 2)}, table["modelled"])
 >>> _ = OBSTACLES.register(Square)
 >>> square = Square.build({"kind": "square", "centre": [0.0, 0.0], "side": 2.0,
 ...                        "modelled": True}, "obstacles[0]")
@@ -45,12 +45,15 @@ from mascot_mj.scenario.fields import Field
 
 @dataclass(frozen=True)
 class Obstacle:
-    """An axis-aligned obstacle. ``radius`` for cylinder/sphere, ``half_size`` (d,) for box."""
+    """An obstacle of a registered ``kind`` about ``centre`` (d,).
+
+    ``size`` holds the kind's own dimensions by field name: a cylinder's or sphere's ``radius``
+    (m), a box's ``half_size`` (d,), whatever a new kind declares; only its kind reads them.
+    """
 
     kind: str
     centre: np.ndarray
-    radius: float | None = None
-    half_size: np.ndarray | None = None
+    size: dict[str, float | np.ndarray]
     modelled: bool = True
 
 
@@ -96,14 +99,18 @@ class ObstacleKind:
 
     @classmethod
     def build(cls, table: dict, path: str) -> Obstacle:
-        """The :class:`Obstacle` of a resolved ``table``.
+        """The :class:`Obstacle` of a resolved ``table``: its ``centre``, and every other field
+        of the kind as its ``size`` (vectors as arrays). A kind that checks more overrides it.
 
         Raises
         ------
         ScenarioError
             Naming the field under ``path`` when the fields are inconsistent.
         """
-        raise NotImplementedError
+        size = {name: np.asarray(table[name], dtype=float) if field.kind == "vector"
+                else table[name] for name, field in cls.fields.items() if name != "centre"}
+        return Obstacle(cls.name, np.asarray(table["centre"], dtype=float), size,
+                        table["modelled"])
 
     @classmethod
     def signed_distance(cls, points: torch.Tensor, obstacle: Obstacle) -> torch.Tensor:
@@ -146,19 +153,14 @@ class _Round(ObstacleKind):
     """An obstacle of one ``radius`` about its centre."""
 
     @classmethod
-    def build(cls, table: dict, path: str) -> Obstacle:
-        return Obstacle(kind=cls.name, centre=np.asarray(table["centre"], dtype=float),
-                        radius=table["radius"], modelled=table["modelled"])
-
-    @classmethod
     def half_extents(cls, obstacle: Obstacle) -> np.ndarray:
-        half = np.full(len(obstacle.centre), obstacle.radius)
+        half = np.full(len(obstacle.centre), obstacle.size["radius"])
         half[[axis for axis in cls.unbounded_axes if axis < len(half)]] = 0.0
         return half
 
     @classmethod
     def outline(cls, obstacle: Obstacle) -> Outline:
-        return Outline(obstacle.centre[:2], radius=obstacle.radius)
+        return Outline(obstacle.centre[:2], radius=obstacle.size["radius"])
 
 
 #: Points around a round obstacle's wireframe, the first repeated to close it.
@@ -180,7 +182,7 @@ class Cylinder(_Round):
     def signed_distance(cls, points: torch.Tensor, obstacle: Obstacle) -> torch.Tensor:
         # The axis is z, so in 3D the distance ignores z; in 2D cylinder and sphere agree.
         planar = _offset(points, obstacle)[..., :2]
-        return torch.linalg.vector_norm(planar, dim=-1) - obstacle.radius
+        return torch.linalg.vector_norm(planar, dim=-1) - obstacle.size["radius"]
 
     @classmethod
     def geom(cls, obstacle: Obstacle, *, centre: np.ndarray, heights: tuple[float, float]
@@ -189,15 +191,15 @@ class Cylinder(_Round):
         # outside it; only an agent pushed above every start, target and obstacle could pass
         # over it.
         bottom, top = heights
-        return Geom("cylinder", [obstacle.radius, (top - bottom) / 2, 0],
+        return Geom("cylinder", [obstacle.size["radius"], (top - bottom) / 2, 0],
                     np.array([*centre[:2], (bottom + top) / 2]))
 
     @classmethod
     def wireframe(cls, obstacle: Obstacle, heights: tuple[float, float]) -> Wireframe:
         around, height = np.meshgrid(np.linspace(0.0, 2 * np.pi, AROUND), np.linspace(*heights, 5))
         centre = obstacle.centre
-        return Wireframe(grid=(centre[0] + obstacle.radius * np.cos(around),
-                               centre[1] + obstacle.radius * np.sin(around), height))
+        return Wireframe(grid=(centre[0] + obstacle.size["radius"] * np.cos(around),
+                               centre[1] + obstacle.size["radius"] * np.sin(around), height))
 
 
 @OBSTACLES.register
@@ -212,18 +214,19 @@ class Sphere(_Round):
 
     @classmethod
     def signed_distance(cls, points: torch.Tensor, obstacle: Obstacle) -> torch.Tensor:
-        return torch.linalg.vector_norm(_offset(points, obstacle), dim=-1) - obstacle.radius
+        distance = torch.linalg.vector_norm(_offset(points, obstacle), dim=-1)
+        return distance - obstacle.size["radius"]
 
     @classmethod
     def geom(cls, obstacle: Obstacle, *, centre: np.ndarray, heights: tuple[float, float]
              ) -> Geom:
-        return Geom("sphere", [obstacle.radius, 0, 0], centre)
+        return Geom("sphere", [obstacle.size["radius"], 0, 0], centre)
 
     @classmethod
     def wireframe(cls, obstacle: Obstacle, heights: tuple[float, float]) -> Wireframe:
         around, polar = np.meshgrid(np.linspace(0.0, 2 * np.pi, AROUND),
                                     np.linspace(0.0, np.pi, 13))
-        centre, radius = obstacle.centre, obstacle.radius
+        centre, radius = obstacle.centre, obstacle.size["radius"]
         return Wireframe(grid=(centre[0] + radius * np.cos(around) * np.sin(polar),
                                centre[1] + radius * np.sin(around) * np.sin(polar),
                                centre[2] + radius * np.cos(polar)))
@@ -243,13 +246,12 @@ class Box(ObstacleKind):
     def build(cls, table: dict, path: str) -> Obstacle:
         if min(table["half_size"]) <= 0:
             raise ScenarioError(f"{path}.half_size", "every half extent must be > 0")
-        return Obstacle(kind=cls.name, centre=np.asarray(table["centre"], dtype=float),
-                        half_size=np.asarray(table["half_size"], dtype=float),
-                        modelled=table["modelled"])
+        return super().build(table, path)
 
     @classmethod
     def signed_distance(cls, points: torch.Tensor, obstacle: Obstacle) -> torch.Tensor:
-        half = torch.as_tensor(obstacle.half_size, dtype=points.dtype, device=points.device)
+        half = torch.as_tensor(obstacle.size["half_size"], dtype=points.dtype,
+                               device=points.device)
         excess = _offset(points, obstacle).abs() - half
         outside = torch.linalg.vector_norm(excess.clamp(min=0), dim=-1)
         inside = excess.max(dim=-1).values.clamp(max=0)
@@ -257,12 +259,12 @@ class Box(ObstacleKind):
 
     @classmethod
     def half_extents(cls, obstacle: Obstacle) -> np.ndarray:
-        return np.array(obstacle.half_size, dtype=float)
+        return np.array(obstacle.size["half_size"], dtype=float)
 
     @classmethod
     def geom(cls, obstacle: Obstacle, *, centre: np.ndarray, heights: tuple[float, float]
              ) -> Geom:
-        half_size = list(obstacle.half_size)
+        half_size = list(obstacle.size["half_size"])
         if len(half_size) == 2:  # a planar box is a pillar as tall as the scene
             bottom, top = heights
             half_size.append((top - bottom) / 2)
@@ -271,7 +273,8 @@ class Box(ObstacleKind):
 
     @classmethod
     def wireframe(cls, obstacle: Obstacle, heights: tuple[float, float]) -> Wireframe:
-        low, high = obstacle.centre - obstacle.half_size, obstacle.centre + obstacle.half_size
+        half = obstacle.size["half_size"]
+        low, high = obstacle.centre - half, obstacle.centre + half
         corners = np.array([[x, y, z] for x in (low[0], high[0]) for y in (low[1], high[1])
                             for z in (low[2], high[2])])
         edges = [(a, b) for a in range(8) for b in range(a + 1, 8)
