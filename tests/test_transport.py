@@ -89,6 +89,10 @@ def test_tied_assignments_are_valid_permutations_of_optimal_cost(layout):
                                rtol=1e-12, atol=1e-15)
 
 
+# An infinite cost makes POT report the problem infeasible and the value 0 x inf: the NaN value
+# those warnings announce is what the test asserts.
+@pytest.mark.filterwarnings("ignore:Problem infeasible:UserWarning")
+@pytest.mark.filterwarnings("ignore:invalid value encountered in multiply:RuntimeWarning")
 @pytest.mark.parametrize("count", [12, 200])
 @pytest.mark.parametrize("bad", [np.nan, np.inf])
 def test_a_non_finite_position_gives_a_nan_value_and_leaves_the_batch_exact(count, bad):
