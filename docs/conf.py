@@ -27,17 +27,15 @@ extensions = [
     "numpydoc",
     "sphinx.ext.autodoc",
     "sphinx.ext.autosummary",
-    "sphinx.ext.intersphinx",
     "sphinx.ext.mathjax",
     "sphinx.ext.viewcode",
     "sphinx_gallery.gen_gallery",
 ]
 
 source_suffix = {".rst": "restructuredtext", ".md": "myst-nb"}
-exclude_patterns = ["_build", "examples", "**/*.ipynb", "**.py.md5", "generate.py"]
+# sphinx-gallery writes a notebook beside each example page; myst-nb must not read them.
+exclude_patterns = ["_build", "examples", "**/*.ipynb"]
 nitpicky = True
-# Type names that numpydoc finds in docstrings but no inventory can resolve offline.
-nitpick_ignore_regex = [(r"py:.*", r"(optional|array_like|array|callable|default.*|shape.*)")]
 
 html_theme = "furo"
 html_title = f"mascot-mj {release}"
@@ -57,9 +55,6 @@ autosummary_generate = True
 numpydoc_show_class_members = False
 numpydoc_xref_param_type = False
 
-# No network at build time: intersphinx inventories are not fetched, references to other
-# projects are plain text.
-intersphinx_mapping: dict[str, tuple[str, str | None]] = {}
 
 sphinx_gallery_conf = {
     "examples_dirs": "examples",

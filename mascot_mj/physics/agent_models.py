@@ -32,7 +32,7 @@ from mascot_mj.registry import Registry
 from mascot_mj.resources import models_dir
 from mascot_mj.scenario import Scenario
 
-#: The model of a scenario's agents.
+#: The model of every scenario's agents, and of a scene that records none.
 DEFAULT_AGENT_MODEL = "point-mass"
 #: Name of the MJCF custom text in which a scene records its agent model.
 MODEL_TEXT = "mascot_mj.agent_model"
@@ -115,21 +115,16 @@ class AgentModel:
 AGENT_MODELS: Registry[AgentModel] = Registry("agent model")
 
 
-def scenario_agent_model(scenario: Scenario) -> type[AgentModel]:
-    """The agent model of ``scenario``'s agents."""
-    return AGENT_MODELS[DEFAULT_AGENT_MODEL]
-
-
 def record_agent_model(spec: mujoco.MjSpec, model: type[AgentModel]) -> None:
     """Record in ``spec`` (an MJCF custom text) which agent model built its agents."""
     spec.add_text(name=MODEL_TEXT, data=model.name)
 
 
-def recorded_agent_model(model: mujoco.MjModel, scenario: Scenario) -> type[AgentModel]:
-    """The agent model a compiled scene records; the scenario's for a scene that records none."""
+def recorded_agent_model(model: mujoco.MjModel) -> type[AgentModel]:
+    """The agent model a compiled scene records (:data:`DEFAULT_AGENT_MODEL` if none)."""
     text = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_TEXT, MODEL_TEXT)
     if text < 0:
-        return scenario_agent_model(scenario)
+        return AGENT_MODELS[DEFAULT_AGENT_MODEL]
     start = model.text_adr[text]
     name = bytes(model.text_data[start:start + model.text_size[text] - 1]).decode()
     if name not in AGENT_MODELS:

@@ -29,10 +29,11 @@ import mujoco
 import numpy as np
 
 from mascot_mj.physics.agent_models import (
+    AGENT_MODELS,
+    DEFAULT_AGENT_MODEL,
     AgentModel,
     record_agent_model,
     recorded_agent_model,
-    scenario_agent_model,
 )
 from mascot_mj.physics.world import to_world
 from mascot_mj.resources import models_dir
@@ -146,7 +147,8 @@ def build_spec(scenario: Scenario, *, include_unmodelled: bool = True,
         gear, so a scale other than one is a model mismatch. Default 1.
     agent_model : type[AgentModel], optional
         The vehicle of every agent, a registered
-        :class:`~mascot_mj.physics.agent_models.AgentModel`; default the scenario's.
+        :class:`~mascot_mj.physics.agent_models.AgentModel`; default
+        :data:`~mascot_mj.physics.agent_models.DEFAULT_AGENT_MODEL`.
         The scene records it, so :meth:`SceneIndex.from_model` finds the agents again.
 
     Returns
@@ -163,7 +165,7 @@ def build_spec(scenario: Scenario, *, include_unmodelled: bool = True,
                               else low[2]]
     _frame_cameras(spec, low, high)
 
-    vehicle = scenario_agent_model(scenario) if agent_model is None else agent_model
+    vehicle = AGENT_MODELS[DEFAULT_AGENT_MODEL] if agent_model is None else agent_model
     vehicle.add_to(spec, scenario, scales)
     record_agent_model(spec, vehicle)
 
@@ -292,7 +294,7 @@ class SceneIndex:
     @classmethod
     def from_model(cls, model: mujoco.MjModel, scenario: Scenario) -> SceneIndex:
         """Look the agents and obstacles of ``scenario`` up by name in ``model``."""
-        agents = recorded_agent_model(model, scenario).locate(model, scenario)
+        agents = recorded_agent_model(model).locate(model, scenario)
         geom_agent = np.full(model.ngeom, -1)
         geom_agent[agents.geoms] = np.arange(len(agents.geoms))
         geom_obstacle = np.full(model.ngeom, -1)
