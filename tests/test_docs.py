@@ -23,6 +23,10 @@ sys.path.insert(0, str(DOCS))
 import generate  # noqa: E402
 
 README_LIMIT_BYTES = 12 * 1024
+#: What the README's quick start says its run directory holds.
+QUICK_START = ("runs/flying-v", ("scenario.toml", "plan.npz", "sim.npz", "track.npz",
+                                 "report.json", "plan.mp4", "open_loop.mp4", "video.mp4",
+                                 "trajectories.png"))
 
 
 def _blocks(language: str) -> list[str]:
@@ -98,6 +102,11 @@ def test_readme_command_block_runs(tmp_path, index):
     result = subprocess.run(["bash", "-euo", "pipefail", "-c", block], cwd=workspace,
                             env=environment, capture_output=True, text=True, timeout=1800)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    directory, files = QUICK_START
+    if f"--out {directory}" in block:
+        missing = [name for name in files
+                   if f"`{name}`" not in README or not (workspace / directory / name).is_file()]
+        assert not missing
 
 
 @pytest.mark.slow
