@@ -158,3 +158,19 @@ def test_a_scenario_changed_with_replace_writes_what_it_plans(tmp_path):
     assert (again.costs, again.optimiser, again.tracking) == (
         changed.costs, changed.optimiser, changed.tracking)
     assert again.costs.effort == 7.0 and again.tracking.solve_budget == 0.5
+
+
+@pytest.mark.parametrize("name", ["show-100", "split"])
+def test_every_typed_table_changed_with_replace_is_in_the_document(name, tmp_path):
+    scenario = load_scenario(name)
+    changed = dataclasses.replace(
+        scenario, agents=dataclasses.replace(scenario.agents, radius=0.1, mass=1.5),
+        video=dataclasses.replace(scenario.video, fps=24.0),
+        ground=not scenario.ground if scenario.dimension == 3 else scenario.ground,
+        safety=None if scenario.safety is None else dataclasses.replace(scenario.safety,
+                                                                        min_distance=1.6))
+    path = tmp_path / "scenario.toml"
+    path.write_text(tomli_w.dumps(changed.document()), encoding="utf-8")
+    again = load_scenario(path)
+    assert (again.agents.radius, again.agents.mass, again.video, again.ground, again.safety) == (
+        0.1, 1.5, changed.video, changed.ground, changed.safety)

@@ -309,16 +309,25 @@ class Scenario:
     transport: TransportOptions = TransportOptions()
 
     def document(self) -> dict:
-        """The resolved TOML of this scenario: ``config``, with the tables that typed objects
-        hold whole (``horizon``, ``costs``, ``optimiser``, ``transport``, ``tracking``) written
-        from those objects, so a scenario changed with ``dataclasses.replace`` records what it
-        plans; it loads again to the same values."""
+        """The resolved TOML of this scenario: ``config``, with every table a typed object
+        holds written from that object (the agents' scalars, ``horizon``, ``costs``,
+        ``optimiser``, ``transport``, ``tracking``, ``safety``, ``video``, ``arena``), so a
+        scenario changed with ``dataclasses.replace`` records what it plans; it loads again to
+        the same values. Start layouts, shapes and the lists stay as ``config`` states them."""
         document = dict(self.config)
-        for key, values in (("horizon", vars(self.horizon)), ("costs", self.costs.as_dict()),
-                            ("optimiser", vars(self.optimiser)),
-                            ("tracking", vars(self.tracking))):
+        agents = {key: value for key, value in vars(self.agents).items() if key != "start"}
+        typed = {"agents": agents, "horizon": vars(self.horizon),
+                 "costs": self.costs.as_dict(), "optimiser": vars(self.optimiser),
+                 "tracking": vars(self.tracking)}
+        if self.safety is not None:
+            typed["safety"] = vars(self.safety)
+        for key, values in typed.items():
             document[key] = _synced(self.config[key], values)
+        # A scenario file without [video] resolves to none; one is written once it differs.
+        if "video" in self.config or self.video != resolve_video({}):
+            document["video"] = {**vars(self.video), "videos": list(self.video.videos)}
         document["transport"] = {"solver": self.transport.solver, **self.transport.options}
+        document["arena"] = {**self.config.get("arena", {}), "ground": self.ground}
         return document
 
     @property
