@@ -198,7 +198,6 @@ class Problem:
         start = scenario.agents.start if positions is None else positions
         self.x0 = self.tensor(start)
         self.v0 = torch.zeros_like(self.x0) if velocities is None else self.tensor(velocities)
-        self.agent_weights = np.full(scenario.agents.count, 1.0 / scenario.agents.count)
         self.costs = scenario.costs
         self.obstacles = scenario.modelled_obstacles
         self._keyframes = self._keyframe_terms(scenario.keyframes)

@@ -21,6 +21,11 @@ import numpy as np
 import torch
 
 EMD_MAX_ITERATIONS = 1_000_000
+#: ``ot.emd`` options for the loader-checked weights of a plan: POT's marginal check repeats
+#: the loader's, and centring the duals is only a constant shift, which neither a warm start
+#: (``potentials_init``) nor the certificate depends on. Most of a small solve's time is these
+#: steps (``benchmarks/bench_keyframes.py`` times shows of many small solves).
+EMD_UNCHECKED = {"check_marginals": False, "center_dual": False}
 
 
 def is_assignment(a: np.ndarray, b: np.ndarray) -> bool:
@@ -94,7 +99,8 @@ def exact_plans(costs: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         import ot  # lazily: POT's import (scipy.stats, its backends) is slow
         targets = np.broadcast_to(b, (*costs.shape[:-2], b.shape[-1])).reshape(len(flat), -1)
         for index, cost in enumerate(flat):
-            plans[index] = ot.emd(a, targets[index], cost, numItermax=EMD_MAX_ITERATIONS)
+            plans[index] = ot.emd(a, targets[index], cost, numItermax=EMD_MAX_ITERATIONS,
+                                  **EMD_UNCHECKED)
     return plans.reshape(costs.shape)
 
 

@@ -35,6 +35,7 @@ import torch
 
 from mascot_mj.plan.transport.exact import (
     EMD_MAX_ITERATIONS,
+    EMD_UNCHECKED,
     exact_plans,
     is_assignment,
     solve_assignments,
@@ -75,7 +76,6 @@ class EngineStatistics:
 
     certified: int = 0
     resolved: int = 0
-    passes: int = 0
     closed_form: int = 0
 
 
@@ -136,10 +136,6 @@ class ExactTransport:
         self.warm_assignment_agents = warm_assignment_agents
         self.statistics = EngineStatistics()
         self._cache: dict[str, _Duals] = {}
-
-    def reset(self) -> None:
-        """Forget every carried plan (the next call solves from scratch)."""
-        self._cache.clear()
 
     def plan(self, positions: torch.Tensor, references: References, *, key: str
              ) -> TransportPlan:
@@ -214,7 +210,7 @@ class ExactTransport:
                                                  duals[index].cpu().numpy())
             plan, log = ot.emd(a, _target_weights(references, index), costs[index].cpu().numpy(),
                                numItermax=EMD_MAX_ITERATIONS, log=True,
-                               potentials_init=initial)
+                               potentials_init=initial, **EMD_UNCHECKED)
             columns[index] = torch.as_tensor(plan.argmax(axis=1), device=costs.device)
             duals[index] = torch.as_tensor(log["v"], dtype=costs.dtype, device=costs.device)
             self.statistics.resolved += 1
@@ -230,7 +226,6 @@ class ExactTransport:
             index = torch.nonzero(pending).flatten()
             if len(index) == 0:
                 break
-            self.statistics.passes += 1
             rows[index] = matched[index] - duals[index].gather(-1, columns[index])
             repaired = (costs[index] - rows[index][..., None]).amin(dim=-2)
             settled = (duals[index] - repaired).amax(dim=-1) <= tolerance[index]
@@ -250,7 +245,8 @@ class ExactTransport:
             initial = None if state.row_duals is None else (
                 state.row_duals[part][index], state.column_duals[part][index])
             plans[index], log = ot.emd(a, _target_weights(references, index), cost, log=True,
-                                       numItermax=EMD_MAX_ITERATIONS, potentials_init=initial)
+                                       numItermax=EMD_MAX_ITERATIONS, potentials_init=initial,
+                                       **EMD_UNCHECKED)
             rows[index], columns[index] = log["u"], log["v"]
         self.statistics.resolved += len(costs)
         value = (plans * costs).sum(axis=(-2, -1))
