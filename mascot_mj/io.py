@@ -113,14 +113,6 @@ def write_report(directory: Path, report: dict) -> None:
                                                          default=json_default) + "\n")
 
 
-def update_report(directory: Path, section: str, content: dict) -> dict:
-    """Replace one section of report.json, keeping the others; returns the whole report."""
-    report = read_report(directory)
-    report[section] = content
-    write_report(directory, report)
-    return report
-
-
 def pack_states(positions: np.ndarray, velocities: np.ndarray) -> np.ndarray:
     """The ``states`` layout of run files: positions then velocities, (T, N, d) x 2 ->
     (T, N, 2d)."""

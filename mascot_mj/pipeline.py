@@ -244,7 +244,9 @@ def track_plan(directory: str | Path, *, mode: str | None = None, progress: bool
         positions, velocities = io.unpack_states(plan["states"])
         arguments = (scenario, plan["controls"], positions, velocities)
         open_loop = track.track(*arguments, mode="open-loop", progress=False)
-        tracked = track.track(*arguments, mode=mode, progress=progress)
+        # An open-loop tracking run is that same run: the disturbances are drawn from the seed.
+        tracked = (open_loop if (mode or scenario.tracking.mode) == "open-loop"
+                   else track.track(*arguments, mode=mode, progress=progress))
         report = track.tracking_report(
             scenario, tracked,
             open_loop_terminal_shape_emd=metrics.terminal_shape_emd(scenario,

@@ -497,12 +497,15 @@ def write_run_figures(scenario: Scenario, plan: Mapping[str, np.ndarray],
 def _deviation_curves(plan_positions: np.ndarray, sim: Mapping[str, np.ndarray] | None,
                       tracked: Mapping[str, np.ndarray] | None) -> dict[str, np.ndarray]:
     """Largest distance (T,) over agents from the plan (T, N, d) of each MuJoCo run held: open
-    loop in the nominal world, open loop among the disturbances, tracked."""
+    loop in the nominal world, open loop among the disturbances, tracked (from the original
+    plan, not from the re-solved plan in force that the loop follows)."""
+    def from_plan(states: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(unpack_states(states)[0] - plan_positions, axis=-1).max(axis=1)
+
     curves = {}
     if sim is not None:
         curves["open loop, nominal world"] = sim["deviation"].max(axis=1)
     if tracked is not None:
-        curves["open loop, disturbed"] = np.linalg.norm(
-            unpack_states(tracked["open_loop_states"])[0] - plan_positions, axis=-1).max(axis=1)
-        curves["tracked"] = tracked["deviations"]
+        curves["open loop, disturbed"] = from_plan(tracked["open_loop_states"])
+        curves["tracked"] = from_plan(tracked["states"])
     return curves

@@ -243,7 +243,7 @@ class Simulator:
         Returns
         -------
         positions, velocities : np.ndarray
-            The state (N, d) at the end of the step.
+            The state (N, d) at the end of the step, new arrays.
         """
         controls = check_array("controls", controls, self.shape)
         agents = self.index.agents
@@ -258,7 +258,8 @@ class Simulator:
             substep_positions[substep] = self.positions
         self.contacts.separation.record(substep_positions)
         self.saturated_steps += agents.saturated_steps(self.model, controls[None])
-        return self.positions, self.velocities
+        # Copies: an agent model may read its state as views of data.qpos / data.qvel.
+        return self.positions.copy(), self.velocities.copy()
 
 
 @dataclass(frozen=True)

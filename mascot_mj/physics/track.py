@@ -545,7 +545,6 @@ class _Loop:
         self.commands[step] = feedback_command(
             self.controls[step], self.plan_x[step], self.plan_v[step], x, v, gains=self.gains,
             bound=self.scenario.agents.max_accel)
-        # The simulator's positions and velocities are fresh arrays at every step.
         x, v = self.simulator.step(self.commands[step] + self.disturbances.noise[step],
                                    forces=self.disturbances.forces[step])
         self.positions.append(x)
@@ -804,15 +803,15 @@ def track_arrays(result: TrackResult) -> dict[str, np.ndarray]:
     plan_states = np.full((len(result.resolves), steps + 1, count, 2 * d), np.nan)
     plan_controls = np.full((len(result.resolves), steps, count, d), np.nan)
     for k, resolve in enumerate(result.resolves):
-        plan_states[k, resolve.step:resolve.end + 1] = np.concatenate(
-            [resolve.positions, resolve.velocities], axis=-1)
+        plan_states[k, resolve.step:resolve.end + 1] = pack_states(resolve.positions,
+                                                                   resolve.velocities)
         plan_controls[k, resolve.step:resolve.end] = resolve.controls
     return {
         "states": result.states,
         "controls": result.controls,
         "times": np.arange(steps + 1) * result.dt,
         "deviations": result.deviations,
-        "plan_states": np.concatenate([result.plan_positions, result.plan_velocities], axis=-1),
+        "plan_states": pack_states(result.plan_positions, result.plan_velocities),
         "forces": result.disturbances.forces,
         "noise": result.disturbances.noise,
         "resolve_steps": result.resolve_steps,

@@ -4,7 +4,7 @@
 A kind declares its fields, checks them against the horizon, and adds its effect to the
 per-step :class:`Effects` a run meets (external forces, actuator noise, true masses). Every
 draw is made from the scenario's seed before the first step, so two runs of one scenario meet
-the same disturbances. This module imports numpy only: the loader reads the fields from here.
+the same disturbances. The loader reads the fields from here; MuJoCo applies the effects.
 """
 
 from __future__ import annotations

@@ -30,7 +30,7 @@ from mascot_mj.errors import ScenarioError
 from mascot_mj.resources import offscreen_buffer, scenario_path
 from mascot_mj.scenario import feasibility, memory
 from mascot_mj.scenario.disturbance_kinds import DISTURBANCES
-from mascot_mj.scenario.fields import MAX_MAGNITUDE, MAX_POINTS, MIN_MAGNITUDE
+from mascot_mj.scenario.fields import MAX_MAGNITUDE, MAX_POINTS, MIN_MAGNITUDE, REQUIRED, Field
 from mascot_mj.scenario.geometry import surface_distances_np
 from mascot_mj.scenario.layouts import LAYOUTS
 from mascot_mj.scenario.obstacles import OBSTACLES, Obstacle
@@ -38,9 +38,7 @@ from mascot_mj.scenario.schema import (
     KEYFRAME_FIELDS,
     LINE_SEARCHES,
     MIN_FRAME_PIXELS,
-    REQUIRED,
     SCHEMA,
-    Field,
     cost_fields,
     layout_fields,
     shape_fields,
@@ -665,8 +663,8 @@ def _resolve_targets(raw: dict, dim: int) -> tuple[dict, dict]:
     terminal = _resolve_fields(raw.get("terminal", {}), terminal_schema, "terminal", dim,
                                extra=("shape",))
     if "shape" not in terminal:
-        raise ScenarioError("terminal.shape", "required table is missing (kind = points, "
-                                              + ", ".join(SHAPES.names()[1:]) + ")")
+        raise ScenarioError("terminal.shape", "required table is missing (kind = "
+                                              + ", ".join(SHAPES.names()) + ")")
     terminal["shape"] = _resolve_kind(terminal["shape"], shape_fields(), "terminal.shape", dim)
     running_schema = {k: v for k, v in SCHEMA["running"].items() if isinstance(v, Field)}
     running = _resolve_fields(raw.get("running", {}), running_schema, "running", dim,

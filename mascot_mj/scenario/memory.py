@@ -1,11 +1,12 @@
 """Will a problem fit in memory? Estimated from its sizes before anything large is allocated.
 
-:func:`peak_bytes` is the single place that knows how the optimiser's and the replay's memory
-grow with the problem (agents N, reference points M, control steps S, substeps, dimension d,
-dtype and which cost terms are on); change it with the code it describes. The loader refuses a
-scenario whose estimate exceeds the memory of the machine (or of its cgroup, or the GPU's for a
-CUDA device), naming the estimate, the limit and the largest contributor, so a run that would be
-killed part-way is refused up front.
+:func:`peak_bytes` sums how the optimiser's and the replay's memory grow with the problem
+(agents N, reference points M, control steps S, substeps, dimension d, dtype and which cost
+terms are on; each term adds its own part,
+:meth:`~mascot_mj.plan.terms.CostTerm.memory_bytes`); change it with the code it describes.
+The loader refuses a scenario whose estimate exceeds the memory of the machine (or of its
+cgroup, or the GPU's for a CUDA device), naming the estimate, the limit and the largest
+contributor, so a run that would be killed part-way is refused up front.
 
 The estimate counts the arrays that are alive together at the peak of one optimiser iteration,
 with the temporaries of each step, rounded up (``benchmarks/bench_memory.py`` sets it against

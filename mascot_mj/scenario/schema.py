@@ -1,7 +1,7 @@
 """Declarative schema of scenario files: every field with its type, unit, default and meaning.
 
 The loader (:mod:`mascot_mj.scenario`) validates against it, ``mascot-mj schema`` prints it, and
-the README's field reference is generated from it, so the three never disagree.
+the documentation's scenario reference is generated from it, so the three never disagree.
 """
 
 from __future__ import annotations
@@ -9,9 +9,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from mascot_mj.scenario.fields import MAX_MAGNITUDE, REQUIRED, Field
-
-__all__ = ["REQUIRED", "Field"]  # re-exported: callers declare fields from here too
+from mascot_mj.scenario.fields import MAX_MAGNITUDE, Field
 
 #: Cameras of the arena (models/arena.xml) a video can be seen from.
 CAMERAS = ("top", "perspective")
@@ -404,7 +402,7 @@ def schema_rows() -> list[tuple[str, str, str, str, str]]:
 
 
 def schema_markdown() -> str:
-    """The field reference as a Markdown table (the README embeds it)."""
+    """The field reference as a Markdown table (the scenario reference page)."""
     lines = ["| field | type | unit | default | meaning |", "| --- | --- | --- | --- | --- |"]
     for field, kind, unit, default, doc in schema_rows():
         lines.append(f"| `{field}` | {kind} | {unit} | {default.replace('|', '/')} | "

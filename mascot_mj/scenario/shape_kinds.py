@@ -2,7 +2,7 @@
 
 A kind declares its fields (the ``[terminal.shape]`` table with ``kind = "<name>"``), how many
 points a table declares (read before anything is built, for the memory and size guards), and how
-its points are built. The schema, ``mascot-mj schema``, the loader and the README's field table
+its points are built. The schema, ``mascot-mj schema``, the loader and the scenario reference
 all read the registry.
 
 A new kind is one class (see tests/test_registries.py for one that a scenario then uses):
