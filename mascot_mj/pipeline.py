@@ -18,7 +18,7 @@ from mascot_mj import io, metrics, runcheck, rundir, signals
 from mascot_mj.errors import MascotError, OptionError, ScenarioError
 from mascot_mj.plan.costs import Problem
 from mascot_mj.plan.optimise import Solution, solve
-from mascot_mj.scenario import Scenario, Video, check_video_fields, feasibility, load_scenario
+from mascot_mj.scenario import Scenario, Video, check_video_fields, load_scenario
 from mascot_mj.show import baseline, export, safety
 
 PLAN_FILE = rundir.PLAN_FILE
@@ -48,7 +48,7 @@ def load(source: str | Path, *, overrides: dict | None = None) -> Scenario:
 
 def plan_report(scenario: Scenario, solution: Solution, assignment: np.ndarray) -> dict:
     """The ``plan`` section of report.json (obstacle clearance over modelled obstacles;
-    ``feasibility``: :func:`~mascot_mj.scenario.feasibility.formations`)."""
+    ``feasibility``: :attr:`~mascot_mj.scenario.load.Scenario.formations`)."""
     return {
         **metrics.outcome(scenario, solution.positions, obstacles=scenario.modelled_obstacles),
         "role_switches": metrics.role_switches(assignment),
@@ -67,7 +67,7 @@ def plan_report(scenario: Scenario, solution: Solution, assignment: np.ndarray) 
         "method": solution.method,
         "wall_seconds": solution.wall_seconds,
         "costs": solution.costs,
-        "feasibility": feasibility.formations(scenario),
+        "feasibility": scenario.formations,
     }
 
 

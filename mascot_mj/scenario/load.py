@@ -19,6 +19,7 @@ import math
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -328,6 +329,12 @@ class Scenario:
         document["arena"] = {**self.config.get("arena", {}), "ground": self.ground}
         return document
 
+    @cached_property
+    def formations(self) -> dict:
+        """:func:`~mascot_mj.scenario.feasibility.formations` of this scenario, assessed once
+        (the loader's check and the plan report read it)."""
+        return feasibility.formations(self)
+
     @property
     def modelled_obstacles(self) -> tuple[Obstacle, ...]:
         """Obstacles the optimiser knows about."""
@@ -614,7 +621,7 @@ def resolve(raw: dict, *, name: str = "scenario", base_dir: str | Path | None = 
     scenario = _assemble(raw, config, start=start, obstacles=obstacles,
                          disturbances=disturbances, keyframes=keyframes, terminal=terminal_part,
                          running=running_part, safety=safety, ground=ground)
-    feasibility.formations(scenario)
+    scenario.formations  # noqa: B018 - raises for a formation that cannot be planned
     if safety is not None:
         _check_start_spacing(start, safety)
     return scenario
