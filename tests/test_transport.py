@@ -418,3 +418,16 @@ def test_thousand_agent_scenarios_start_apart_with_feasible_targets(name):
         nearest, _ = cKDTree(points).query(points, k=2)
         assert nearest[:, 1].min() > diameter  # no overlap at the start or between targets
     assert len(scenario.terminal.shape.points) == 1000
+
+
+def test_sinkhorn_refuses_a_stack_of_shapes():
+    from mascot_mj.plan.transport.sinkhorn import SinkhornTransport
+
+    rng = np.random.default_rng(4)
+    shapes = [_references(rng.normal(size=(5, 2)), np.full(5, 0.2)) for _ in range(3)]
+    stacked = References(torch.stack([shape.points for shape in shapes]),
+                         np.stack([shape.weights for shape in shapes]), centre=False,
+                         normalise=False, spread=np.array([shape.spread for shape in shapes]))
+    with pytest.raises(ValueError, match="one shape"):
+        SinkhornTransport(blur=0.05, scaling=0.5).plan(torch.tensor(rng.normal(size=(3, 5, 2))),
+                                                       stacked, key="k")

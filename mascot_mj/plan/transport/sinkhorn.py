@@ -118,6 +118,9 @@ class SinkhornTransport:
         """Entropic plans from positions (..., N, d) to ``references``; ``key`` is unused (no
         state is carried: epsilon-scaling restarts from the coarse scale each call)."""
         del key
+        if references.batched:
+            raise ValueError("references must be one shape (M, d): the Sinkhorn solver plans the "
+                             "running shape only, not a stack of keyframes")
         batch, flat = self._flatten(positions)
         parts = []
         for part in chunks(len(flat), flat.shape[1], len(references.weights),
