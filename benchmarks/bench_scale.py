@@ -15,11 +15,20 @@
    controls (what sets ``WARM_ASSIGNMENT_AGENTS``).
 3. Time to a converged plan for ``pincer-1000``, ``circle-in-circle-1000`` and a 200-agent
    scale problem (targets: 5 minutes, 4 GB peak RSS; 10 s).
+4. Drone shows at N = 25, 200, 1000 (``show-1000``) and 10 000 (``show-10000``): seconds per
+   evaluation, evaluations and seconds to a converged plan, and peak RSS, for the shipped method
+   (limits as constraints, preconditioned, held plans) beside the previous one (penalties with
+   the earlier weights, no preconditioner, plans solved at every evaluation), each in its own
+   process with the same time budget (the targets: 60 s up to N = 200, 10 minutes at 1000, an
+   hour at 10 000) and the same gtol. At N = 10 000 the previous method is timed over one
+   evaluation only (four 10 000 x 10 000 assignments solved afresh).
 
-    python benchmarks/bench_scale.py [--quick]
+    python benchmarks/bench_scale.py [--quick] [--shows-only] [--show-out DIR]
 
-``--quick`` stops the sizes at N = 400 and runs no convergence at N = 1000. The machine these
-figures come from is shared: compare the ratios within one run.
+``--quick`` stops the sizes at N = 400 and runs no convergence at N = 1000 and no show beyond
+N = 200. ``--show-out DIR`` keeps each shipped-method show plan as a run directory
+``DIR/show-N`` (for ``mascot-mj simulate`` and ``check``). The machine these figures come from
+is shared: compare the ratios within one run.
 """
 
 from __future__ import annotations
@@ -193,6 +202,99 @@ def one_solve(name: str) -> dict:
             "peak_rss_gb": peak_rss_gb()}
 
 
+SHOW_SIZES = (25, 200, 1000, 10000)
+#: Seconds each show plan may take (the targets).
+SHOW_BUDGETS = {25: 60.0, 200: 60.0, 1000: 600.0, 10000: 3600.0}
+#: The previous method: the paper's penalties with the weights the shows had before they held
+#: their limits as constraints, plain coordinates and plans solved at every evaluation.
+PREVIOUS_SHOW = {"optimiser.constraints": "penalty", "optimiser.preconditioner": "none",
+                 "optimiser.plans": "fresh", "costs.separation": 100.0,
+                 "costs.speed_limit": 100.0, "costs.accel_limit": 100.0,
+                 "costs.altitude": 1000.0}
+
+
+def show_scenario(count: int, overrides: dict | None = None):
+    """``show-1000`` and ``show-10000`` as shipped; below, ``show-1000`` scaled down to
+    ``count`` drones (a square-ish take-off grid at 2 m, formations scaled with sqrt(N))."""
+    if count in (1000, 10000):
+        return pipeline.load(f"show-{count}", overrides=overrides)
+    cols = math.ceil(math.sqrt(count * 1.6))
+    while count % cols:
+        cols += 1
+    scale = math.sqrt(count / 1000)
+    grid = {"kind": "grid", "rows": count // cols, "cols": cols, "spacing": 2.0,
+            "centre": [0.0, 0.0, 0.25]}
+    changes = {
+        "agents.count": count,
+        "agents.start": {"layout": "grid", **{k: v for k, v in grid.items() if k != "kind"}},
+        "keyframes": [
+            {"time": 40.0, "hold": 4.0, "shape": {
+                "kind": "text", "text": "MASCOT", "count": count, "height": 37.0 * scale,
+                "centre": [0.0, 0.0, 40.0], "normal": [0.0, -1.0, 0.0]}},
+            {"time": 72.0, "hold": 4.0, "shape": {
+                "kind": "sphere", "centre": [0.0, 0.0, 40.0], "radius": 20.0 * scale,
+                "count": count}},
+            {"time": 150.0, "shape": grid}],
+        **(overrides or {})}
+    return pipeline.load("show-1000", overrides=changes)
+
+
+def one_show(count: int, method: str, out: str | None) -> dict:
+    """Plan one show by ``method`` (``shipped`` or ``previous``) within its budget."""
+    from mascot_mj.show.baseline import baseline_controls
+
+    overrides = {} if method == "shipped" else dict(PREVIOUS_SHOW)
+    scenario = show_scenario(count, overrides)
+    problem = Problem(scenario)
+    initial = baseline_controls(scenario)
+    if method == "previous" and count >= 10000:
+        controls = problem.tensor(initial).requires_grad_(True)
+        start = time.perf_counter()
+        total, _, _ = problem.evaluate(controls)
+        total.backward()
+        return {"count": count, "method": method, "per_evaluation": time.perf_counter() - start,
+                "peak_rss_gb": peak_rss_gb()}
+    if out is not None and method == "shipped":
+        solution = pipeline.optimise(scenario, Path(out) / f"show-{count}", progress=False,
+                                     time_budget=SHOW_BUDGETS[count])
+    else:
+        solution = solve(problem, initial_controls=initial, progress=False,
+                         time_budget=SHOW_BUDGETS[count])
+    constraints = solution.constraints or {}
+    return {"count": count, "method": method, "evaluations": solution.evaluations,
+            "seconds": solution.wall_seconds,
+            "per_evaluation": solution.wall_seconds / max(solution.evaluations, 1),
+            "converged": solution.converged, "stop": solution.stop_reason,
+            "relative_gradient": solution.relative_gradient,
+            "violation": constraints.get("violation"), "peak_rss_gb": peak_rss_gb()}
+
+
+def shows(record: Record, sizes, out: str | None) -> None:
+    """The show table (module notes, 4.)."""
+    table = record.table("Drone shows: shipped method against the previous one", [
+        ("N", "d"), ("method", ""), ("s / evaluation", ".3f"), ("evaluations", "d"),
+        ("seconds", ".1f"), ("converged", ""), ("stop", "", 11), ("relative gradient", ".2g"),
+        ("violation", ".2g"), ("peak RSS (GB)", ".2f"), ("previous / shipped (s)", ".2f")],
+        note="each in its own process, straight-line initial guess, gtol 1e-3 for both, "
+        "time budget 60 s (N <= 200), 600 s (1000), 3600 s (10 000); the ratio is of the "
+        "seconds per evaluation (at N = 10 000 the previous method is one timed evaluation)")
+    for count in sizes:
+        rows = {}
+        for method in ("shipped", "previous"):
+            arguments = ["--show", str(count), method] + (["--show-out", out] if out else [])
+            row = _child(*arguments)
+            if "error" in row:
+                table.remark(f"N = {count} {method} failed: {row['error']}")
+                continue
+            rows[method] = row
+            ratio = (row["per_evaluation"] / rows["shipped"]["per_evaluation"]
+                     if method == "previous" and "shipped" in rows else None)
+            table.add(count, method, row["per_evaluation"], row.get("evaluations"),
+                      row.get("seconds"), row.get("converged"), row.get("stop"),
+                      row.get("relative_gradient"), row.get("violation"), row["peak_rss_gb"],
+                      ratio)
+
+
 def _child(*arguments: str) -> dict:
     result = subprocess.run([sys.executable, __file__, *arguments], capture_output=True,
                             text=True, check=False)
@@ -209,7 +311,16 @@ def main() -> None:
     parser.add_argument("--solve", metavar="SCENARIO", help=argparse.SUPPRESS)
     parser.add_argument("--assignments", type=int, metavar="N", help=argparse.SUPPRESS)
     parser.add_argument("--evaluations", type=int, default=5)
+    parser.add_argument("--shows-only", action="store_true", help="only the show table")
+    parser.add_argument("--show-sizes", type=int, nargs="+", metavar="N",
+                        help=f"show sizes (default {' '.join(map(str, SHOW_SIZES))})")
+    parser.add_argument("--show-out", metavar="DIR", help="keep the shipped-method show plans "
+                        "as run directories DIR/show-N")
+    parser.add_argument("--show", nargs=2, metavar=("N", "METHOD"), help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.show:
+        print(json.dumps(one_show(int(args.show[0]), args.show[1], args.show_out)))
+        return
     if args.one:
         print(json.dumps(one_size(int(args.one[0]), args.one[1], args.evaluations)))
         return
@@ -220,6 +331,12 @@ def main() -> None:
         print(json.dumps(assignment_engines(args.assignments, args.evaluations)))
         return
 
+    show_sizes = args.show_sizes or [n for n in SHOW_SIZES if n <= (200 if args.quick else n)]
+    if args.shows_only:  # its own record, beside the full run's
+        record = Record(__file__, __doc__, variant="shows")
+        shows(record, show_sizes, args.show_out)
+        record.write()
+        return
     record = Record(__file__, __doc__)
     iteration_against_paper(record, repeats=10 if args.quick else 30)
     sizes = [n for n in SIZES if n <= 400] if args.quick else SIZES
@@ -268,6 +385,7 @@ def main() -> None:
             continue
         table.add(name, row["iterations"], row["evaluations"], row["seconds"], row["stop"],
                   row["J"], row["peak_rss_gb"])
+    shows(record, show_sizes, args.show_out)
     record.write()
 
 

@@ -251,6 +251,27 @@ Seconds in the plans per evaluation, the two interleaved along the same controls
 
 Exact engine, shipped settings, each in its own process; targets: 10 s at N = 200, 5 minutes and 4 GB at N = 1000.
 
+## `bench_scale.py`, shows
+
+The optimiser at scale, per transport solver, and time to a converged plan.
+
+- Command: `OMP_NUM_THREADS=1 python benchmarks/bench_scale.py --shows-only --show-sizes 25 200`
+- Commit: `e2816c4deb71` with uncommitted changes to tracked files
+- Date: 2026-12-18 02:41 UTC, measuring for 236.4 s
+- Machine: Linux-6.18.44-fc-v2836-x86_64-with-glibc2.36, AMD EPYC, 2 logical cores, 23.5 GiB memory, load average 1.73, 1.87, 1.95 (1, 5, 15 min) at the start
+- Python 3.11.7; mascot-mj 0.2.0, torch 2.13.0+cpu, mujoco 4.1.0, pot 0.9.7.post1, numpy 2.4.6, scipy 1.17.1, lapx 0.11.1, geomloss 0.3.1, dask 2026.11.0, distributed 2026.11.0, mediapy 1.2.7
+
+### Drone shows: shipped method against the previous one
+
+| N | method | s / evaluation | evaluations | seconds | converged | stop | relative gradient | violation | peak RSS (GB) | previous / shipped (s) |
+| ---: | --- | ---: | ---: | ---: | --- | --- | ---: | ---: | ---: | ---: |
+| 25 | shipped | 0.011 | 5399 | 60.0 | False | time budget | 1.9 | 0 | 0.35 |  |
+| 25 | previous | 0.012 | 3170 | 38.9 | False | iterations | 26 |  | 0.35 | 1.10 |
+| 200 | shipped | 0.075 | 806 | 60.1 | False | time budget | 16 | 0.0023 | 0.49 |  |
+| 200 | previous | 0.066 | 911 | 60.1 | False | time budget | 20 |  | 0.48 | 0.88 |
+
+Each in its own process, straight-line initial guess, gtol 1e-3 for both, time budget 60 s (N <= 200), 600 s (1000), 3600 s (10 000); the ratio is of the seconds per evaluation (at N = 10 000 the previous method is one timed evaluation).
+
 ## `bench_scene.py`
 
 Building and compiling the MuJoCo scene as the agent count grows.

@@ -101,6 +101,12 @@ def _cmd_optimise(args) -> int:
     status = "converged" if solution.converged else f"not converged: {solution.stop_reason}"
     print(f"{scenario.name}: J = {solution.costs['total']:.6g} after {solution.iterations} "
           f"{solution.method} iterations ({status}, {solution.wall_seconds:.2f} s)")
+    print(f"  {'relative_gradient':20s} {solution.relative_gradient:.3g} (gtol {solution.gtol:g})")
+    if solution.constraints is not None:
+        constraints = solution.constraints
+        print(f"  {'violation':20s} {constraints['violation']:.3g} (tolerance "
+              f"{constraints['tolerance']:g}, {constraints['outer_iterations']} outer "
+              "iterations)")
     for key in ("terminal_shape_emd", "split_fractions", "min_separation", "obstacle_clearance",
                 "role_switches", "max_control"):
         print(f"  {key:20s} {_compact(report[key])}")

@@ -66,26 +66,33 @@ def plan_report(scenario: Scenario, solution: Solution, assignment: np.ndarray) 
         "diverged": solution.diverged,
         "interrupted": solution.interrupted,
         "method": solution.method,
+        "preconditioner": scenario.optimiser.preconditioner,
+        "plans": scenario.optimiser.plans,
+        "outer_iterations": solution.outer_iterations,
+        "constraints": solution.constraints,
         "wall_seconds": solution.wall_seconds,
         "costs": solution.costs,
         "feasibility": scenario.formations,
     }
 
 
-def optimise(scenario: Scenario, out: str | Path, *, progress: bool = True) -> Solution:
+def optimise(scenario: Scenario, out: str | Path, *, progress: bool = True,
+             time_budget: float | None = None) -> Solution:
     """Solve the scenario and write plan.npz, scenario.toml and the report's ``plan`` section.
 
     ``out`` is checked (and locked, :func:`mascot_mj.rundir.lock`) before the solve. Writing a
     new plan removes every file and report section of the directory's previous run. When the
     solve is interrupted (SIGINT, or SIGTERM under the CLI), the best plan so far is written,
     marked ``stop_reason = "interrupted"``, and :class:`KeyboardInterrupt` is raised again.
+    ``time_budget`` (s) ends the solve with its best iterate
+    (:func:`~mascot_mj.plan.optimise.solve`).
     """
     with rundir.lock(out) as out:
         problem = Problem(scenario)
         initial = (baseline.baseline_controls(scenario)
                    if scenario.optimiser.initial == "straight-lines" else None)
         solution = solve(problem, initial_controls=initial, progress=progress,
-                         description=f"optimise {scenario.name}")
+                         description=f"optimise {scenario.name}", time_budget=time_budget)
         assignment = problem.assignment(problem.tensor(solution.positions))
         report = plan_report(scenario, solution, assignment)
         report["transport"] = problem.transport_report(problem.tensor(solution.positions))

@@ -621,3 +621,26 @@ def test_a_point_mass_never_turns():
     quaternions = agents.orientations(qpos)
     assert quaternions.shape == (7, 3, 4)
     np.testing.assert_array_equal(quaternions, np.broadcast_to([1.0, 0.0, 0.0, 0.0], (7, 3, 4)))
+
+
+def test_a_replay_in_chunks_equals_one_rollout(make_scenario, monkeypatch):
+    """The replay rolls out in chunks of control steps to bound memory; chunking changes
+    nothing, contacts included (agents pushed into each other and into an obstacle)."""
+    from mascot_mj.scenario import memory
+
+    scenario = make_scenario({
+        "agents": {"count": 6, "radius": 0.08, "start": {
+            "layout": "grid", "rows": 2, "cols": 3, "spacing": 0.2}},
+        "horizon": {"duration": 1.0, "steps": 12, "substeps": 5},
+        "obstacles": [{"kind": "cylinder", "centre": [0.4, 0.0], "radius": 0.1}]})
+    controls = np.random.default_rng(3).normal(scale=4.0, size=(12, 6, 2))
+    whole = replay(scenario, controls)
+    monkeypatch.setattr(memory, "REPLAY_CHUNK_BYTES", 1)  # one control step a chunk
+    chunked = replay(scenario, controls)
+    assert whole.contacts.agent_pairs  # the case has contacts to compare
+    for field in ("positions", "velocities", "times"):
+        np.testing.assert_allclose(getattr(chunked, field), getattr(whole, field),
+                                   rtol=0, atol=1e-9)
+    assert chunked.contacts.agent_pairs.keys() == whole.contacts.agent_pairs.keys()
+    assert chunked.contacts.separation.summary() == pytest.approx(
+        whole.contacts.separation.summary(), abs=1e-9)

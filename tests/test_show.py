@@ -23,7 +23,7 @@ from mascot_mj.cli import main
 from mascot_mj.errors import ScenarioError
 from mascot_mj.physics import simulate
 from mascot_mj.plan.costs import Problem
-from mascot_mj.plan.limits import close_pairs
+from mascot_mj.plan.neighbours import close_pairs
 from mascot_mj.plan.receding import RecedingProblem
 from mascot_mj.scenario import feasibility, load, memory, resolve, shapes
 from mascot_mj.show import baseline, export, safety
@@ -125,6 +125,27 @@ def test_one_keyframe_show_is_the_terminal_problem_exactly(make_scenario, placem
     assert results[0][0] == results[1][0]
     assert results[0][1] == results[1][1]
     assert torch.equal(results[0][2], results[1][2])
+
+
+def test_a_show_assignment_is_each_agents_place_in_the_next_formation():
+    """Each state's role is the agent's place in the next keyframe's formation, matched at that
+    keyframe's state: brute force over assignments, independently of the package."""
+    scenario = resolve(_show())
+    problem = Problem(scenario)
+    controls = np.random.default_rng(4).normal(scale=0.4, size=problem.shape)
+    positions, _ = problem.rollout(problem.tensor(controls))
+    roles = problem.assignment(positions)
+    path = positions.numpy()
+    expected = np.empty_like(roles)
+    previous = -1
+    for keyframe in scenario.keyframes:
+        targets = keyframe.shape.points
+        state = path[keyframe.step]
+        order = min(itertools.permutations(range(len(targets))),
+                    key=lambda order: ((state - targets[list(order)]) ** 2).sum())
+        expected[previous + 1:keyframe.step + 1] = order
+        previous = keyframe.step
+    np.testing.assert_array_equal(roles, expected)
 
 
 def test_resolve_drops_keyframes_already_passed():
@@ -808,7 +829,7 @@ def test_text_beyond_its_point_limit_is_refused(monkeypatch):
     assert caught.value.field == "keyframes[1].shape.count"
 
 
-def test_the_memory_estimate_counts_every_keyframe(monkeypatch):
+def test_the_memory_estimate_counts_the_largest_keyframe(monkeypatch):
     def show(points: int) -> dict:
         frames = [{"time": 0.5, "shape": {"kind": "ring", "radius": 2000.0, "count": points}},
                   {"time": 1.0, "shape": {"kind": "ring", "radius": 100.0, "count": 2000}}]

@@ -19,5 +19,6 @@ def test_optimise_summary_condenses_long_lists(tmp_path, capsys):
     shown = ", ".join(f"{value:.4g}" for value in whole[:SHOWN_ITEMS])
     assert fractions.split(None, 1)[1] == (
         f"[{shown}, ...] (25 values, min {min(whole):.4g}, max {max(whole):.4g})")
+    # relative_gradient and the six report figures, then the formation status
     report_lines = [line for line in lines if line.startswith("  ") and "wrote" not in line]
-    assert len(report_lines) == 7 and max(map(len, report_lines)) <= 100, report_lines
+    assert len(report_lines) == 8 and max(map(len, report_lines)) <= 100, report_lines

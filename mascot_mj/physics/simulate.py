@@ -21,7 +21,7 @@ import numpy as np
 
 from mascot_mj import metrics
 from mascot_mj.physics.scene import SceneIndex, compile_scene
-from mascot_mj.scenario import Obstacle, Scenario
+from mascot_mj.scenario import Obstacle, Scenario, memory
 
 FULL_PHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
 #: Downward speed (m/s) at the start of a simulator step in which an agent touches the floor
@@ -417,47 +417,76 @@ def replay(scenario: Scenario, controls: np.ndarray, *, model: mujoco.MjModel | 
     if ctrl is None:
         return _stepped_replay(simulator, controls, started)
     rollout_data = mujoco.MjData(model)
-    times, qpos, qvel = _rolled_out(model, data, rollout_data, np.repeat(ctrl, substeps, axis=0))
-    vertical = index.agents.velocities(qvel)[..., 2] if d == 3 else [None] * len(qvel)
+    saturated_steps = _record_saturation(simulator, ctrl)
+    state = np.empty(mujoco.mj_stateSize(model, FULL_PHYSICS))
+    mujoco.mj_getState(model, data, state, FULL_PHYSICS)
+    # Control instants only: every substep's state of thousands of agents over a long show
+    # would not fit in memory, so the rollout goes in chunks of control steps.
+    sampled = [(state[0], data.qvel.copy(), data.qpos.copy())]
+    chunk = max(1, memory.REPLAY_CHUNK_BYTES // (8 * substeps * len(state)))
+    warnings: dict[str, int] = {}
+    for first in range(0, len(ctrl), chunk):
+        part = ctrl[first:first + chunk]
+        if warnings:  # rollout freezes the state after a warning: so does every later chunk
+            sampled.extend([sampled[-1]] * len(part))
+            continue
+        times, qpos, qvel, state = _rolled_out(model, state, rollout_data,
+                                               np.repeat(part, substeps, axis=0))
+        _record_substeps(simulator, times, qpos, qvel)
+        controlled = slice(substeps, None, substeps)
+        sampled.extend(zip(times[controlled], qvel[controlled], qpos[controlled], strict=True))
+        warnings = mujoco_warnings(rollout_data)
+    times, qvel, qpos = (np.array(column) for column in zip(*sampled, strict=True))
+    return Replay(
+        positions=index.agents.positions(qpos), velocities=index.agents.velocities(qvel),
+        orientations=index.agents.orientations(qpos), times=times,
+        contacts=simulator.contacts, saturated_steps=saturated_steps,
+        vehicle=simulator.vehicle, warnings=warnings, wall_seconds=time.perf_counter() - started)
+
+
+def _record_saturation(simulator: Simulator, ctrl: np.ndarray) -> int:
+    """Log the saturated agents of actuator controls ``ctrl`` (S, nu), each held over a control
+    step's substeps; return the control steps with a saturated agent."""
+    model, data, index = simulator.model, simulator.data, simulator.index
+    substeps, saturated_steps = simulator.scenario.horizon.substeps, 0
+    for step_ctrl in ctrl:
+        data.ctrl[:] = step_ctrl
+        saturated = index.agents.saturated_agents(model, data)
+        simulator.vehicle.record_saturation(saturated, substeps)
+        saturated_steps += bool(saturated.any())
+    return saturated_steps
+
+
+def _record_substeps(simulator: Simulator, times: np.ndarray, qpos: np.ndarray,
+                     qvel: np.ndarray) -> None:
+    """Contacts, separation and attitudes of a rollout's substep states (times (T + 1,),
+    ``qpos`` (T + 1, nq), ``qvel`` (T + 1, nv), the chunk's start first and already recorded)."""
+    model, data, index = simulator.model, simulator.data, simulator.index
+    vertical = (index.agents.velocities(qvel)[..., 2] if simulator.shape[1] == 3
+                else [None] * len(qvel))
     for step in range(len(times) - 1):
         data.qpos[:] = qpos[step]
         mujoco.mj_kinematics(model, data)
         mujoco.mj_collision(model, data)
         simulator.contacts.record(index, data, times[step], vertical[step])
-    simulator.contacts.separation.record(index.agents.positions(qpos[1:]))  # start recorded
-    vehicle = simulator.vehicle
+    simulator.contacts.separation.record(index.agents.positions(qpos[1:]))
     if index.agents.turns:
-        vehicle.record_attitudes(index.agents.orientations(qpos[1:]))
-    saturated_steps = 0
-    for step_ctrl in ctrl:  # each held over the step's substeps
-        data.ctrl[:] = step_ctrl
-        saturated = index.agents.saturated_agents(model, data)
-        vehicle.record_saturation(saturated, substeps)
-        saturated_steps += bool(saturated.any())
-
-    controlled = slice(None, None, substeps)
-    return Replay(
-        positions=index.agents.positions(qpos[controlled]),
-        velocities=index.agents.velocities(qvel[controlled]),
-        orientations=index.agents.orientations(qpos[controlled]),
-        times=times[controlled], contacts=simulator.contacts,
-        saturated_steps=saturated_steps, vehicle=vehicle,
-        warnings=mujoco_warnings(rollout_data), wall_seconds=time.perf_counter() - started)
+        simulator.vehicle.record_attitudes(index.agents.orientations(qpos[1:]))
 
 
-def _rolled_out(model: mujoco.MjModel, data: mujoco.MjData, rollout_data: mujoco.MjData,
-                ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``mujoco.rollout`` of ``ctrl`` (T, nu), one row per simulator step, from ``data``'s
-    state: the times (T + 1,), ``qpos`` (T + 1, nq) and ``qvel`` (T + 1, nv), the start
-    included. ``rollout_data`` is left with the rollout's warnings."""
-    initial = np.empty(mujoco.mj_stateSize(model, FULL_PHYSICS))
-    mujoco.mj_getState(model, data, initial, FULL_PHYSICS)
+def _rolled_out(model: mujoco.MjModel, initial: np.ndarray, rollout_data: mujoco.MjData,
+                ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``mujoco.rollout`` of ``ctrl`` (T, nu), one row per simulator step, from the full-physics
+    state ``initial``: the times (T + 1,), ``qpos`` (T + 1, nq) and ``qvel`` (T + 1, nv), the
+    start included, and the last full-physics state. ``rollout_data`` is left with the
+    rollout's warnings."""
     states, _ = mujoco.rollout.rollout(model, rollout_data, initial, ctrl[None])
     states = np.concatenate([initial[None], states[0]])
     # Full-physics states concatenate time, qpos, qvel, ... in mjtState bit order.
     qpos_at = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_TIME)
     qvel_at = qpos_at + model.nq
-    return states[:, 0], states[:, qpos_at:qvel_at], states[:, qvel_at:][:, :model.nv]
+    return (states[:, 0], states[:, qpos_at:qvel_at], states[:, qvel_at:][:, :model.nv],
+            states[-1].copy())
 
 
 def _stepped_replay(simulator: Simulator, controls: np.ndarray, started: float) -> Replay:

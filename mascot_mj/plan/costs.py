@@ -17,8 +17,10 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from mascot_mj.plan.constraints import Constraint, Multipliers
 from mascot_mj.plan.dynamics import rollout
-from mascot_mj.plan.terms import COST_TERMS, Trajectory
+from mascot_mj.plan.neighbours import NeighbourList
+from mascot_mj.plan.terms import COST_TERMS, ConstraintTerm, Trajectory
 from mascot_mj.plan.transport import (
     ExactTransport,
     References,
@@ -214,6 +216,11 @@ class Problem:
         self.running_transport = make_transport(scenario.transport)
         self.congestion_budget = CONGESTION_CHUNK_BYTES
         self.congestion_neighbours = scenario.agents.count >= CONGESTION_NEIGHBOUR_AGENTS
+        #: Close pairs of agents along the path, kept between evaluations (separation).
+        self.neighbours = NeighbourList()
+        #: The augmented Lagrangian's multipliers while a constrained solve runs
+        #: (:mod:`mascot_mj.plan.constraints`); None: limits are penalties.
+        self.multipliers: Multipliers | None = None
         #: One object per registered cost term, in the order they are summed.
         self.terms = [term(self) for _, term in COST_TERMS.items()]
 
@@ -367,16 +374,39 @@ class Problem:
     def assignment(self, positions: torch.Tensor) -> np.ndarray:
         """Reference point each agent is matched to, (T, N, d) -> (T, N) integer indices.
 
-        Matched against the running shape when it is costed (the paper's roles along the path),
-        else against the terminal shape.
+        Matched against the running shape when it is costed (the paper's roles along the path);
+        else, in a show (``[[keyframes]]``), each state takes the agent's place in the
+        formation of the next keyframe (matched at that keyframe's state: K matches, not T);
+        else against the terminal shape at every state.
         """
         running = self.costs.running_shape > 0
+        if not running and "keyframes" in self.scenario.config:
+            return self._keyframe_roles(positions)
         references, transport = ((self._running, self.running_transport) if running
                                  else (self._terminal, self.terminal_transport))
         with torch.no_grad():
             # Its own cache key: the whole path is another batch than the optimiser's.
             return self.match(positions, references, key="assignment",
                               transport=transport).plans.assigned
+
+    def _keyframe_roles(self, positions: torch.Tensor) -> np.ndarray:
+        """Each state's place (T, N) in the next keyframe's formation, positions (T, N, d)."""
+        indices, roles = [], []
+        with torch.no_grad():
+            for group in self.keyframe_groups:
+                states = self.keyframe_states(group, positions, positions[-1])
+                assigned = self.match(states, group.references, key=f"roles/{group.key}",
+                                      transport=self.terminal_transport).plans.assigned
+                rows = np.atleast_1d(np.minimum(
+                    np.asarray(group.states.cpu() if torch.is_tensor(group.states)
+                               else group.states), len(positions) - 1))
+                indices.extend(rows.tolist())
+                roles.extend(np.asarray(assigned).reshape(len(rows), -1))
+        order = np.argsort(indices, kind="stable")
+        indices, roles = np.asarray(indices)[order], np.stack(roles)[order]
+        following = np.minimum(np.searchsorted(indices, np.arange(len(positions))),
+                               len(indices) - 1)
+        return roles[following]
 
     @property
     def terminal_references(self) -> References:
@@ -398,16 +428,37 @@ class Problem:
         return GaussianCongestion.apply(positions, self.costs.congestion_sigma,
                                         self.congestion_budget, self.congestion_neighbours)
 
+    def surface_gaps(self, positions: torch.Tensor) -> torch.Tensor:
+        """Surface-to-surface distances of positions (..., N, d) to the modelled obstacles,
+        (..., N, K)."""
+        return surface_distances(positions, self.obstacles, self.scenario.agents.radius)
+
     def obstacle_penalty(self, positions: torch.Tensor) -> torch.Tensor:
         """Smooth penalty on surface distances below the margin, positions (..., N, d) -> (...).
 
         ``(softplus(beta (m - g)) / beta)^2`` for surface gap g and margin m: about (m - g)^2
         inside the margin, exponentially small outside it, and smooth everywhere.
         """
-        gaps = surface_distances(positions, self.obstacles, self.scenario.agents.radius)
+        gaps = self.surface_gaps(positions)
         beta = OBSTACLE_SHARPNESS / self.costs.obstacle_margin
         soft = torch.nn.functional.softplus(beta * (self.costs.obstacle_margin - gaps)) / beta
         return (soft ** 2).sum(dim=(-2, -1))
+
+    def constraint_terms(self) -> list[ConstraintTerm]:
+        """The costed terms that are constraints under ``optimiser.constraints =
+        "augmented-lagrangian"``."""
+        return [term for term in self.terms
+                if isinstance(term, ConstraintTerm) and term.applies()]
+
+    def constraint_values(self, controls: torch.Tensor) -> dict[str, dict[str, Constraint]]:
+        """Every constraint family of :meth:`constraint_terms` under ``controls`` (S, N, d), by
+        term name, detached."""
+        with torch.no_grad():
+            positions, velocities = self.rollout(controls)
+            final_positions, final_velocities = self.final_state(positions[-1], velocities[-1])
+            trajectory = Trajectory(controls, positions, velocities, final_positions,
+                                    final_velocities, self.dt)
+            return {term.name: term.constraints(trajectory) for term in self.constraint_terms()}
 
     def evaluate(self, controls: torch.Tensor, *, plans: dict | None = None
                  ) -> tuple[torch.Tensor, dict[str, torch.Tensor], dict]:

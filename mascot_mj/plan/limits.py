@@ -3,17 +3,17 @@
 Each is a weighted rectangle-rule integral of a squared excess, ``dt sum_s sum (excess)^2``, that
 starts ``safety.margin`` inside the limit, so a converged plan keeps a reserve that the checks of
 :mod:`mascot_mj.show.safety` (on the plan and on the MuJoCo run) can count on. The separation term
-costs only pairs closer than the cutoff, found on detached positions by one KD-tree over every
-instant at once (each instant lifted along an extra axis far beyond the cutoff, so no pair spans
-two instants): O(S N log N) instead of O(S N^2) at hundreds of agents.
+costs only pairs closer than the cutoff, found on detached positions by a neighbour list
+(:class:`~mascot_mj.plan.neighbours.NeighbourList`: one KD-tree over every instant, reused while
+no agent has moved farther than its skin): O(S N log N) instead of O(S N^2).
 """
 
 from __future__ import annotations
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 
+from mascot_mj.plan.neighbours import NeighbourList
 from mascot_mj.scenario.schema import SCHEMA
 
 #: Margin of the altitude term without a [safety] table: the schema's safety.margin default.
@@ -31,28 +31,26 @@ def norm_excess(vectors: torch.Tensor, bound: float) -> torch.Tensor:
     return squared.clamp(min=bound ** 2).sqrt() - bound
 
 
-def close_pairs(positions: np.ndarray, cutoff: float) -> np.ndarray:
-    """Pairs of agents closer than ``cutoff`` at the same instant, positions (S, N, d) ->
-    (P, 3) integer rows ``(instant, i, j)`` with i < j."""
-    steps, count, _ = positions.shape
-    if count < 2 or cutoff <= 0:
-        return np.zeros((0, 3), dtype=np.int64)
-    lift = 4.0 * cutoff + 1.0
-    instants = np.repeat(np.arange(steps), count)[:, None] * lift
-    flat = np.concatenate([positions.reshape(steps * count, -1), instants], axis=1)
-    pairs = cKDTree(flat).query_pairs(cutoff, output_type="ndarray")
-    if len(pairs) == 0:
-        return np.zeros((0, 3), dtype=np.int64)
-    pairs = np.sort(pairs, axis=1)
-    return np.stack([pairs[:, 0] // count, pairs[:, 0] % count, pairs[:, 1] % count], axis=1)
+def norm(vectors: torch.Tensor) -> torch.Tensor:
+    """``|v|`` over the last axis, (..., k) -> (...), with zero gradient (never NaN) at v = 0."""
+    return (vectors ** 2).sum(dim=-1).clamp(min=torch.finfo(vectors.dtype).tiny).sqrt()
 
 
-def separation_penalty(positions: torch.Tensor, min_distance: float) -> torch.Tensor:
+def pair_distances(positions: torch.Tensor, neighbours: NeighbourList, cutoff: float
+                   ) -> tuple[np.ndarray, torch.Tensor]:
+    """The pairs of positions (S, N, d) at most ``cutoff`` apart, (P, 3) rows ``(instant, i,
+    j)`` from ``neighbours``, and their distances (P,), differentiable."""
+    pairs = neighbours.pairs(positions.detach().cpu().numpy(), cutoff)
+    index = torch.as_tensor(pairs, device=positions.device)
+    gaps = positions[index[:, 0], index[:, 1]] - positions[index[:, 0], index[:, 2]]
+    return pairs, torch.linalg.vector_norm(gaps, dim=-1)
+
+
+def separation_penalty(positions: torch.Tensor, min_distance: float, *,
+                       neighbours: NeighbourList) -> torch.Tensor:
     """``sum over close pairs (min_distance - |x_i - x_j|)^2`` for positions (S, N, d) -> ()."""
-    pairs = torch.as_tensor(close_pairs(positions.detach().cpu().numpy(), min_distance),
-                            device=positions.device)
-    gaps = positions[pairs[:, 0], pairs[:, 1]] - positions[pairs[:, 0], pairs[:, 2]]
-    return (excess(-torch.linalg.vector_norm(gaps, dim=-1), -min_distance) ** 2).sum()
+    _, distances = pair_distances(positions, neighbours, min_distance)
+    return (excess(-distances, -min_distance) ** 2).sum()
 
 
 def speed_penalty(velocities: torch.Tensor, safety, *, dimension: int) -> torch.Tensor:

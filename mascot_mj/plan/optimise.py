@@ -19,6 +19,7 @@ it converged only when its measured gradient passes ``optimiser.gtol`` (see
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import time
@@ -30,7 +31,9 @@ import scipy.optimize
 import torch
 from tqdm.auto import tqdm
 
+from mascot_mj.plan.constraints import Multipliers
 from mascot_mj.plan.costs import Problem
+from mascot_mj.plan.precondition import Identity, make_preconditioner
 
 #: Largest ``|u| / max_accel`` a warm start is mapped to (artanh is infinite at 1).
 WARM_START_LIMIT = 1.0 - 1e-9
@@ -73,6 +76,13 @@ class Solution:
     the same as :func:`relative_gradient` scales it, ``converged`` whether that passed ``gtol``.
     ``diverged`` flags a solve whose J blew up (see :data:`DIVERGENCE_FACTOR`); ``interrupted``
     a solve ended by KeyboardInterrupt (the caller should save what it needs and re-raise).
+
+    ``constraints`` is None for a penalty solve; with ``optimiser.constraints =
+    "augmented-lagrangian"`` it reports the outer iterations, the largest relative
+    ``violation`` against its ``tolerance``, and per constraint family the violation and the
+    multipliers (:class:`~mascot_mj.plan.constraints.FamilyReport`). J is then the augmented
+    Lagrangian of the last inner solve, and ``converged`` also needs the violation within the
+    tolerance.
     """
 
     controls: np.ndarray
@@ -91,6 +101,8 @@ class Solution:
     gtol: float = math.nan
     diverged: bool = False
     interrupted: bool = False
+    constraints: dict | None = None
+    outer_iterations: int = 1
 
 
 def relative_gradient(gradient_norm: float, cost: float, *, bound: float,
@@ -207,8 +219,10 @@ class _Objective:
     """
 
     def __init__(self, problem: Problem, initial: torch.Tensor, *, bound: float, scaled: bool,
-                 started: float, time_budget: float | None, lines: _ProgressLines | None):
-        self.problem, self.bound = problem, bound
+                 started: float, time_budget: float | None, lines: _ProgressLines | None,
+                 precondition: Identity, plans: dict | None = None):
+        self.problem, self.bound, self.precondition = problem, bound, precondition
+        self.plans = plans
         self.scale = None if scaled else 1.0
         self.started, self.time_budget, self.lines = started, time_budget, lines
         self.history: dict[str, list[float]] = {name: [] for name in (
@@ -217,27 +231,35 @@ class _Objective:
                      "gradient_norm": math.nan}
         self.evaluations = 0
         self.iteration = 0  # completed iterations
+        self.earlier = 0  # iterations of the solve's earlier inner solves (progress lines)
         self.floor = math.nan  # the relative gradient's J floor, set at the first evaluation
         self.last: tuple[torch.Tensor, float, dict] | None = None
 
-    def __call__(self, theta: torch.Tensor) -> tuple[float, torch.Tensor]:
+    def controls(self, variables: torch.Tensor) -> torch.Tensor:
+        """The controls (S, N, d) of the optimiser's variables (S, N, d)."""
+        return _to_controls(self.precondition.parameters(variables), self.bound)
+
+    def __call__(self, variables: torch.Tensor) -> tuple[float, torch.Tensor]:
         self.evaluations += 1
-        theta = theta.detach().requires_grad_(True)
-        total, terms, _ = self.problem.evaluate(_to_controls(theta, self.bound))
+        theta = self.precondition.parameters(variables.detach()).requires_grad_(True)
+        total, terms, _ = self.problem.evaluate(_to_controls(theta, self.bound),
+                                                plans=self.plans)
         (gradient,) = torch.autograd.grad(total, theta)
         cost = total.item()
         largest = gradient.abs().max().item()
+        gradient = self.precondition.gradient(gradient)
         if self.evaluations == 1:
             self.floor = max(abs(cost) * torch.finfo(self.problem.dtype).eps,
                              sys.float_info.min)
         if self.scale is None:
-            self.scale = 1.0 / largest if largest > 0 and np.isfinite(largest) else 1.0
-        self.last = (theta.detach(), cost, terms)
+            steepest = gradient.abs().max().item()
+            self.scale = 1.0 / steepest if steepest > 0 and np.isfinite(steepest) else 1.0
+        self.last = (variables.detach(), cost, terms)
         if cost < self.best["cost"]:
             self.best.update(cost=cost, parameters=theta.detach().clone(),
                              gradient_norm=largest)
         if self.lines is not None:  # per evaluation: one iteration of a large problem is long
-            self.lines.update(self.iteration, self.best["cost"])
+            self.lines.update(self.earlier + self.iteration, self.best["cost"])
         if self.time_budget is not None and time.perf_counter() - self.started > self.time_budget:
             raise _Stop("time budget")
         return cost * self.scale, gradient * self.scale
@@ -276,7 +298,7 @@ def _lbfgs(objective: _Objective, theta: torch.Tensor, *, options, cap: int, bar
     fails L-BFGS-B has already retried from steepest descent, so a failure is final."""
     shape, device, dtype = theta.shape, theta.device, theta.dtype
     reason = None  # set by the callback when the solve's own tests end it
-    previous = _to_controls(theta, objective.bound)  # the controls before the iteration
+    previous = objective.controls(theta)  # the controls before the iteration
 
     def value_and_gradient(x: np.ndarray) -> tuple[float, np.ndarray]:
         cost, gradient = objective(torch.from_numpy(x).to(device=device, dtype=dtype)
@@ -296,7 +318,7 @@ def _lbfgs(objective: _Objective, theta: torch.Tensor, *, options, cap: int, bar
         objective.record()
         bar.update()
         bar.set_postfix(J=f"{objective.history['total'][-1]:.6g}")
-        controls = _to_controls(x, objective.bound)
+        controls = objective.controls(x)
         if objective.best_passes(options.gtol):
             reason = "gradient"
         elif _stalled(options, objective.history["total"], controls, previous):
@@ -345,7 +367,7 @@ def _torch_steps(objective: _Objective, theta: torch.Tensor, *, options, cap: in
     previous_controls = None
     while objective.iteration < cap:
         first_of_step = True
-        controls = _to_controls(parameters, objective.bound).detach().clone()
+        controls = objective.controls(parameters).detach().clone()
         before = parameters.detach().clone()
         optimiser.step(closure)
         objective.iteration += 1
@@ -428,15 +450,162 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
     # disable=None: tqdm draws only on a terminal, so logs and CI output stay readable.
     bar = tqdm(total=cap, desc=description, disable=None if progress else True, leave=False)
     lines = _ProgressLines(description, cap) if progress and bar.disable else None
-    objective = _Objective(problem, theta, bound=bound, scaled=options.method != "adam",
-                           started=start, time_budget=time_budget, lines=lines)
-    stop_reason = _run_method(objective, theta, options=options, cap=cap, bar=bar)
-    if objective.last is None:
-        raise KeyboardInterrupt  # interrupted before the first evaluation: nothing to return
-    if not objective.history["total"]:
-        objective.record()  # stopped inside the first evaluation: it is the history's start
+    try:
+        if _outer(problem):
+            return _outer_solves(problem, theta, options=options, cap=cap, bar=bar,
+                                 lines=lines, started=start, time_budget=time_budget)
+        objective = _Objective(problem, theta, bound=bound, scaled=options.method != "adam",
+                               started=start, time_budget=time_budget, lines=lines,
+                               precondition=make_preconditioner(problem).at(theta,
+                                                                            bound=bound))
+        stop_reason = _run_method(objective, theta, options=options, cap=cap, bar=bar)
+    finally:
+        bar.close()
+    _check_started(objective)
     return _solution(problem, objective, options=options, iterations=objective.iteration,
                      stop_reason=stop_reason, started=start)
+
+
+def _check_started(objective: _Objective) -> None:
+    """Raise KeyboardInterrupt when ``objective`` was interrupted before its first evaluation
+    (nothing to return); give a solve stopped inside it that evaluation as its history."""
+    if objective.last is None:
+        raise KeyboardInterrupt
+    if not objective.history["total"]:
+        objective.record()
+
+
+#: Relative-gradient tolerance of the first inner solve of a solve in several (constraints,
+#: held plans, a preconditioner), divided by ``INNER_TOLERANCE_DECREASE`` at each outer
+#: iteration down to ``gtol``: early multipliers and held plans are rough, so solving their
+#: problem tightly is wasted work.
+INITIAL_INNER_TOLERANCE = 1e-2
+INNER_TOLERANCE_DECREASE = 10.0
+#: Stop reasons that end the outer loop as well as an inner solve.
+FINAL_REASONS = ("time budget", "interrupted", "non-finite cost", "diverged")
+
+
+def _outer(problem: Problem) -> bool:
+    """Whether ``problem`` is solved by :func:`_outer_solves`: constraints held by the augmented
+    Lagrangian, transport plans held between re-solves, or a preconditioner whose slope is
+    refreshed at each inner solve's start."""
+    options = problem.scenario.optimiser
+    return (options.plans == "held" or options.preconditioner != "none"
+            or (options.constraints == "augmented-lagrangian"
+                and bool(problem.constraint_terms())))
+
+
+@dataclass
+class _Fresh:
+    """J, ``max |dJ/dtheta|`` and the plans used at a point where every plan was solved."""
+
+    cost: float
+    gradient_norm: float
+    plans: dict
+
+
+def _fresh(problem: Problem, theta: torch.Tensor, *, bound: float) -> _Fresh:
+    """Evaluate J and its gradient at ``theta`` (S, N, d) with every plan solved afresh."""
+    theta = theta.detach().requires_grad_(True)
+    total, _, plans = problem.evaluate(_to_controls(theta, bound))
+    (gradient,) = torch.autograd.grad(total, theta)
+    return _Fresh(total.item(), gradient.abs().max().item(), plans)
+
+
+def _outer_solves(problem: Problem, theta: torch.Tensor, *, options, cap: int, bar,
+                  lines: _ProgressLines | None, started: float,
+                  time_budget: float | None) -> Solution:
+    """Inner solves of the scenario's method from ``theta`` (S, N, d), sharing the iteration cap,
+    each with its multipliers (``constraints = "augmented-lagrangian"``,
+    :mod:`mascot_mj.plan.constraints`), its preconditioner located at its start
+    (:meth:`~mascot_mj.plan.precondition.Identity.at`) and, with ``plans = "held"``, its
+    transport plans fixed.
+
+    A held plan's cost bounds the EMD from above and equals it where the plan was solved, so an
+    inner solve is a majorise-minimise step: the exact J never rises across one. After each inner
+    solve the plans are solved afresh at its best iterate, and the solve ends when the relative
+    gradient there passes ``gtol`` and every violation ``constraint_tolerance``; else the
+    multipliers (and, where a violation did not fall enough, the penalty parameters) are
+    updated and the next inner solve starts from that iterate with those plans.
+    """
+    bound, precondition = problem.scenario.agents.max_accel, make_preconditioner(problem)
+    hold = options.plans == "held"
+    constrained = options.constraints == "augmented-lagrangian" and problem.constraint_terms()
+    if constrained:  # the initial rho = 2 w dt makes the first inner solve the penalty problem
+        problem.multipliers = Multipliers({term.name: 2.0 * term.weight_value * problem.dt
+                                           for term in problem.constraint_terms()})
+    history: dict[str, list[float]] = {}
+    iterations = evaluations = outer = 0
+    inner_tolerance, stalled, measured = INITIAL_INNER_TOLERANCE, False, {}
+    try:
+        fresh = _fresh(problem, theta, bound=bound) if hold else None
+        while True:
+            outer += 1
+            objective = _Objective(
+                problem, theta, bound=bound, scaled=options.method != "adam", started=started,
+                time_budget=time_budget, lines=lines, plans=fresh.plans if hold else None,
+                precondition=precondition.at(theta, bound=bound))
+            objective.earlier = iterations
+            inner = dataclasses.replace(options, gtol=max(options.gtol, inner_tolerance))
+            stop_reason = _run_method(objective, theta, options=inner, cap=cap - iterations,
+                                      bar=bar)
+            _check_started(objective)
+            for name, values in objective.history.items():  # an inner solve's start repeats
+                history.setdefault(name, []).extend(values[1:] if outer > 1 else values)
+            iterations += objective.iteration
+            evaluations += objective.evaluations + hold
+            theta = objective.best["parameters"]
+            try:
+                fresh, measured = _assess(problem, objective, hold=hold,
+                                          constrained=bool(constrained))
+            except KeyboardInterrupt:  # the point is not measured: nothing is claimed of it
+                stop_reason, measured = "interrupted", {}
+                objective.best["gradient_norm"] = math.inf
+            violation = max((report.violation for families in measured.values()
+                             for report, _, _ in families.values()),
+                            default=math.inf if constrained and not measured else 0.0)
+            done = objective.best_passes(options.gtol) and violation <= (
+                options.constraint_tolerance)
+            still = objective.iteration == 0  # a second inner solve in a row without a step
+            if (done or stop_reason in FINAL_REASONS or iterations >= cap
+                    or (stalled and still)):
+                break
+            stalled = still
+            for name, families in measured.items():
+                problem.multipliers.update(name, families, tolerance=options.constraint_tolerance)
+            inner_tolerance = max(options.gtol, inner_tolerance / INNER_TOLERANCE_DECREASE)
+        objective.history, objective.evaluations = history, evaluations
+        report = {"outer_iterations": outer, "violation": violation,
+                  "tolerance": options.constraint_tolerance, "families": {
+                      family: vars(family_report) for families in measured.values()
+                      for family, (family_report, _, _) in families.items()}}
+        return _solution(problem, objective, options=options, iterations=iterations,
+                         stop_reason=stop_reason, started=started,
+                         constraints=report if constrained else None, outer=outer)
+    finally:
+        problem.multipliers = None
+
+
+def _assess(problem: Problem, objective: _Objective, *, hold: bool, constrained: bool
+            ) -> tuple[_Fresh | None, dict[str, dict]]:
+    """After an inner solve: the fresh plans' J and gradient at its best iterate (with held
+    plans; they replace the best iterate's, so the convergence test reads them) and every
+    constraint family's report there (constrained)."""
+    theta, bound = objective.best["parameters"], objective.bound
+    fresh = None
+    if hold:
+        fresh = _fresh(problem, theta, bound=bound)
+        objective.best.update(cost=fresh.cost, gradient_norm=fresh.gradient_norm)
+    measured = _measure(problem, _to_controls(theta, bound)) if constrained else {}
+    return fresh, measured
+
+
+def _measure(problem: Problem, controls: torch.Tensor) -> dict[str, dict]:
+    """Every constraint family's report and updated multipliers under ``controls`` (S, N, d),
+    by term (:meth:`~mascot_mj.plan.constraints.Multipliers.measure`)."""
+    values = problem.constraint_values(controls)
+    return {name: problem.multipliers.measure(name, families)
+            for name, families in values.items()}
 
 
 def _initial_parameters(problem: Problem, initial_controls: np.ndarray | None, *,
@@ -455,22 +624,22 @@ def _run_method(objective: _Objective, theta: torch.Tensor, *, options, cap: int
     """Run the scenario's method from ``theta`` (S, N, d) until it stops; return the stop reason.
 
     An interrupt (KeyboardInterrupt) stops it as ``"interrupted"``: the best iterate so far is
-    kept in ``objective``. The progress ``bar`` is closed however the method ends.
+    kept in ``objective``.
     """
     method = _lbfgs if options.method == "lbfgs" else _torch_steps
     try:
         with intra_op_threads(objective.problem):
-            return method(objective, theta, options=options, cap=cap, bar=bar)
+            return method(objective, objective.precondition.variables(theta), options=options,
+                          cap=cap, bar=bar)
     except _Stop as stop:
         return stop.reason
     except KeyboardInterrupt:
         return "interrupted"
-    finally:
-        bar.close()
 
 
 def _solution(problem: Problem, objective: _Objective, *, options, iterations: int,
-              stop_reason: str, started: float) -> Solution:
+              stop_reason: str, started: float, constraints: dict | None = None,
+              outer: int = 1) -> Solution:
     """The Solution of the best iterate (its terms and rollout evaluated once more)."""
     best, history, bound = objective.best, objective.history, objective.bound
     with torch.no_grad():
@@ -486,8 +655,10 @@ def _solution(problem: Problem, objective: _Objective, *, options, iterations: i
         velocities=velocities.cpu().numpy(),
         history={name: np.asarray(values) for name, values in history.items()},
         costs={"total": total.item(), **{name: value.item() for name, value in terms.items()}},
-        iterations=iterations, converged=bool(gradient <= options.gtol),
+        iterations=iterations, converged=bool(gradient <= options.gtol) and (
+            constraints is None or constraints["violation"] <= options.constraint_tolerance),
         stop_reason=stop_reason, wall_seconds=time.perf_counter() - started,
         method=options.method, evaluations=objective.evaluations,
         gradient_norm=best["gradient_norm"], relative_gradient=gradient, gtol=options.gtol,
-        diverged=stop_reason == "diverged", interrupted=stop_reason == "interrupted")
+        diverged=stop_reason == "diverged", interrupted=stop_reason == "interrupted",
+        constraints=constraints, outer_iterations=outer)

@@ -31,11 +31,13 @@ from typing import TYPE_CHECKING, ClassVar
 import torch
 
 from mascot_mj.plan import limits
+from mascot_mj.plan.constraints import Constraint
 from mascot_mj.registry import Registry
 from mascot_mj.scenario.fields import Field
 
 if TYPE_CHECKING:
     from mascot_mj.plan.costs import Problem
+    from mascot_mj.plan.precondition import Responses
     from mascot_mj.plan.transport import TransportPlan
     from mascot_mj.scenario.memory import ProblemSize
 
@@ -101,6 +103,17 @@ class CostTerm:
         """The weighted term, a () tensor differentiable in ``trajectory.controls``."""
         raise NotImplementedError
 
+    def curvature(self, responses: Responses) -> torch.Tensor | None:
+        """The term's Hessian (S, S) in one agent's controls along one axis where it is
+        quadratic in them (:mod:`mascot_mj.plan.precondition`), from the unit-control
+        ``responses``; None (the default) for a term that is not."""
+        return None
+
+    @property
+    def agents(self) -> int:
+        """N, the number of agents."""
+        return self.problem.shape[1]
+
     @classmethod
     def memory_bytes(cls, size: ProblemSize) -> int:
         """Bytes the term adds at the peak of an iteration when costed; by default a few
@@ -127,6 +140,21 @@ def weight(doc: str, default: float = 0.0) -> Field:
     return Field("float", default, doc=doc, minimum=0)
 
 
+def gram(rows: torch.Tensor) -> torch.Tensor:
+    """``sum_k r_k r_k^T`` of rows (K, S) (or one row (S,)): (S, S)."""
+    rows = rows.reshape(-1, rows.shape[-1])
+    return rows.mT @ rows
+
+
+def keyframe_rows(problem: Problem, group) -> torch.Tensor:
+    """The rollout state indices (K,) a keyframe group is costed at (the last keyframe at T is
+    the horizon's last state)."""
+    states = group.states
+    if isinstance(states, int):
+        return torch.tensor([min(states, problem.steps)])
+    return states.cpu()
+
+
 @COST_TERMS.register
 class TerminalShape(CostTerm):
     """Exact EMD of every keyframe's state to its shape (the terminal shape is the last)."""
@@ -145,6 +173,13 @@ class TerminalShape(CostTerm):
             trajectory.used[group.key] = match.plans
         return total
 
+    def curvature(self, responses: Responses) -> torch.Tensor:
+        """``2 w / N`` per keyframe state: each agent's transport marginal is 1/N (the centring
+        of placement = mean is left out)."""
+        rows = torch.cat([keyframe_rows(self.problem, group)
+                          for group in self.problem.keyframe_groups])
+        return 2.0 * self.weight_value / self.agents * gram(responses.positions[rows])
+
     @classmethod
     def memory_bytes(cls, size: ProblemSize) -> int:
         """0: counted with the match every keyframe needs (the estimate's ``terminal`` part)."""
@@ -160,6 +195,9 @@ class TerminalVelocity(ElementwiseTerm):
 
     def value(self, trajectory: Trajectory) -> torch.Tensor:
         return self.weight_value * 0.5 * (trajectory.final_velocities ** 2).sum(dim=-1).mean()
+
+    def curvature(self, responses: Responses) -> torch.Tensor:
+        return self.weight_value / self.agents * gram(responses.velocities[-1])
 
 
 @COST_TERMS.register
@@ -177,6 +215,12 @@ class TerminalMean(ElementwiseTerm):
                 (states.mean(dim=-2) - group.mean_target) ** 2).sum()
         return total
 
+    def curvature(self, responses: Responses) -> torch.Tensor:
+        """The diagonal block ``2 w / N^2`` per keyframe state (the mean couples agents)."""
+        rows = torch.cat([keyframe_rows(self.problem, group)
+                          for group in self.problem.keyframe_groups])
+        return 2.0 * self.weight_value / self.agents ** 2 * gram(responses.positions[rows])
+
 
 @COST_TERMS.register
 class Effort(ElementwiseTerm):
@@ -187,6 +231,11 @@ class Effort(ElementwiseTerm):
 
     def value(self, trajectory: Trajectory) -> torch.Tensor:
         return self.weight_value * trajectory.dt * 0.5 * (trajectory.controls ** 2).sum()
+
+    def curvature(self, responses: Responses) -> torch.Tensor:
+        steps = responses.positions.shape[-1]
+        return self.weight_value * responses.dt * torch.eye(
+            steps, dtype=responses.positions.dtype, device=responses.positions.device)
 
 
 @COST_TERMS.register
@@ -201,6 +250,11 @@ class RunningShape(CostTerm):
         match = self.problem.running_match(trajectory.path, trajectory.plans.get("running"))
         trajectory.used["running"] = match.plans
         return self.weight_value * trajectory.dt * match.cost.sum()
+
+    def curvature(self, responses: Responses) -> torch.Tensor:
+        """``2 w dt / N`` per state of the path (box normalisation is left out)."""
+        return (2.0 * self.weight_value * responses.dt / self.agents
+                * gram(responses.positions[1:]))
 
     @classmethod
     def memory_bytes(cls, size: ProblemSize) -> int:
@@ -227,23 +281,51 @@ class Congestion(CostTerm):
         return 5 * size.steps * size.agents ** 2 * size.dtype_bytes
 
 
+class ConstraintTerm(CostTerm):
+    """A term that is also a family of constraints ``c <= 0`` (:mod:`mascot_mj.plan.constraints`):
+    ``dt`` x its :meth:`penalty` with ``optimiser.constraints = "penalty"``, the augmented
+    Lagrangian of its :meth:`constraints` with ``"augmented-lagrangian"``."""
+
+    def value(self, trajectory: Trajectory) -> torch.Tensor:
+        multipliers = self.problem.multipliers
+        if multipliers is None:
+            return self.weight_value * trajectory.dt * self.penalty(trajectory)
+        return multipliers.augmented(self.name, self.constraints(trajectory))
+
+    def penalty(self, trajectory: Trajectory) -> torch.Tensor:
+        """The unweighted penalty over the path, a () tensor."""
+        raise NotImplementedError
+
+    def constraints(self, trajectory: Trajectory) -> dict[str, Constraint]:
+        """The constraint families of the path by name (the term's name, or
+        ``"<name>/<part>"``), the limits taken ``safety.margin`` inside as the penalty does."""
+        raise NotImplementedError
+
+
 @COST_TERMS.register
-class ObstacleTerm(CostTerm):
-    """Smooth penalty on surface distances to the modelled obstacles below the margin."""
+class ObstacleTerm(ConstraintTerm):
+    """Smooth penalty on surface distances to the modelled obstacles below the margin; as a
+    constraint, a surface distance of at least the margin."""
 
     name = "obstacle"
     weight = weight("weight of dt sum_s sum_i,k softplus penalty on the surface-to-surface "
                     "distance")
     options = {"obstacle_margin": Field("float", 0.05, "m", "surface distance below which the "
-                                        "obstacle penalty grows quadratically", minimum=0,
+                                        "obstacle penalty grows quadratically (the clearance "
+                                        "held as a constraint)", minimum=0,
                                         strict_minimum=True)}
 
     def applies(self) -> bool:
         return super().applies() and bool(self.problem.obstacles)
 
-    def value(self, trajectory: Trajectory) -> torch.Tensor:
-        return self.weight_value * trajectory.dt * self.problem.obstacle_penalty(
-            trajectory.path).sum()
+    def penalty(self, trajectory: Trajectory) -> torch.Tensor:
+        return self.problem.obstacle_penalty(trajectory.path).sum()
+
+    def constraints(self, trajectory: Trajectory) -> dict[str, Constraint]:
+        """The margin less the surface distance, per instant, agent and obstacle."""
+        margin = self.problem.costs.obstacle_margin
+        return {self.name: Constraint(margin - self.problem.surface_gaps(trajectory.path),
+                                      margin)}
 
     @classmethod
     def memory_bytes(cls, size: ProblemSize) -> int:
@@ -267,20 +349,17 @@ class KeyframeHold(ElementwiseTerm):
         held = trajectory.velocities[self.problem.hold_states]
         return self.weight_value * 0.5 * (held ** 2).sum(dim=-1).mean(dim=-1).sum()
 
+    def curvature(self, responses: Responses) -> torch.Tensor:
+        held = responses.velocities[self.problem.hold_states.cpu()]
+        return self.weight_value / self.agents * gram(held)
 
-class LimitTerm(ElementwiseTerm):
-    """A soft show limit (:mod:`mascot_mj.plan.limits`) of the ``[safety]`` table, costed
-    when the scenario has one: ``dt`` x its :meth:`penalty`."""
+
+class LimitTerm(ConstraintTerm, ElementwiseTerm):
+    """A show limit (:mod:`mascot_mj.plan.limits`) of the ``[safety]`` table, costed when the
+    scenario has one."""
 
     def applies(self) -> bool:
         return super().applies() and self.problem.scenario.safety is not None
-
-    def value(self, trajectory: Trajectory) -> torch.Tensor:
-        return self.weight_value * trajectory.dt * self.penalty(trajectory)
-
-    def penalty(self, trajectory: Trajectory) -> torch.Tensor:
-        """The unweighted penalty over the path, a () tensor."""
-        raise NotImplementedError
 
 
 @COST_TERMS.register
@@ -292,9 +371,23 @@ class Separation(LimitTerm):
                     "squared shortfall")
 
     def penalty(self, trajectory: Trajectory) -> torch.Tensor:
+        return limits.separation_penalty(trajectory.path, self._limit(),
+                                         neighbours=self.problem.neighbours)
+
+    def constraints(self, trajectory: Trajectory) -> dict[str, Constraint]:
+        """``limit - |x_i - x_j|`` over the pairs within the limit plus the multipliers' reach,
+        keyed by ``(instant, i, j)``."""
+        limit, count = self._limit(), trajectory.path.shape[-2]
+        reach = self.problem.multipliers.reach(self.name, self.name)
+        pairs, distances = limits.pair_distances(trajectory.path, self.problem.neighbours,
+                                                 limit + reach)
+        keys = (pairs[:, 0] * count + pairs[:, 1]) * count + pairs[:, 2]
+        return {self.name: Constraint(limit - distances,
+                                      self.problem.scenario.safety.min_distance, keys)}
+
+    def _limit(self) -> float:
         safety = self.problem.scenario.safety
-        return limits.separation_penalty(trajectory.path,
-                                         safety.min_distance * (1.0 + safety.margin))
+        return safety.min_distance * (1.0 + safety.margin)
 
 
 @COST_TERMS.register
@@ -310,6 +403,19 @@ class SpeedLimit(LimitTerm):
         return limits.speed_penalty(trajectory.path_velocities, scenario.safety,
                                     dimension=scenario.dimension)
 
+    def constraints(self, trajectory: Trajectory) -> dict[str, Constraint]:
+        """Horizontal (``speed_limit/xy``) and, in 3D, vertical (``speed_limit/z``) speed less
+        the bound, per instant and agent."""
+        scenario, velocities = self.problem.scenario, trajectory.path_velocities
+        safety, inside = scenario.safety, 1.0 - scenario.safety.margin
+        families = {f"{self.name}/xy": Constraint(
+            limits.norm(velocities[..., :2]) - inside * safety.max_speed_xy,
+            safety.max_speed_xy)}
+        if scenario.dimension == 3:
+            families[f"{self.name}/z"] = Constraint(
+                velocities[..., 2].abs() - inside * safety.max_speed_z, safety.max_speed_z)
+        return families
+
 
 @COST_TERMS.register
 class AccelLimit(LimitTerm):
@@ -320,6 +426,13 @@ class AccelLimit(LimitTerm):
 
     def penalty(self, trajectory: Trajectory) -> torch.Tensor:
         return limits.accel_penalty(trajectory.controls, self.problem.scenario.safety)
+
+    def constraints(self, trajectory: Trajectory) -> dict[str, Constraint]:
+        """``|u|`` less the bound, per step and agent."""
+        safety = self.problem.scenario.safety
+        return {self.name: Constraint(limits.norm(trajectory.controls)
+                                      - (1.0 - safety.margin) * safety.max_accel,
+                                      safety.max_accel)}
 
 
 @COST_TERMS.register
@@ -338,10 +451,31 @@ class Altitude(LimitTerm):
                 and (low is not None or high is not None))
 
     def penalty(self, trajectory: Trajectory) -> torch.Tensor:
+        return limits.altitude_penalty(trajectory.path, *self.problem.scenario.altitude_bounds,
+                                       margin=self._margin())
+
+    def constraints(self, trajectory: Trajectory) -> dict[str, Constraint]:
+        """Height below the floor (``altitude/low``) and above the ceiling
+        (``altitude/high``), per instant and agent, for the bounds the scenario has.
+
+        The ground (``arena.ground``, when ``safety.min_altitude`` does not lie above it) is
+        taken ``optimiser.constraint_tolerance`` inside rather than ``safety.margin``: agents
+        take off from it and land on it, so a reserve above it cannot be kept, and a violation
+        within the tolerance still leaves every centre at least ``agents.radius`` high."""
         scenario = self.problem.scenario
-        margin = limits.DEFAULT_MARGIN if scenario.safety is None else scenario.safety.margin
-        return limits.altitude_penalty(trajectory.path, *scenario.altitude_bounds,
-                                       margin=margin)
+        low, high = scenario.altitude_bounds
+        heights, margin, families = trajectory.path[..., 2], self._margin(), {}
+        if low is not None:
+            floor = scenario.ground and low == scenario.agents.radius
+            inside = scenario.optimiser.constraint_tolerance if floor else margin
+            families[f"{self.name}/low"] = Constraint(low * (1.0 + inside) - heights, low)
+        if high is not None:
+            families[f"{self.name}/high"] = Constraint(heights - high * (1.0 - margin), high)
+        return families
+
+    def _margin(self) -> float:
+        safety = self.problem.scenario.safety
+        return limits.DEFAULT_MARGIN if safety is None else safety.margin
 
 
 def cost_fields() -> dict[str, Field]:

@@ -234,7 +234,8 @@ def _costs(values: dict[str, float]) -> Costs:
 @dataclass(frozen=True)
 class OptimiserOptions:
     """The ``[optimiser]`` table: the ``method`` (``"lbfgs"``, ``"gd"`` or ``"adam"``), its
-    iteration cap, step and stopping rules (:func:`~mascot_mj.plan.optimise.solve`), the torch
+    iteration cap, step and stopping rules (:func:`~mascot_mj.plan.optimise.solve`), how limits
+    are held (``constraints``, :mod:`mascot_mj.plan.constraints`), the torch
     ``device``, ``dtype`` and ``threads``, and the ``initial`` controls."""
 
     method: str
@@ -246,6 +247,10 @@ class OptimiserOptions:
     gtol: float
     line_search: str
     history_size: int
+    preconditioner: str
+    plans: str
+    constraints: str
+    constraint_tolerance: float
     device: str
     dtype: str
     initial: str
@@ -548,8 +553,9 @@ def _check_size(agents: dict, horizon: dict, terminal: dict, running: dict, cost
     """Refuse, before anything is built, a problem beyond the machine's memory, shapes of too
     many points, or reaches beyond the magnitudes a scenario may hold."""
     _check_memory(agents, horizon, terminal, running, costs, optimiser, obstacle_tables, dim,
-                  keyframe_points=sum(_declared_points(table["shape"])
-                                      for table in keyframe_tables[:-1]))
+                  keyframe_points=max((_declared_points(table["shape"])
+                                       for table in keyframe_tables[:-1]), default=0),
+                  show=bool(keyframe_tables))
     for section, table in (("terminal", terminal), ("running", running)):
         if "shape" in table:
             _check_points(table["shape"], f"{section}.shape")
@@ -706,11 +712,11 @@ def _check_points(table: dict, path: str, *, before: int = 0) -> int:
 
 def _check_memory(agents: dict, horizon: dict, terminal: dict, running: dict, costs: dict,
                   optimiser: dict, obstacles: list[dict], dim: int, *,
-                  keyframe_points: int = 0) -> None:
+                  keyframe_points: int = 0, show: bool = False) -> None:
     """Refuse a problem whose estimated peak memory exceeds what the machine has.
 
-    ``keyframe_points`` counts the points of a show's keyframes before the last (the terminal
-    shape), whose matches are alive with the terminal one at the peak.
+    ``keyframe_points`` is the most points of one of a show's keyframes before the last (the
+    terminal shape); ``show`` whether the scenario has ``[[keyframes]]``.
     """
     from mascot_mj.plan.terms import COST_TERMS  # plan imports this package
 
@@ -726,7 +732,7 @@ def _check_memory(agents: dict, horizon: dict, terminal: dict, running: dict, co
         # L-BFGS stores at most one curvature pair per iteration.
         method=optimiser["method"],
         history_size=min(optimiser["history_size"], optimiser["iterations"]),
-        keyframe_points=keyframe_points)
+        keyframe_points=keyframe_points, show=show)
     parts = memory.peak_bytes(size)
     limit = memory.available_bytes(optimiser["device"])
     if limit is None or parts["total"] <= limit:

@@ -15,12 +15,15 @@ the measured peak of optimise and replay):
 * controls, states and their gradients, ~16 arrays of (S, N, d), plus the optimiser's state
   (Adam 2, L-BFGS 2 x history_size + 4 arrays);
 * the terminal match: an (N, M) cost matrix and plan (float64 for the solver) and their tensors,
-  and the same for each earlier keyframe of a show (every keyframe is matched in one evaluation);
+  for the largest keyframe of a show (keyframes are matched in blocks of at most 4 MiB, one
+  problem at a time beyond it);
 * the running match when costed, and the per-step assignment the pipeline writes (the running
-  or, without it, the terminal shape at every state): (S + 1, N, M) of the same;
+  or, without it, the terminal shape at every state): (S + 1, N, M) of the same; a show's
+  assignment comes from its keyframes' matches, one at a time;
 * each costed term's own arrays, as the term states them (congestion: the (S, N, N) Gaussian
   kernel and the temporaries building it; obstacle penalties: (S, N, K) distances and theirs);
-* the replay: MuJoCo rollout states for every substep (time, positions, velocities, controls);
+* the replay: MuJoCo rollout states for every substep of one chunk of at most
+  :data:`REPLAY_CHUNK_BYTES`, and the states at every control instant;
 * a fixed allowance for the interpreter and its libraries.
 """
 
@@ -34,6 +37,9 @@ import torch
 
 #: The interpreter with torch, scipy, POT and MuJoCo imported, bytes, rounded up.
 BASELINE_BYTES = 512 * 2 ** 20
+#: Largest block of substep states a replay rolls out at once (bytes): a show's every substep
+#: of thousands of agents would not fit in memory (``mascot_mj.physics.simulate.replay``).
+REPLAY_CHUNK_BYTES = 256 * 2 ** 20
 #: cgroup v2 memory limit of the current process's group (absent outside containers).
 CGROUP_LIMIT = Path("/sys/fs/cgroup/memory.max")
 
@@ -45,8 +51,9 @@ class ProblemSize:
     ``agents`` N; ``terminal_points`` and ``running_points`` M (running: 0 when not costed);
     ``steps`` S and ``substeps``; ``dimension`` d; ``dtype_bytes`` (8 for float64, 4 for
     float32); ``obstacles`` K modelled ones; ``method`` and ``history_size`` of the optimiser;
-    ``keyframe_points`` the points of a show's keyframes before the last (the terminal shape);
-    ``costed`` the names of the cost terms that are costed (each adds its own memory).
+    ``keyframe_points`` the most points of one of a show's keyframes before the last (the
+    terminal shape); ``show`` whether the problem has keyframes; ``costed`` the names of the
+    cost terms that are costed (each adds its own memory).
     """
 
     agents: int
@@ -60,6 +67,7 @@ class ProblemSize:
     method: str
     history_size: int
     keyframe_points: int = 0
+    show: bool = False
     costed: tuple[str, ...] = ()
 
 
@@ -86,14 +94,21 @@ def peak_bytes(size: ProblemSize) -> dict[str, int]:
     # A matching keeps costs and plans in float64 for the solver, plus the tensors of both.
     match_bytes = 16 + 2 * b
     matched = size.running_points or size.terminal_points
+    # Per substep, float64: rollout's states (time, qpos, qvel) and their concatenated copy,
+    # the repeated controls, and the positions the separation is measured on.
+    substep_bytes = (7 * n * d + 2) * 8
+    chunk_substeps = max(size.substeps, REPLAY_CHUNK_BYTES // ((2 * n * d + 1) * 8)
+                         // size.substeps * size.substeps)
     parts = {
         "controls": (16 + optimiser_state) * s * n * d * b,
-        "terminal": n * (size.terminal_points + size.keyframe_points) * (match_bytes + 8),
+        "terminal": n * max(size.terminal_points, size.keyframe_points) * (match_bytes + 8),
         "running": s * n * size.running_points * match_bytes,
-        "assignment": (s + 1) * n * matched * match_bytes,
-        # Per substep, float64: rollout's states (time, qpos, qvel) and their concatenated copy,
-        # the repeated controls, and the positions the separation is measured on.
-        "replay": (s * size.substeps + 1) * (7 * n * d + 2) * 8,
+        "assignment": 0 if size.show and not size.running_points else (
+            (s + 1) * n * matched * match_bytes),
+        # One chunk of substep states, and the states at the control instants (time, qpos,
+        # qvel and the positions and velocities taken from them).
+        "replay": (min(s * size.substeps, chunk_substeps) + 1) * substep_bytes
+        + (s + 1) * (5 * n * d + 1) * 8,
         "baseline": BASELINE_BYTES,
     }
     for name in size.costed:

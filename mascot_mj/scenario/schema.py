@@ -237,6 +237,25 @@ SCHEMA: dict[str, Any] = {
                              "learning_rate of the paper), adam none",
                              choices=("strong-wolfe", "armijo", "none")),
         "history_size": Field("int", 20, doc="L-BFGS memory", minimum=1),
+        "preconditioner": Field("str", "none", doc="none, or dynamics: optimise in "
+                                "coordinates where the quadratic terms (shapes, velocities, "
+                                "holds, effort) have unit curvature through the double "
+                                "integrator (for long horizons and shows)",
+                                choices=("none", "dynamics")),
+        "plans": Field("str", "fresh", doc="fresh: every transport plan solved at every "
+                       "evaluation; held: held fixed through each inner solve and solved afresh "
+                       "between them (a majorise-minimise step; converged is tested on fresh "
+                       "plans)", choices=("fresh", "held")),
+        "constraints": Field("str", "penalty", doc="how the safety limits and obstacle "
+                             "clearance are held: penalty (the paper's weighted penalties), or "
+                             "augmented-lagrangian (constraints, each weight the initial "
+                             "penalty parameter: converged also needs every violation within "
+                             "constraint_tolerance)", choices=("penalty", "augmented-lagrangian")),
+        "constraint_tolerance": Field("float", 1e-3, doc="augmented-lagrangian: largest "
+                                      "violation of a constraint (inside its margin) as a "
+                                      "fraction of its limit (of obstacle_margin for obstacles) "
+                                      "a converged plan may have", minimum=0,
+                                      strict_minimum=True),
         "threads": Field("int", 0, doc="torch intra-op threads during a solve; 0: one thread "
                          "below 200 agents (parallel regions on such small tensors save nothing "
                          "and stall behind any other load on the cores), torch's setting above",

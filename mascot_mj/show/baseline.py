@@ -1,11 +1,11 @@
 """The straight-line optimal-matching baseline of show planners (CAPT).
 
 Between keyframes every agent flies a straight line to the point the assignment minimising the
-summed squared distance gives it (``linear_sum_assignment``), all agents leaving and arriving
-together (synchronised), with a ``smooth`` (cubic ease, zero velocity at both ends) or ``linear``
-(constant speed) profile. Turpin, Michael and Kumar (ICRA 2013) show the synchronised lines are
-collision-free when starts and goals are more than 2 sqrt(2) R apart; Skybrush Studio plans
-transitions the same way. It is the reference a show plan must match or beat.
+summed squared distance gives it (``exact_plans``, as the exact engine solves it), all agents
+leaving and arriving together (synchronised), with a ``smooth`` (cubic ease, zero velocity at
+both ends) or ``linear`` (constant speed) profile. Turpin, Michael and Kumar (ICRA 2013) show
+the synchronised lines are collision-free when starts and goals are more than 2 sqrt(2) R apart;
+Skybrush Studio plans transitions the same way. It is the reference a show plan must match or beat.
 """
 
 from __future__ import annotations
@@ -13,7 +13,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
 from mascot_mj.plan.transport import exact_plans, is_assignment
@@ -43,9 +42,9 @@ def matched_targets(positions: np.ndarray, shape: Shape) -> np.ndarray:
     """
     agents = np.full(len(positions), 1.0 / len(positions))
     costs = cdist(positions, shape.points, "sqeuclidean")
-    if is_assignment(agents, shape.weights):
-        return shape.points[linear_sum_assignment(costs)[1]]
     plan = exact_plans(costs, agents, shape.weights)
+    if is_assignment(agents, shape.weights):
+        return shape.points[plan.argmax(axis=1)]
     return (plan @ shape.points) / agents[:, None]
 
 

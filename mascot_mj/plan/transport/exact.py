@@ -36,6 +36,13 @@ def is_assignment(a: np.ndarray, b: np.ndarray) -> bool:
             and bool(np.all(b == b[..., :1])))
 
 
+#: From this many agents an assignment goes to POT's network simplex rather than lapx: the
+#: Jonker-Volgenant augmenting paths degrade on the near-ties of geometric costs (2500 drones,
+#: take-off grid to text, 2 cores: lapx 9.6 s, scipy 22.7 s, ``ot.emd`` 2.3 s), and below it
+#: lapx's native batch is the faster (``benchmarks/bench_scale.py``).
+SIMPLEX_ASSIGNMENT_AGENTS = 500
+
+
 def solve_assignments(costs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Optimal assignments of a batch of square cost matrices, by ``lap.lapjvr_batch``.
 
@@ -85,13 +92,14 @@ def exact_plans(costs: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     Returns
     -------
     np.ndarray
-        Plans of shape (..., N, M): rows sum to ``a``, columns to ``b``; an assignment with a
-        non-finite cost is NaN (see :func:`solve_assignments`).
+        Plans of shape (..., N, M): rows sum to ``a``, columns to ``b``; an assignment of fewer
+        than :data:`SIMPLEX_ASSIGNMENT_AGENTS` agents with a non-finite cost is NaN (see
+        :func:`solve_assignments`).
     """
     costs = np.asarray(costs, dtype=np.float64)
     flat = costs.reshape(-1, *costs.shape[-2:])
     plans = np.zeros_like(flat)
-    if is_assignment(a, b):
+    if is_assignment(a, b) and len(a) < SIMPLEX_ASSIGNMENT_AGENTS:
         columns, totals = solve_assignments(flat)
         plans[np.arange(len(flat))[:, None], np.arange(len(a)), columns] = a[0]
         plans[np.isnan(totals)] = np.nan

@@ -80,9 +80,20 @@ class TransportPlan:
     bound: np.ndarray
 
     def cost(self, positions: torch.Tensor) -> torch.Tensor:
-        """Differentiable transport cost of positions (..., N, d) under the fixed plans: (...)."""
-        return ((self.row_mass * (positions ** 2).sum(dim=-1)).sum(dim=-1) + self.spread
-                - 2 * (positions * self.targets).sum(dim=(-2, -1)) + self.offset)
+        """Differentiable transport cost of positions (..., N, d) under the fixed plans: (...).
+
+        ``sum_i r_i |x_i - c_i|^2 + (spread - sum_i r_i |c_i|^2) + offset`` with the barycentres
+        ``c_i = t_i / r_i``: positions are subtracted before they are squared, so a cost near
+        zero far from the origin keeps its digits. The expanded ``sum_i r_i |x_i|^2 - 2 x.t +
+        spread`` loses them to cancellation (1e-8 of J on a show 100 m wide), which is noise the
+        line search of a nearly converged solve cannot see through. The bracket is the plan's
+        spread about the barycentres: it does not depend on the positions (zero for an
+        assignment)."""
+        mass = self.row_mass
+        centres = self.targets / mass.unsqueeze(-1)
+        within = self.spread - ((self.targets ** 2).sum(dim=-1) / mass).sum(dim=-1)
+        return (mass * ((positions - centres) ** 2).sum(dim=-1)).sum(dim=-1) + within + (
+            self.offset)
 
     @staticmethod
     def concatenate(parts: list[TransportPlan], batch: tuple[int, ...]) -> TransportPlan:

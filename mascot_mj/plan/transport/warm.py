@@ -36,6 +36,7 @@ import torch
 from mascot_mj.plan.transport.exact import (
     EMD_MAX_ITERATIONS,
     EMD_UNCHECKED,
+    SIMPLEX_ASSIGNMENT_AGENTS,
     exact_plans,
     is_assignment,
     solve_assignments,
@@ -52,10 +53,10 @@ from mascot_mj.plan.transport.plans import (
 )
 
 #: From this many agents an assignment is re-solved by the network simplex warm-started from the
-#: previous evaluation's duals instead of lapx's batch from scratch: lapx is faster below it,
-#: the serial simplex above it under load or on one thread, as a sweep worker runs
-#: (``benchmarks/bench_scale.py`` times both, interleaved, along the same controls).
-WARM_ASSIGNMENT_AGENTS = 500
+#: previous evaluation's duals instead of lapx's batch from scratch, where a fresh solve moves
+#: to the simplex too (:data:`~mascot_mj.plan.transport.exact.SIMPLEX_ASSIGNMENT_AGENTS`;
+#: ``benchmarks/bench_scale.py`` times both, interleaved, along the same controls).
+WARM_ASSIGNMENT_AGENTS = SIMPLEX_ASSIGNMENT_AGENTS
 #: Certificate tolerance relative to the largest cost of a problem: the certified plan's cost is
 #: within this of the optimum (far below the 1e-12 the solvers themselves agree to).
 RELATIVE_TOLERANCE = 1e-13
