@@ -58,9 +58,15 @@ def small_shipped_scenarios(most_agents: int = 100) -> list[str]:
     """Shipped scenarios of at most ``most_agents`` agents (the 1000-agent ones are timed by
     ``benchmarks/bench_scale.py``, not solved in tests)."""
     from mascot_mj.resources import shipped_scenarios
-    from mascot_mj.scenario import load_scenario
+    from mascot_mj.scenario.load import _extended, _read_document
+
+    def agents(path) -> int:
+        # The file's own count, read without resolving it: building the formations of the
+        # largest shows takes seconds, and every test module that asks would pay it.
+        return _extended(_read_document(path), base_dir=path.parent)["agents"]["count"]
+
     return sorted(name for name, path in shipped_scenarios().items()
-                  if load_scenario(path).agents.count <= most_agents)
+                  if agents(path) <= most_agents)
 
 
 def assert_refused(path, field: str, tmp_path, capsys) -> None:

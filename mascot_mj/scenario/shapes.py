@@ -250,11 +250,18 @@ def glyph_grid(outline, count: int) -> tuple[np.ndarray, float]:
     fine = max(pitch for pitch in fine * np.linspace(1.0, PITCH_SCAN, 41)
                if len(lattice(pitch)) >= count)
     candidates = lattice(fine)
-    chosen = [int(np.argmin((candidates ** 2).sum(axis=1)))]
-    distance = np.linalg.norm(candidates - candidates[chosen[0]], axis=1)
+    xs, ys = candidates[:, 0], candidates[:, 1]
+
+    def squared_distance(point: np.ndarray) -> np.ndarray:
+        # Column by column: a reduction over an axis of length 2 is numpy's slow path, and the
+        # sampling below takes count of these.
+        return (xs - point[0]) ** 2 + (ys - point[1]) ** 2
+
+    chosen = [int(np.argmin(xs ** 2 + ys ** 2))]
+    distance = squared_distance(candidates[chosen[0]])
     for _ in range(count - 1):
         chosen.append(int(np.argmax(distance)))
-        distance = np.minimum(distance, np.linalg.norm(candidates - candidates[chosen[-1]], axis=1))
+        np.minimum(distance, squared_distance(candidates[chosen[-1]]), out=distance)
     return candidates[np.sort(chosen)], fine
 
 
