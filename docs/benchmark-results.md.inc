@@ -255,20 +255,22 @@ Exact engine, shipped settings, each in its own process; targets: 10 s at N = 20
 
 The optimiser at scale, per transport solver, and time to a converged plan.
 
-- Command: `OMP_NUM_THREADS=1 python benchmarks/bench_scale.py --shows-only --show-sizes 25 200`
-- Commit: `e2816c4deb71` with uncommitted changes to tracked files
-- Date: 2026-12-18 02:41 UTC, measuring for 236.4 s
-- Machine: Linux-6.18.44-fc-v2836-x86_64-with-glibc2.36, AMD EPYC, 2 logical cores, 23.5 GiB memory, load average 1.73, 1.87, 1.95 (1, 5, 15 min) at the start
+- Command: `OMP_NUM_THREADS=1 python benchmarks/bench_scale.py --shows-only --show-sizes 25 200 1000`
+- Commit: `c71ad14db6f6`
+- Date: 2026-12-18 03:14 UTC, measuring for 1478.6 s
+- Machine: Linux-6.18.44-fc-v2836-x86_64-with-glibc2.36, AMD EPYC, 2 logical cores, 23.5 GiB memory, load average 1.65, 2.19, 2.62 (1, 5, 15 min) at the start
 - Python 3.11.7; mascot-mj 0.2.0, torch 2.13.0+cpu, mujoco 4.1.0, pot 0.9.7.post1, numpy 2.4.6, scipy 1.17.1, lapx 0.11.1, geomloss 0.3.1, dask 2026.11.0, distributed 2026.11.0, mediapy 1.2.7
 
 ### Drone shows: shipped method against the previous one
 
 | N | method | s / evaluation | evaluations | seconds | converged | stop | relative gradient | violation | peak RSS (GB) | previous / shipped (s) |
 | ---: | --- | ---: | ---: | ---: | --- | --- | ---: | ---: | ---: | ---: |
-| 25 | shipped | 0.011 | 5399 | 60.0 | False | time budget | 1.9 | 0 | 0.35 |  |
-| 25 | previous | 0.012 | 3170 | 38.9 | False | iterations | 26 |  | 0.35 | 1.10 |
-| 200 | shipped | 0.075 | 806 | 60.1 | False | time budget | 16 | 0.0023 | 0.49 |  |
-| 200 | previous | 0.066 | 911 | 60.1 | False | time budget | 20 |  | 0.48 | 0.88 |
+| 25 | shipped | 0.016 | 3839 | 60.0 | False | time budget | 1.1 | 0.00037 | 0.35 |  |
+| 25 | previous | 0.016 | 3170 | 49.9 | False | iterations | 26 |  | 0.35 | 1.01 |
+| 200 | shipped | 0.122 | 495 | 60.2 | False | time budget | 13 | 0.0039 | 0.49 |  |
+| 200 | previous | 0.079 | 756 | 60.0 | False | time budget | 26 |  | 0.47 | 0.65 |
+| 1000 | shipped | 0.674 | 895 | 602.9 | False | time budget | 0.41 | 0.0048 | 1.11 |  |
+| 1000 | previous | 0.726 | 828 | 600.8 | False | time budget | 2.5 |  | 1.08 | 1.08 |
 
 Each in its own process, straight-line initial guess, gtol 1e-3 for both, time budget 60 s (N <= 200), 600 s (1000), 3600 s (10 000); the ratio is of the seconds per evaluation (at N = 10 000 the previous method is one timed evaluation).
 
