@@ -39,11 +39,11 @@ from mascot_mj.resources import models_dir
 from mascot_mj.scenario import Obstacle, Scenario
 from mascot_mj.scenario.obstacles import OBSTACLES
 
-#: MuJoCo arena (``<size memory>``) per agent: about what MuJoCo's automatic size gives a
-#: 1000-agent show (531 kB a body), room for every agent on the floor at once.
-ARENA_BYTES_PER_AGENT = 512 * 2 ** 10
-#: The arena of a scene of fewer agents is that of this many (obstacles and markers).
-ARENA_MIN_AGENTS = 64
+#: Up to this many agents a scene keeps MuJoCo's automatic arena size (507 MiB at 1000).
+ARENA_AUTOMATIC_AGENTS = 2000
+#: MuJoCo arena (``<size memory>``) per agent beyond that: a contact and its constraint rows
+#: take a few kB, so this holds every agent touching the floor and a neighbour at once.
+ARENA_BYTES_PER_AGENT = 64 * 2 ** 10
 #: The MJCF default class (models/collider.xml) that sets the contact parameters of every
 #: geom that collides: agents, obstacles and a collidable floor.
 COLLIDER_CLASS = "collider"
@@ -164,8 +164,9 @@ def build_spec(scenario: Scenario, *, include_unmodelled: bool = True,
     spec = mujoco.MjSpec.from_file(str(models_dir() / "arena.xml"))
     spec.modelname = scenario.name
     # MuJoCo's own arena size grows faster than the agent count and cannot be allocated at
-    # 10 000 agents; a linear one can, and MuJoCo touches only the pages it uses.
-    spec.memory = ARENA_BYTES_PER_AGENT * max(scenario.agents.count, ARENA_MIN_AGENTS)
+    # 10 000 agents (nor would its pages stay untouched: each MjData clears its arena).
+    if scenario.agents.count > ARENA_AUTOMATIC_AGENTS:
+        spec.memory = ARENA_BYTES_PER_AGENT * scenario.agents.count
     spec.option.timestep = scenario.horizon.timestep
     low, high = scene_bounds(scenario)
     spec.geom("floor").pos = [0.0, 0.0, 0.0 if scenario.dimension == 2 or scenario.ground
