@@ -164,7 +164,7 @@ def build_spec(scenario: Scenario, *, include_unmodelled: bool = True,
     spec = mujoco.MjSpec.from_file(str(models_dir() / "arena.xml"))
     spec.modelname = scenario.name
     # MuJoCo's own arena size grows faster than the agent count and cannot be allocated at
-    # 10 000 agents (nor would its pages stay untouched: each MjData clears its arena).
+    # 10 000 agents.
     if scenario.agents.count > ARENA_AUTOMATIC_AGENTS:
         spec.memory = ARENA_BYTES_PER_AGENT * scenario.agents.count
     spec.option.timestep = scenario.horizon.timestep
