@@ -245,6 +245,10 @@ def one_show(count: int, method: str, out: str | None) -> dict:
 
     overrides = {} if method == "shipped" else dict(PREVIOUS_SHOW)
     scenario = show_scenario(count, overrides)
+    if out is not None and method == "shipped":  # the pipeline builds its own initial guess
+        solution = pipeline.optimise(scenario, Path(out) / f"show-{count}", progress=False,
+                                     time_budget=SHOW_BUDGETS[count])
+        return _show_row(count, method, solution)
     problem = Problem(scenario)
     initial = baseline_controls(scenario)
     if method == "previous" and count >= 10000:
@@ -254,12 +258,13 @@ def one_show(count: int, method: str, out: str | None) -> dict:
         total.backward()
         return {"count": count, "method": method, "per_evaluation": time.perf_counter() - start,
                 "peak_rss_gb": peak_rss_gb()}
-    if out is not None and method == "shipped":
-        solution = pipeline.optimise(scenario, Path(out) / f"show-{count}", progress=False,
-                                     time_budget=SHOW_BUDGETS[count])
-    else:
-        solution = solve(problem, initial_controls=initial, progress=False,
-                         time_budget=SHOW_BUDGETS[count])
+    solution = solve(problem, initial_controls=initial, progress=False,
+                     time_budget=SHOW_BUDGETS[count])
+    return _show_row(count, method, solution)
+
+
+def _show_row(count: int, method: str, solution) -> dict:
+    """The figures of one show plan."""
     constraints = solution.constraints or {}
     return {"count": count, "method": method, "evaluations": solution.evaluations,
             "seconds": solution.wall_seconds,

@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 from mascot_mj.plan.constraints import Constraint, Multipliers
 from mascot_mj.plan.dynamics import rollout
 from mascot_mj.plan.neighbours import NeighbourList
-from mascot_mj.plan.terms import COST_TERMS, ConstraintTerm, Trajectory
+from mascot_mj.plan.terms import COST_TERMS, ConstraintTerm, Trajectory, keyframe_rows
 from mascot_mj.plan.transport import (
     ExactTransport,
     References,
@@ -397,9 +397,7 @@ class Problem:
                 states = self.keyframe_states(group, positions, positions[-1])
                 assigned = self.match(states, group.references, key=f"roles/{group.key}",
                                       transport=self.terminal_transport).plans.assigned
-                rows = np.atleast_1d(np.minimum(
-                    np.asarray(group.states.cpu() if torch.is_tensor(group.states)
-                               else group.states), len(positions) - 1))
+                rows = keyframe_rows(self, group).numpy()
                 indices.extend(rows.tolist())
                 roles.extend(np.asarray(assigned).reshape(len(rows), -1))
         order = np.argsort(indices, kind="stable")
