@@ -37,9 +37,8 @@ def is_assignment(a: np.ndarray, b: np.ndarray) -> bool:
 
 
 #: From this many agents an assignment goes to POT's network simplex rather than lapx: the
-#: Jonker-Volgenant augmenting paths degrade on the near-ties of geometric costs (2500 drones,
-#: take-off grid to text, 2 cores: lapx 9.6 s, scipy 22.7 s, ``ot.emd`` 2.3 s), and below it
-#: lapx's native batch is the faster (``benchmarks/bench_scale.py``).
+#: Jonker-Volgenant augmenting paths degrade on the near-ties of geometric costs (a take-off
+#: grid to a text), and below it lapx's native batch is the faster.
 SIMPLEX_ASSIGNMENT_AGENTS = 500
 
 
