@@ -14,7 +14,10 @@
    batch from scratch against the warm-started network simplex, interleaved along the same
    controls (what sets ``WARM_ASSIGNMENT_AGENTS``).
 3. Time to a converged plan for ``pincer-1000``, ``circle-in-circle-1000`` and a 200-agent
-   scale problem (targets: 5 minutes, 4 GB peak RSS; 10 s).
+   scale problem, by the shipped method (held plans) beside the previous one (plans solved
+   at every evaluation), each in its own process within the same budget, with the plan's
+   minimum separation (targets: 5 minutes, 4 GB peak RSS and a non-negative separation at
+   N = 1000; 10 s at N = 200).
 4. Drone shows at N = 25, 200, 1000 (``show-1000``) and 10 000 (``show-10000``): seconds per
    evaluation, evaluations and seconds to a converged plan, and peak RSS, for the shipped method
    (limits as constraints, preconditioned, held plans) beside the previous one (penalties with
@@ -52,7 +55,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from bench_optimiser import iteration_against_paper  # noqa: E402
 from record import Record  # noqa: E402
 
-from mascot_mj import pipeline  # noqa: E402
+from mascot_mj import metrics, pipeline  # noqa: E402
 from mascot_mj.plan import Problem, solve  # noqa: E402
 from mascot_mj.plan.transport import (  # noqa: E402
     ExactTransport,
@@ -74,10 +77,11 @@ RING_SPACING = 0.041
 SINKHORN_BLUR = 0.05
 
 
-def scale_scenario(count: int, *, iterations: int = 600):
+def scale_scenario(count: int, *, iterations: int = 600, optimiser: dict | None = None):
     """A grid of ``count`` agents (spacing 0.1 m) spreading into two rings (2/5 inner, 3/5
     outer, neighbours 4.1 cm apart), the running shape equal to the terminal shape, congestion
-    at sigma = 0.06 m with its weight scaled by 25 / N (the neighbours each agent sees)."""
+    at sigma = 0.06 m with its weight scaled by 25 / N (the neighbours each agent sees);
+    ``optimiser`` adds to its ``[optimiser]`` table."""
     cols = math.ceil(math.sqrt(count * 1.6))
     while count % cols:
         cols += 1
@@ -94,7 +98,7 @@ def scale_scenario(count: int, *, iterations: int = 600):
             "outer_radius": max(0.45, outer * RING_SPACING / (2 * math.pi))}},
         "costs": {"terminal_shape": 1000.0, "terminal_velocity": 1000.0, "running_shape": 20.0,
                   "congestion": 2.0 * 25 / count, "congestion_sigma": 0.06, "effort": 1.0},
-        "optimiser": {"method": "lbfgs", "iterations": iterations},
+        "optimiser": {"method": "lbfgs", "iterations": iterations, **(optimiser or {})},
     }, name=f"scale-{count}")
 
 
@@ -193,12 +197,33 @@ def assignment_engines(count: int, evaluations: int) -> dict:
         values[1:])} for mode, values in times.items()}}
 
 
-def one_solve(name: str) -> dict:
-    scenario = scale_scenario(200) if name == "scale-200" else pipeline.load(name)
-    solution = solve(Problem(scenario), progress=False)
-    return {"name": name, "iterations": solution.iterations,
+#: The problems of the convergence table (module notes, 3.) and the seconds each may take.
+CONVERGENCE_SOLVES = ("scale-200", "pincer-1000", "circle-in-circle-1000")
+CONVERGENCE_BUDGET = 300.0
+#: The 200-agent problem's method; the 1000-agent scenarios ship theirs (held plans).
+SCALE_METHOD = {"plans": "held", "preconditioner": "dynamics", "iterations": 3000}
+#: The previous method: every plan solved afresh at every evaluation, plain coordinates and
+#: the limits as penalties.
+PREVIOUS_METHOD = {"plans": "fresh", "preconditioner": "none", "constraints": "penalty"}
+
+
+def one_solve(name: str, method: str) -> dict:
+    """Solve a problem of :data:`CONVERGENCE_SOLVES` by ``method`` (``shipped`` or
+    ``previous``) within :data:`CONVERGENCE_BUDGET`."""
+    previous = method == "previous"
+    if name == "scale-200":
+        scenario = scale_scenario(200, optimiser=PREVIOUS_METHOD if previous else SCALE_METHOD)
+    else:
+        scenario = pipeline.load(name, overrides={
+            f"optimiser.{key}": value for key, value in PREVIOUS_METHOD.items()} if previous
+            else None)
+    solution = solve(Problem(scenario), progress=False, time_budget=CONVERGENCE_BUDGET)
+    return {"name": name, "method": method, "iterations": solution.iterations,
             "evaluations": solution.evaluations, "seconds": solution.wall_seconds,
+            "converged": solution.converged, "relative_gradient": solution.relative_gradient,
             "stop": solution.stop_reason, "J": solution.costs["total"],
+            "min_separation": metrics.min_separation(solution.positions,
+                                                     scenario.agents.radius),
             "peak_rss_gb": peak_rss_gb()}
 
 
@@ -313,7 +338,8 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="sizes up to 400, no N = 1000 "
                         "convergence runs")
     parser.add_argument("--one", nargs=2, metavar=("N", "SOLVER"), help=argparse.SUPPRESS)
-    parser.add_argument("--solve", metavar="SCENARIO", help=argparse.SUPPRESS)
+    parser.add_argument("--solve", nargs=2, metavar=("SCENARIO", "METHOD"),
+                        help=argparse.SUPPRESS)
     parser.add_argument("--assignments", type=int, metavar="N", help=argparse.SUPPRESS)
     parser.add_argument("--evaluations", type=int, default=5)
     parser.add_argument("--shows-only", action="store_true", help="only the show table")
@@ -330,7 +356,7 @@ def main() -> None:
         print(json.dumps(one_size(int(args.one[0]), args.one[1], args.evaluations)))
         return
     if args.solve:
-        print(json.dumps(one_solve(args.solve)))
+        print(json.dumps(one_solve(*args.solve)))
         return
     if args.assignments:
         print(json.dumps(assignment_engines(args.assignments, args.evaluations)))
@@ -377,19 +403,24 @@ def main() -> None:
         lapx, warm = row["lapx"]["median"], row["warm simplex"]["median"]
         table.add(count, lapx, warm, lapx / warm)
 
-    names = ["scale-200"] + ([] if args.quick else ["pincer-1000", "circle-in-circle-1000"])
-    table = record.table("Time to a converged plan", [
-        ("scenario", "", 22), ("iterations", "d"), ("evaluations", "d"), ("seconds", ".1f"),
-        ("stop", "", 10), ("J", ".6g"), ("peak RSS (GB)", ".2f")],
-        note="exact engine, shipped settings, each in its own process; targets: 10 s at "
-        "N = 200, 5 minutes and 4 GB at N = 1000")
+    names = CONVERGENCE_SOLVES[:1] if args.quick else CONVERGENCE_SOLVES
+    table = record.table("Time to a converged plan: shipped method against the previous one", [
+        ("scenario", "", 22), ("method", ""), ("iterations", "d"), ("evaluations", "d"),
+        ("seconds", ".1f"), ("converged", ""), ("relative gradient", ".2g"), ("stop", "", 10),
+        ("J", ".6g"), ("min separation (m)", ".4f"), ("peak RSS (GB)", ".2f")],
+        note=f"each in its own process, budget {CONVERGENCE_BUDGET:.0f} s; shipped: held "
+        "plans (scale-200 also preconditioned), previous: plans solved at every evaluation; "
+        "targets: 10 s at N = 200, 5 minutes and 4 GB at N = 1000, a non-negative minimum "
+        "separation")
     for name in names:
-        row = _child("--solve", name)
-        if "error" in row:
-            table.remark(f"{name} failed: {row['error']}")
-            continue
-        table.add(name, row["iterations"], row["evaluations"], row["seconds"], row["stop"],
-                  row["J"], row["peak_rss_gb"])
+        for method in ("shipped", "previous"):
+            row = _child("--solve", name, method)
+            if "error" in row:
+                table.remark(f"{name} {method} failed: {row['error']}")
+                continue
+            table.add(name, method, row["iterations"], row["evaluations"], row["seconds"],
+                      row["converged"], row["relative_gradient"], row["stop"], row["J"],
+                      row["min_separation"], row["peak_rss_gb"])
     shows(record, show_sizes, args.show_out)
     record.write()
 

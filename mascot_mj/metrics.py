@@ -31,10 +31,11 @@ def terminal_mean_error(final_positions: np.ndarray, target: np.ndarray) -> floa
 def split_fractions(final_positions: np.ndarray, shape: Shape) -> list[float]:
     """Fraction of agents whose final position (N, d) is nearest to each reference point.
 
-    Independent of any transport plan: it says what the agents physically did.
+    Independent of any transport plan: it says what the agents physically did. A KD-tree query
+    (``scipy.spatial.cKDTree``): O(N log M) time and O(N + M) memory, where the (N, M, d)
+    differences of a 10 000-drone show would take gigabytes.
     """
-    distances = ((final_positions[:, None] - shape.points[None]) ** 2).sum(axis=-1)
-    nearest = np.argmin(distances, axis=1)
+    _, nearest = cKDTree(shape.points).query(final_positions)
     return (np.bincount(nearest, minlength=len(shape.points)) / len(final_positions)).tolist()
 
 

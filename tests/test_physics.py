@@ -644,3 +644,31 @@ def test_a_replay_in_chunks_equals_one_rollout(make_scenario, monkeypatch):
     assert chunked.contacts.agent_pairs.keys() == whole.contacts.agent_pairs.keys()
     assert chunked.contacts.separation.summary() == pytest.approx(
         whole.contacts.separation.summary(), abs=1e-9)
+
+
+def test_a_replay_keeps_no_finished_chunk_alive(make_scenario, monkeypatch):
+    """When a chunk starts, only the one before it is still held (by the loop's variables): the
+    replay keeps only its control instants of earlier chunks, so its memory does not grow
+    with the show's length."""
+    import gc
+    import weakref
+
+    from mascot_mj.physics import simulate
+    from mascot_mj.scenario import memory
+
+    scenario = make_scenario({"horizon": {"duration": 1.0, "steps": 8, "substeps": 5}})
+    controls = np.random.default_rng(4).normal(size=(8, scenario.agents.count, 2))
+    rolled_out, chunks, alive = simulate._rolled_out, [], []
+
+    def tracked(*arguments):
+        gc.collect()
+        alive.append(sum(chunk() is not None for chunk in chunks))
+        result = rolled_out(*arguments)
+        chunks.append(weakref.ref(result[1].base))
+        return result
+
+    monkeypatch.setattr(simulate, "_rolled_out", tracked)
+    monkeypatch.setattr(memory, "REPLAY_CHUNK_BYTES", 1)  # one control step a chunk
+    replay(scenario, controls)
+    assert len(chunks) == 8
+    assert alive == [0] + [1] * 7

@@ -17,6 +17,8 @@ from mascot_mj.plan.transport import (
     References,
     SinkhornTransport,
     exact_plans,
+    squared_distances,
+    squared_norms,
     two_point_plans,
 )
 from mascot_mj.plan.transport import exact as exact_module
@@ -340,6 +342,31 @@ def _dense_congestion(positions: torch.Tensor, sigma: float) -> torch.Tensor:
     """The kernel sum written out with broadcasting, differentiated by autograd."""
     gaps = ((positions[..., :, None, :] - positions[..., None, :, :]) ** 2).sum(dim=-1)
     return torch.exp(-gaps / (2 * sigma ** 2)).sum(dim=(-2, -1)) - positions.shape[-2]
+
+
+@pytest.mark.parametrize("dimension", [1, 2, 3, 4])
+def test_squared_norms_are_the_summed_squares_bitwise_with_their_gradient(dimension):
+    vectors = torch.tensor(np.random.default_rng(dimension).normal(size=(7, 5, dimension)),
+                           requires_grad=True)
+    norms = squared_norms(vectors)
+    assert torch.equal(norms, (vectors ** 2).sum(dim=-1))
+    (gradient,) = torch.autograd.grad((norms * torch.arange(5.0)).sum(), vectors)
+    assert torch.equal(gradient, 2 * vectors.detach() * torch.arange(5.0)[:, None])
+
+
+@pytest.mark.parametrize("batched", [False, True], ids=["one shape", "stacked shapes"])
+def test_squared_distances_equal_pairwise_differences(batched):
+    """Against the (..., N, M, d) differences squared and summed, with the same points met
+    twice (a distance that rounds below zero in the expansion is clamped to zero)."""
+    rng = np.random.default_rng(1)
+    points = torch.tensor(rng.normal(scale=3.0, size=(4, 6, 3)))
+    references = torch.tensor(rng.normal(scale=3.0, size=(4, 5, 3) if batched else (5, 3)))
+    references[..., 0, :] = points[..., 0, :] if batched else points[0, 0]
+    distances = squared_distances(points, references)
+    expected = ((points[..., :, None, :] - references[..., None, :, :]) ** 2).sum(dim=-1)
+    assert distances.shape == (4, 6, 5)
+    assert torch.allclose(distances, expected, rtol=1e-12, atol=1e-12)
+    assert (distances >= 0).all()
 
 
 @pytest.mark.parametrize("neighbours", [False, True], ids=["chunked", "neighbours"])

@@ -27,7 +27,7 @@ from mascot_mj.plan.transport import (
     TransportPlan,
     chunks,
     make_transport,
-    squared_distances,
+    squared_norms,
 )
 from mascot_mj.scenario import Keyframe, Scenario, Shape
 from mascot_mj.scenario.geometry import surface_distances
@@ -97,11 +97,24 @@ def _dense_kernel(flat, sigma, budget, values, gradient) -> None:
     count = flat.shape[-2]
     for part in chunks(len(flat), count, count, budget=budget):
         points = flat[part]
-        kernel = torch.exp(squared_distances(points, points) * (-0.5 / sigma ** 2))
+        # In place: a fresh (B, N, N) array costs more in page faults than its exponentials.
+        kernel = _pairwise_squared_distances(points).mul_(-0.5 / sigma ** 2).exp_()
         values[part] = kernel.sum(dim=(-2, -1)) - count
         if gradient is not None:
-            gradient[part] = (points * kernel.sum(dim=-1, keepdim=True) - kernel @ points
-                              ) * (-2.0 / sigma ** 2)
+            gradient[part] = (points * kernel.sum(dim=-1, keepdim=True)).sub_(
+                kernel @ points).mul_(-2.0 / sigma ** 2)
+
+
+def _pairwise_squared_distances(points: torch.Tensor) -> torch.Tensor:
+    """``|x_i - x_j|^2`` of points (B, N, d), (B, N, N), as one product of lifted points
+    ``[x, |x|^2, 1] . [-2 x, 1, |x|^2]``: one (B, N, N) array, where adding the norms by
+    broadcasting (:func:`~mascot_mj.plan.transport.plans.squared_distances`, whose rounding
+    the assignments keep) builds a second at several times the product's cost."""
+    norms = squared_norms(points).unsqueeze(-1)
+    ones = torch.ones_like(norms)
+    left = torch.cat([points, norms, ones], dim=-1)
+    right = torch.cat([-2 * points, ones, norms], dim=-1)
+    return torch.bmm(left, right.mT).clamp_(min=0)
 
 
 def _neighbour_kernel(flat, sigma, values, gradient) -> None:
@@ -110,7 +123,7 @@ def _neighbour_kernel(flat, sigma, values, gradient) -> None:
         pairs = cKDTree(host[step]).query_pairs(CONGESTION_CUTOFF * sigma, output_type="ndarray")
         first, second = torch.as_tensor(pairs.T, device=flat.device)
         difference = points[first] - points[second]
-        kernel = torch.exp((difference ** 2).sum(dim=-1) * (-0.5 / sigma ** 2))
+        kernel = torch.exp(squared_norms(difference) * (-0.5 / sigma ** 2))
         values[step] = 2 * kernel.sum()
         if gradient is not None:
             pull = difference * (kernel * (-2.0 / sigma ** 2))[:, None]
@@ -242,7 +255,7 @@ class Problem:
         if normalise:
             points = box_normalised(points)
         return References(points, shape.weights, centre, normalise,
-                          spread=float(shape.weights @ (points ** 2).sum(dim=-1).cpu().numpy()))
+                          spread=float(shape.weights @ squared_norms(points).cpu().numpy()))
 
     def _keyframe_terms(self, keyframes: tuple[Keyframe, ...]) -> list[KeyframeTerm]:
         """Keyframes on this problem's steps: a re-solve over the last ``steps`` (+
@@ -294,7 +307,7 @@ class Problem:
         weights = np.stack([term.keyframe.shape.weights for term in members])
         if centre:
             points = centred(points, self.tensor(weights))
-        spread = (weights * (points ** 2).sum(dim=-1).cpu().numpy()).sum(axis=-1)
+        spread = (weights * squared_norms(points).cpu().numpy()).sum(axis=-1)
         index = np.array([term.index for term in members])
         return KeyframeGroup(
             states=torch.as_tensor(index, device=self.device),

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from mascot_mj.plan.neighbours import NeighbourList
+from mascot_mj.plan.transport.plans import squared_norms
 from mascot_mj.scenario.schema import SCHEMA
 
 #: Margin of the altitude term without a [safety] table: the schema's safety.margin default.
@@ -27,13 +28,13 @@ def excess(values: torch.Tensor, bound: float) -> torch.Tensor:
 
 def norm_excess(vectors: torch.Tensor, bound: float) -> torch.Tensor:
     """``max(|v| - bound, 0)`` over the last axis, (..., k) -> (...), differentiable at v = 0."""
-    squared = (vectors ** 2).sum(dim=-1)
+    squared = squared_norms(vectors)
     return squared.clamp(min=bound ** 2).sqrt() - bound
 
 
 def norm(vectors: torch.Tensor) -> torch.Tensor:
     """``|v|`` over the last axis, (..., k) -> (...), with zero gradient (never NaN) at v = 0."""
-    return (vectors ** 2).sum(dim=-1).clamp(min=torch.finfo(vectors.dtype).tiny).sqrt()
+    return squared_norms(vectors).clamp(min=torch.finfo(vectors.dtype).tiny).sqrt()
 
 
 def pair_distances(positions: torch.Tensor, neighbours: NeighbourList, cutoff: float

@@ -526,7 +526,10 @@ def _outer_solves(problem: Problem, theta: torch.Tensor, *, options, cap: int, b
     solve the plans are solved afresh at its best iterate, and the solve ends when the relative
     gradient there passes ``gtol`` and every violation ``constraint_tolerance``; else the
     multipliers (and, where a violation did not fall enough, the penalty parameters) are
-    updated and the next inner solve starts from that iterate with those plans.
+    updated and the next inner solve starts from that iterate with those plans. The stall test
+    (``ftol`` and ``xtol``) applies across inner solves, not within one: it ends the solve as
+    ``"tolerance"`` when a whole inner solve at the final tolerance ``gtol`` changed J and u
+    by at most those fractions.
     """
     bound, precondition = problem.scenario.agents.max_accel, make_preconditioner(problem)
     hold = options.plans == "held"
@@ -535,6 +538,7 @@ def _outer_solves(problem: Problem, theta: torch.Tensor, *, options, cap: int, b
         problem.multipliers = Multipliers({term.name: 2.0 * term.weight_value * problem.dt
                                            for term in problem.constraint_terms()})
     history: dict[str, list[float]] = {}
+    costs: list[float] = []  # J after each inner solve, for the stall test across them
     iterations = evaluations = outer = 0
     inner_tolerance, stalled, measured = INITIAL_INNER_TOLERANCE, False, {}
     try:
@@ -546,7 +550,10 @@ def _outer_solves(problem: Problem, theta: torch.Tensor, *, options, cap: int, b
                 time_budget=time_budget, lines=lines, plans=fresh.plans if hold else None,
                 precondition=precondition.at(theta, bound=bound))
             objective.earlier = iterations
-            inner = dataclasses.replace(options, gtol=max(options.gtol, inner_tolerance))
+            # No stall test inside: an inner solve ends at its tolerance, and a step that
+            # changes J by 1e-9 there is progress on the rougher problem of its multipliers.
+            inner = dataclasses.replace(options, gtol=max(options.gtol, inner_tolerance),
+                                        ftol=0.0, xtol=0.0)
             stop_reason = _run_method(objective, theta, options=inner, cap=cap - iterations,
                                       bar=bar)
             _check_started(objective)
@@ -554,7 +561,7 @@ def _outer_solves(problem: Problem, theta: torch.Tensor, *, options, cap: int, b
                 history.setdefault(name, []).extend(values[1:] if outer > 1 else values)
             iterations += objective.iteration
             evaluations += objective.evaluations + hold
-            theta = objective.best["parameters"]
+            before, theta = theta, objective.best["parameters"]
             try:
                 fresh, measured = _assess(problem, objective, hold=hold,
                                           constrained=bool(constrained))
@@ -566,8 +573,16 @@ def _outer_solves(problem: Problem, theta: torch.Tensor, *, options, cap: int, b
                             default=math.inf if constrained and not measured else 0.0)
             done = objective.best_passes(options.gtol) and violation <= (
                 options.constraint_tolerance)
+            costs.append(objective.best["cost"])
+            # Stalled only at the final tolerance: before it, a short inner solve that barely
+            # moves is the schedule tightening towards a point already close.
+            if (not done and stop_reason not in FINAL_REASONS
+                    and math.isclose(inner.gtol, options.gtol, rel_tol=1e-9)
+                    and _stalled(options, costs, _to_controls(theta, bound),
+                                 _to_controls(before, bound))):
+                stop_reason = "tolerance"
             still = objective.iteration == 0  # a second inner solve in a row without a step
-            if (done or stop_reason in FINAL_REASONS or iterations >= cap
+            if (done or stop_reason in FINAL_REASONS + ("tolerance",) or iterations >= cap
                     or (stalled and still)):
                 break
             stalled = still

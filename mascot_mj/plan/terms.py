@@ -32,6 +32,7 @@ import torch
 
 from mascot_mj.plan import limits
 from mascot_mj.plan.constraints import Constraint
+from mascot_mj.plan.transport.plans import squared_norms
 from mascot_mj.registry import Registry
 from mascot_mj.scenario.fields import Field
 
@@ -194,7 +195,7 @@ class TerminalVelocity(ElementwiseTerm):
     weight = weight("weight of mean_i |v_i(T)|^2 / 2", 1.0)
 
     def value(self, trajectory: Trajectory) -> torch.Tensor:
-        return self.weight_value * 0.5 * (trajectory.final_velocities ** 2).sum(dim=-1).mean()
+        return self.weight_value * 0.5 * squared_norms(trajectory.final_velocities).mean()
 
     def curvature(self, responses: Responses) -> torch.Tensor:
         return self.weight_value / self.agents * gram(responses.velocities[-1])
@@ -347,7 +348,7 @@ class KeyframeHold(ElementwiseTerm):
 
     def value(self, trajectory: Trajectory) -> torch.Tensor:
         held = trajectory.velocities[self.problem.hold_states]
-        return self.weight_value * 0.5 * (held ** 2).sum(dim=-1).mean(dim=-1).sum()
+        return self.weight_value * 0.5 * squared_norms(held).mean(dim=-1).sum()
 
     def curvature(self, responses: Responses) -> torch.Tensor:
         held = responses.velocities[self.problem.hold_states.cpu()]

@@ -22,6 +22,7 @@ from mascot_mj.plan.transport.plans import (
     TransportPlan,
     chunks,
     squared_distances,
+    squared_norms,
 )
 from mascot_mj.plan.transport.sinkhorn import SinkhornTransport
 from mascot_mj.plan.transport.warm import ExactTransport
@@ -54,4 +55,4 @@ def make_transport(options):
 
 __all__ = ["SOLVERS", "SOLVER_FIELD", "ExactTransport", "References", "SinkhornTransport",
            "TransportPlan", "chunks", "exact_plans", "is_assignment", "make_transport",
-           "solve_assignments", "squared_distances", "two_point_plans"]
+           "solve_assignments", "squared_distances", "squared_norms", "two_point_plans"]

@@ -70,10 +70,10 @@ def solve_assignments(costs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     totals = np.full(batch, np.nan)
     finite = np.flatnonzero(np.isfinite(costs).all(axis=(-2, -1)))
     if len(finite):
+        solvable = costs if len(finite) == batch else costs[finite]
         totals[finite], rows, solved = lap.lapjvr_batch(
-            costs[finite], n_threads=torch.get_num_threads(), return_cost=True)
-        problems = np.repeat(finite, count)
-        columns[problems, np.concatenate(rows)] = np.concatenate(solved)
+            solvable, n_threads=torch.get_num_threads(), return_cost=True)
+        columns[finite[:, None], np.stack(rows)] = np.stack(solved)
     return columns, totals
 
 

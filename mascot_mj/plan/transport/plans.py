@@ -91,9 +91,8 @@ class TransportPlan:
         assignment)."""
         mass = self.row_mass
         centres = self.targets / mass.unsqueeze(-1)
-        within = self.spread - ((self.targets ** 2).sum(dim=-1) / mass).sum(dim=-1)
-        return (mass * ((positions - centres) ** 2).sum(dim=-1)).sum(dim=-1) + within + (
-            self.offset)
+        within = self.spread - (squared_norms(self.targets) / mass).sum(dim=-1)
+        return (mass * squared_norms(positions - centres)).sum(dim=-1) + within + self.offset
 
     @staticmethod
     def concatenate(parts: list[TransportPlan], batch: tuple[int, ...]) -> TransportPlan:
@@ -107,15 +106,28 @@ class TransportPlan:
             "targets", "row_mass", "spread", "offset", "assigned", "value", "bound")})
 
 
+def squared_norms(vectors: torch.Tensor) -> torch.Tensor:
+    """``|v|^2`` over the last axis, (..., d) -> (...), as the same sum ``.sum(dim=-1)`` gives.
+
+    A product with a vector of ones: torch's reduction over a last axis of two or three
+    entries is several times slower than the matrix-vector product, whose dot product of
+    the squares adds them in the same order (``benchmarks/bench_optimiser.py`` times the
+    iteration that uses it)."""
+    return (vectors * vectors) @ vectors.new_ones(vectors.shape[-1])
+
+
 def squared_distances(points: torch.Tensor, references: torch.Tensor) -> torch.Tensor:
     """Squared Euclidean cost matrices: (..., N, d), (..., M, d) -> (..., N, M).
 
     Expanded as ``|p|^2 + |r|^2 - 2 p.r`` so that no (..., N, M, d) temporary is built; clamped
-    at zero against the expansion's rounding.
+    at zero against the expansion's rounding. The steps after the first two (..., N, M) arrays
+    work in place, with the rounding of ``(|p|^2 + |r|^2) - 2 p.r``: assignments of symmetric
+    shapes have near-ties, and a cost matrix that differs in its last digit can send a solve
+    to another local optimum.
     """
     cross = points @ references.transpose(-1, -2)
-    norms = (points ** 2).sum(dim=-1).unsqueeze(-1) + (references ** 2).sum(dim=-1).unsqueeze(-2)
-    return (norms - 2 * cross).clamp(min=0)
+    norms = squared_norms(points).unsqueeze(-1) + squared_norms(references).unsqueeze(-2)
+    return norms.sub_(cross.mul_(2)).clamp_(min=0)
 
 
 def chunks(batch: int, rows: int, columns: int, *, budget: int = CHUNK_BYTES
@@ -134,7 +146,7 @@ def dense_plan(plans: np.ndarray | torch.Tensor, references: References, *,
     points = references.points
     plans = torch.as_tensor(plans, dtype=points.dtype, device=points.device)
     columns = plans.sum(dim=-2)
-    norms = (points ** 2).sum(dim=-1)
+    norms = squared_norms(points)
     # One shape: a matrix-vector product, whose rounding the batched sum would not reproduce.
     spread = (columns * norms).sum(dim=-1) if references.batched else columns @ norms
     return TransportPlan(
