@@ -26,7 +26,8 @@
    hour at 10 000) and the same gtol. At N = 10 000 the previous method is timed over one
    evaluation only (four 10 000 x 10 000 assignments solved afresh).
 
-    python benchmarks/bench_scale.py [--quick] [--shows-only] [--show-out DIR]
+    python benchmarks/bench_scale.py [--quick] [--shows-only | --convergence-only]
+        [--show-out DIR]
 
 ``--quick`` stops the sizes at N = 400 and runs no convergence at N = 1000 and no show beyond
 N = 200. ``--show-out DIR`` keeps each shipped-method show plan as a run directory
@@ -343,6 +344,8 @@ def main() -> None:
     parser.add_argument("--assignments", type=int, metavar="N", help=argparse.SUPPRESS)
     parser.add_argument("--evaluations", type=int, default=5)
     parser.add_argument("--shows-only", action="store_true", help="only the show table")
+    parser.add_argument("--convergence-only", action="store_true",
+                        help="only the table of time to a converged plan")
     parser.add_argument("--show-sizes", type=int, nargs="+", metavar="N",
                         help=f"show sizes (default {' '.join(map(str, SHOW_SIZES))})")
     parser.add_argument("--show-out", metavar="DIR", help="keep the shipped-method show plans "
@@ -363,9 +366,12 @@ def main() -> None:
         return
 
     show_sizes = args.show_sizes or [n for n in SHOW_SIZES if n <= (200 if args.quick else n)]
-    if args.shows_only:  # its own record, beside the full run's
-        record = Record(__file__, __doc__, variant="shows")
-        shows(record, show_sizes, args.show_out)
+    if args.shows_only or args.convergence_only:  # their own records, beside the full run's
+        record = Record(__file__, __doc__, variant="shows" if args.shows_only else "convergence")
+        if args.shows_only:
+            shows(record, show_sizes, args.show_out)
+        else:
+            convergence(record, CONVERGENCE_SOLVES)
         record.write()
         return
     record = Record(__file__, __doc__)
@@ -403,7 +409,13 @@ def main() -> None:
         lapx, warm = row["lapx"]["median"], row["warm simplex"]["median"]
         table.add(count, lapx, warm, lapx / warm)
 
-    names = CONVERGENCE_SOLVES[:1] if args.quick else CONVERGENCE_SOLVES
+    convergence(record, CONVERGENCE_SOLVES[:1] if args.quick else CONVERGENCE_SOLVES)
+    shows(record, show_sizes, args.show_out)
+    record.write()
+
+
+def convergence(record: Record, names) -> None:
+    """The convergence table (module notes, 3.)."""
     table = record.table("Time to a converged plan: shipped method against the previous one", [
         ("scenario", "", 22), ("method", ""), ("iterations", "d"), ("evaluations", "d"),
         ("seconds", ".1f"), ("converged", ""), ("relative gradient", ".2g"), ("stop", "", 10),
@@ -421,8 +433,6 @@ def main() -> None:
             table.add(name, method, row["iterations"], row["evaluations"], row["seconds"],
                       row["converged"], row["relative_gradient"], row["stop"], row["J"],
                       row["min_separation"], row["peak_rss_gb"])
-    shows(record, show_sizes, args.show_out)
-    record.write()
 
 
 if __name__ == "__main__":

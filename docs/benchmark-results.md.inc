@@ -251,6 +251,29 @@ Seconds in the plans per evaluation, the two interleaved along the same controls
 
 Exact engine, shipped settings, each in its own process; targets: 10 s at N = 200, 5 minutes and 4 GB at N = 1000.
 
+## `bench_scale.py`, convergence
+
+The optimiser at scale, per transport solver, and time to a converged plan.
+
+- Command: `OMP_NUM_THREADS=1 python benchmarks/bench_scale.py --convergence-only`
+- Commit: `5273bdb05937` with uncommitted changes to tracked files
+- Date: 2026-12-24 11:08 UTC, measuring for 641.7 s
+- Machine: Linux-7.3.0-fc-v793-x86_64-with-glibc2.36, AMD EPYC, 2 logical cores, 23.5 GiB memory, load average 1.38, 1.7, 1.61 (1, 5, 15 min) at the start
+- Python 3.11.7; mascot-mj 0.2.0, torch 2.13.0+cpu, mujoco 4.1.0, pot 0.9.7.post1, numpy 2.4.6, scipy 1.17.1, lapx 0.11.1, geomloss 0.3.1, dask 2026.11.0, distributed 2026.11.0, mediapy 1.2.7
+
+### Time to a converged plan: shipped method against the previous one
+
+| scenario | method | iterations | evaluations | seconds | converged | relative gradient | stop | J | min separation (m) | peak RSS (GB) |
+| --- | --- | ---: | ---: | ---: | --- | ---: | --- | ---: | ---: | ---: |
+| scale-200 | shipped | 201 | 231 | 8.4 | True | 7.8e-07 | gradient | 89.0562 | 0.0566 | 0.47 |
+| scale-200 | previous | 227 | 237 | 34.8 | True | 8.4e-07 | gradient | 89.2644 | 0.0568 | 0.49 |
+| pincer-1000 | shipped | 766 | 809 | 134.1 | True | 8.6e-07 | gradient | 3560.22 | 0.0119 | 0.48 |
+| pincer-1000 | previous | 657 | 681 | 163.0 | True | 8.5e-07 | gradient | 3620.23 | -0.0197 | 0.50 |
+| circle-in-circle-1000 | shipped | 11 | 27 | 75.6 | True | 8.3e-07 | gradient | 1408.54 | 0.0101 | 1.31 |
+| circle-in-circle-1000 | previous | 23 | 26 | 206.6 | True | 3.7e-07 | gradient | 1409.25 | -0.0236 | 1.37 |
+
+Each in its own process, budget 300 s; shipped: held plans (scale-200 also preconditioned), previous: plans solved at every evaluation; targets: 10 s at N = 200, 5 minutes and 4 GB at N = 1000, a non-negative minimum separation.
+
 ## `bench_scale.py`, shows
 
 The optimiser at scale, per transport solver, and time to a converged plan.

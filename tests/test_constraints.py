@@ -167,6 +167,21 @@ def _show_like(**optimiser):
         "optimiser": {"initial": "straight-lines", **optimiser}}, name="show-like")
 
 
+def test_a_constrained_show_passes_the_default_gtol_with_inner_solves_run_to_tolerance():
+    """The stall test (J changed by at most ftol |J| and u by xtol |u| in one iteration) does
+    not end inner solves: near a constrained optimum an iteration changes J by less than
+    1e-9, and cutting each inner solve there left one step per outer iteration (this problem
+    took 1480 iterations in 1322 inner solves). Run to their tolerances, the inner solves reach
+    gtol = 1e-6 within a 400-iteration cap, every limit within its tolerance."""
+    scenario = _show_like(constraints="augmented-lagrangian", preconditioner="dynamics",
+                          plans="held", gtol=1e-6, iterations=400)
+    solution = solve(Problem(scenario), initial_controls=baseline_controls(scenario),
+                     progress=False)
+    assert (solution.converged, solution.stop_reason) == (True, "gradient")
+    assert solution.relative_gradient <= 1e-6
+    assert solution.constraints["violation"] <= scenario.optimiser.constraint_tolerance
+
+
 def test_curvature_is_the_hessian_of_the_quadratic_terms():
     """H of the preconditioner is the exact Hessian of the shape (placed absolutely), velocity,
     hold and effort terms in one agent's controls along one axis, plans held fixed."""

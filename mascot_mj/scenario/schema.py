@@ -227,8 +227,9 @@ SCHEMA: dict[str, Any] = {
                        strict_minimum=True, maximum=1),
         "ftol": Field("float", 1e-9, doc="stop as stalled (tolerance) when |dJ| <= ftol |J| "
                       "...", minimum=0),
-        "xtol": Field("float", 1e-7, doc="... and |du| <= xtol |u| in one iteration "
-                      "(converged or not is decided by gtol)", minimum=0),
+        "xtol": Field("float", 1e-7, doc="... and |du| <= xtol |u| in one iteration (in "
+                      "one inner solve at gtol, for a solve in several); converged or not is "
+                      "decided by gtol", minimum=0),
         "gtol": Field("float", 1e-6, doc="converged only when max |dJ/dtheta| * max_accel <= "
                       "gtol J at the returned controls (u = max_accel tanh(theta / max_accel))",
                       minimum=0, strict_minimum=True),
