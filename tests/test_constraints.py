@@ -240,6 +240,29 @@ def test_reused_neighbour_pairs_equal_fresh_queries_along_an_optimisation(monkey
     assert problem.neighbours.builds < problem.neighbours.calls / 2
 
 
+def test_a_neighbour_list_queries_only_the_instants_that_moved(monkeypatch):
+    """Agents that moved beyond half the skin at some instants only: those instants are
+    queried again, the others keep their candidates, and every call equals a fresh query."""
+    from mascot_mj.plan import neighbours as module
+
+    rng = np.random.default_rng(5)
+    path = rng.uniform(0, 4, size=(6, 40, 3))
+    queried = []
+    query = module.close_pairs
+
+    def counted(positions, cutoff):
+        queried.append(len(positions))
+        return query(positions, cutoff)
+
+    monkeypatch.setattr(module, "close_pairs", counted)
+    kept = NeighbourList()
+    moved = path.copy()
+    moved[4:] += rng.normal(scale=0.6, size=moved[4:].shape)  # beyond half the 0.5 m skin
+    for positions in (path, path + 0.01, moved):
+        np.testing.assert_array_equal(kept.pairs(positions, 1.0), query(positions, 1.0))
+    assert queried == [6, 2]
+
+
 def test_held_plans_report_the_exact_cost_at_the_returned_controls():
     scenario = _show_like(constraints="augmented-lagrangian",
                           preconditioner="dynamics", plans="held", gtol=1e-4)

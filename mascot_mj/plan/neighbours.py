@@ -51,6 +51,11 @@ def close_pairs(positions: np.ndarray, cutoff: float) -> np.ndarray:
 class NeighbourList:
     """Close pairs of a path (S, N, d), from candidates kept while they are sound.
 
+    Soundness is per instant: a pair's distance at one instant changes by at most the two
+    agents' displacements at that instant, so only the instants where some agent moved more
+    than half the skin are queried again (the late instants of a path, which every earlier
+    control moves, more often than the early ones).
+
     Parameters
     ----------
     skin_fraction : float
@@ -59,7 +64,8 @@ class NeighbourList:
     Attributes
     ----------
     builds, calls : int
-        KD-tree queries made, and calls answered (the reuse is ``1 - builds / calls``).
+        KD-tree queries made (of every instant or of the stale ones), and calls answered (the
+        reuse is ``1 - builds / calls``).
     """
 
     def __init__(self, *, skin_fraction: float = SKIN_FRACTION):
@@ -71,23 +77,40 @@ class NeighbourList:
         self._radius = 0.0
         self._candidates = np.zeros((0, 3), dtype=np.int64)
 
-    def sound(self, positions: np.ndarray, cutoff: float) -> bool:
-        """Whether the kept candidates hold every pair of ``positions`` within ``cutoff``."""
-        if self._reference is None or self._reference.shape != positions.shape:
-            return False
-        moved = np.sqrt(((positions - self._reference) ** 2).sum(axis=-1)).max(initial=0.0)
-        return cutoff + 2.0 * moved <= self._radius
+    def stale(self, positions: np.ndarray, cutoff: float) -> np.ndarray:
+        """The instants (S,) bool whose kept candidates may miss a pair of ``positions``
+        within ``cutoff``: every one without a list for this path's shape or radius."""
+        if (self._reference is None or self._reference.shape != positions.shape
+                or cutoff > self._radius):
+            return np.ones(len(positions), dtype=bool)
+        moved = np.sqrt(((positions - self._reference) ** 2).sum(axis=-1)).max(axis=-1)
+        return cutoff + 2.0 * moved > self._radius
 
     def pairs(self, positions: np.ndarray, cutoff: float) -> np.ndarray:
         """The pairs of positions (S, N, d) at most ``cutoff`` apart, (P, 3) rows
         ``(instant, i, j)`` with i < j in the order of :func:`close_pairs`: the same rows a
         fresh :func:`close_pairs` returns."""
         self.calls += 1
-        if not self.sound(positions, cutoff):
+        stale = self.stale(positions, cutoff)
+        if stale.any():
             self.builds += 1
-            self._radius = cutoff * (1.0 + self.skin_fraction)
-            self._reference = positions.copy()
-            self._candidates = close_pairs(positions, self._radius)
+            self._rebuild(positions, cutoff, stale)
         step, first, second = self._candidates.T
         gaps = positions[step, first] - positions[step, second]
         return self._candidates[(gaps ** 2).sum(axis=-1) <= cutoff ** 2]
+
+    def _rebuild(self, positions: np.ndarray, cutoff: float, stale: np.ndarray) -> None:
+        """Query the ``stale`` instants (S,) afresh; a whole path gets a new radius."""
+        if stale.all():
+            self._radius = cutoff * (1.0 + self.skin_fraction)
+            self._reference = positions.copy()
+            self._candidates = close_pairs(positions, self._radius)
+            return
+        instants = np.flatnonzero(stale)
+        fresh = close_pairs(positions[instants], self._radius)
+        fresh[:, 0] = instants[fresh[:, 0]]
+        kept = self._candidates[~stale[self._candidates[:, 0]]]
+        joined = np.concatenate([kept, fresh])
+        # Each instant's rows come from one side, already in (i, j) order.
+        self._candidates = joined[np.argsort(joined[:, 0], kind="stable")]
+        self._reference[instants] = positions[instants]

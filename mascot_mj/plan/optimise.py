@@ -233,17 +233,22 @@ class _Objective:
         self.iteration = 0  # completed iterations
         self.earlier = 0  # iterations of the solve's earlier inner solves (progress lines)
         self.floor = math.nan  # the relative gradient's J floor, set at the first evaluation
-        self.last: tuple[torch.Tensor, float, dict] | None = None
+        #: The last evaluation: its variables, J, terms and controls.
+        self.last: tuple[torch.Tensor, float, dict, torch.Tensor] | None = None
 
     def controls(self, variables: torch.Tensor) -> torch.Tensor:
-        """The controls (S, N, d) of the optimiser's variables (S, N, d)."""
+        """The controls (S, N, d) of the optimiser's variables (S, N, d); those of the last
+        evaluation are kept (an iteration's end is its last evaluation, and at thousands of
+        agents the preconditioner's solve is a tenth of an evaluation)."""
+        if self.last is not None and torch.equal(self.last[0], variables):
+            return self.last[3]
         return _to_controls(self.precondition.parameters(variables), self.bound)
 
     def __call__(self, variables: torch.Tensor) -> tuple[float, torch.Tensor]:
         self.evaluations += 1
         theta = self.precondition.parameters(variables.detach()).requires_grad_(True)
-        total, terms, _ = self.problem.evaluate(_to_controls(theta, self.bound),
-                                                plans=self.plans)
+        controls = _to_controls(theta, self.bound)
+        total, terms, _ = self.problem.evaluate(controls, plans=self.plans)
         (gradient,) = torch.autograd.grad(total, theta)
         cost = total.item()
         largest = gradient.abs().max().item()
@@ -254,7 +259,7 @@ class _Objective:
         if self.scale is None:
             steepest = gradient.abs().max().item()
             self.scale = 1.0 / steepest if steepest > 0 and np.isfinite(steepest) else 1.0
-        self.last = (variables.detach(), cost, terms)
+        self.last = (variables.detach(), cost, terms, controls.detach())
         if cost < self.best["cost"]:
             self.best.update(cost=cost, parameters=theta.detach().clone(),
                              gradient_norm=largest)
@@ -266,7 +271,7 @@ class _Objective:
 
     def record(self) -> None:
         """Append the last evaluation to the history."""
-        _, cost, terms = self.last
+        _, cost, terms, _ = self.last
         self.history["total"].append(cost)
         for name, value in terms.items():
             self.history[name].append(value.item())
