@@ -433,11 +433,8 @@ def replay(scenario: Scenario, controls: np.ndarray, *, model: mujoco.MjModel | 
         times, qpos, qvel, state = _rolled_out(model, state, rollout_data,
                                                np.repeat(part, substeps, axis=0))
         _record_substeps(simulator, times, qpos, qvel)
-        # Copies: a row of the chunk's arrays would keep the whole chunk alive, every substep
-        # of the show accumulating until the end.
-        controlled = slice(substeps, None, substeps)
-        sampled.extend(zip(times[controlled].copy(), qvel[controlled].copy(),
-                           qpos[controlled].copy(), strict=True))
+        kept = slice(substeps, None, substeps)  # copies: a view would keep the chunk alive
+        sampled.extend(zip(times[kept].copy(), qvel[kept].copy(), qpos[kept].copy(), strict=True))
         warnings = mujoco_warnings(rollout_data)
     times, qvel, qpos = (np.array(column) for column in zip(*sampled, strict=True))
     return Replay(

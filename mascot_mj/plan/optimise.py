@@ -532,16 +532,14 @@ def _outer_solves(problem: Problem, theta: torch.Tensor, *, options, cap: int, b
     gradient there passes ``gtol`` and every violation ``constraint_tolerance``; else the
     multipliers (and, where a violation did not fall enough, the penalty parameters) are
     updated and the next inner solve starts from that iterate with those plans. The stall test
-    (``ftol`` and ``xtol``) applies across inner solves, not within one: it ends the solve as
-    ``"tolerance"`` when a whole inner solve at the final tolerance ``gtol`` changed J and u
-    by at most those fractions.
+    applies across inner solves at ``gtol`` (:func:`_stalled_across`), not within one.
     """
     bound, precondition = problem.scenario.agents.max_accel, make_preconditioner(problem)
     hold = options.plans == "held"
     constrained = options.constraints == "augmented-lagrangian" and problem.constraint_terms()
     if constrained:  # the initial rho = 2 w dt makes the first inner solve the penalty problem
         problem.multipliers = Multipliers({term.name: 2.0 * term.weight_value * problem.dt
-                                           for term in problem.constraint_terms()})
+                                           for term in constrained})
     history: dict[str, list[float]] = {}
     costs: list[float] = []  # J after each inner solve, for the stall test across them
     iterations = evaluations = outer = 0
@@ -555,36 +553,23 @@ def _outer_solves(problem: Problem, theta: torch.Tensor, *, options, cap: int, b
                 time_budget=time_budget, lines=lines, plans=fresh.plans if hold else None,
                 precondition=precondition.at(theta, bound=bound))
             objective.earlier = iterations
-            # No stall test inside: an inner solve ends at its tolerance, and a step that
-            # changes J by 1e-9 there is progress on the rougher problem of its multipliers.
-            inner = dataclasses.replace(options, gtol=max(options.gtol, inner_tolerance),
-                                        ftol=0.0, xtol=0.0)
+            inner = _inner_options(options, inner_tolerance)
             stop_reason = _run_method(objective, theta, options=inner, cap=cap - iterations,
                                       bar=bar)
             _check_started(objective)
-            for name, values in objective.history.items():  # an inner solve's start repeats
-                history.setdefault(name, []).extend(values[1:] if outer > 1 else values)
+            _merge_history(history, objective.history, first=outer == 1)
             iterations += objective.iteration
             evaluations += objective.evaluations + hold
             before, theta = theta, objective.best["parameters"]
-            try:
-                fresh, measured = _assess(problem, objective, hold=hold,
-                                          constrained=bool(constrained))
-            except KeyboardInterrupt:  # the point is not measured: nothing is claimed of it
-                stop_reason, measured = "interrupted", {}
-                objective.best["gradient_norm"] = math.inf
-            violation = max((report.violation for families in measured.values()
-                             for report, _, _ in families.values()),
-                            default=math.inf if constrained and not measured else 0.0)
+            fresh, measured, violation, stop_reason = _after_inner(
+                problem, objective, fresh, hold=hold, constrained=bool(constrained),
+                stop_reason=stop_reason)
             done = objective.best_passes(options.gtol) and violation <= (
                 options.constraint_tolerance)
             costs.append(objective.best["cost"])
-            # Stalled only at the final tolerance: before it, a short inner solve that barely
-            # moves is the schedule tightening towards a point already close.
-            if (not done and stop_reason not in FINAL_REASONS
-                    and math.isclose(inner.gtol, options.gtol, rel_tol=1e-9)
-                    and _stalled(options, costs, _to_controls(theta, bound),
-                                 _to_controls(before, bound))):
+            if not done and stop_reason not in FINAL_REASONS and _stalled_across(
+                    options, inner, costs, _to_controls(theta, bound),
+                    _to_controls(before, bound)):
                 stop_reason = "tolerance"
             still = objective.iteration == 0  # a second inner solve in a row without a step
             if (done or stop_reason in FINAL_REASONS + ("tolerance",) or iterations >= cap
@@ -595,15 +580,62 @@ def _outer_solves(problem: Problem, theta: torch.Tensor, *, options, cap: int, b
                 problem.multipliers.update(name, families, tolerance=options.constraint_tolerance)
             inner_tolerance = max(options.gtol, inner_tolerance / INNER_TOLERANCE_DECREASE)
         objective.history, objective.evaluations = history, evaluations
-        report = {"outer_iterations": outer, "violation": violation,
-                  "tolerance": options.constraint_tolerance, "families": {
-                      family: vars(family_report) for families in measured.values()
-                      for family, (family_report, _, _) in families.items()}}
         return _solution(problem, objective, options=options, iterations=iterations,
-                         stop_reason=stop_reason, started=started,
-                         constraints=report if constrained else None, outer=outer)
+                         stop_reason=stop_reason, started=started, outer=outer,
+                         constraints=_constraint_report(outer, violation, measured, options)
+                         if constrained else None)
     finally:
         problem.multipliers = None
+
+
+def _merge_history(history: dict[str, list[float]], inner: dict[str, list[float]], *,
+                   first: bool) -> None:
+    """Append an inner solve's history to the solve's; after the first, without its start
+    (the previous inner solve's end)."""
+    for name, values in inner.items():
+        history.setdefault(name, []).extend(values if first else values[1:])
+
+
+def _inner_options(options, tolerance: float):
+    """The options of an inner solve at relative-gradient ``tolerance``: no stall test inside
+    it, since an inner solve ends at its tolerance, and a step that changes J by 1e-9 there is
+    progress on the rougher problem of its multipliers."""
+    return dataclasses.replace(options, gtol=max(options.gtol, tolerance), ftol=0.0, xtol=0.0)
+
+
+def _stalled_across(options, inner, costs: list[float], controls: torch.Tensor,
+                    previous: torch.Tensor) -> bool:
+    """Whether the inner solve just ended (at ``inner``'s tolerance) stalled by ``options``'
+    ``ftol`` and ``xtol``: J after each inner solve ``costs``, its controls and those it started
+    from (S, N, d). Only at the final tolerance: before it, a short inner solve that barely
+    moves is the schedule tightening towards a point already close."""
+    return (math.isclose(inner.gtol, options.gtol, rel_tol=1e-9)
+            and _stalled(options, costs, controls, previous))
+
+
+def _constraint_report(outer: int, violation: float, measured: dict, options) -> dict:
+    """The ``constraints`` entry of a constrained solve's Solution."""
+    return {"outer_iterations": outer, "violation": violation,
+            "tolerance": options.constraint_tolerance, "families": {
+                family: vars(family_report) for families in measured.values()
+                for family, (family_report, _, _) in families.items()}}
+
+
+def _after_inner(problem: Problem, objective: _Objective, fresh: _Fresh | None, *, hold: bool,
+                 constrained: bool, stop_reason: str
+                 ) -> tuple[_Fresh | None, dict[str, dict], float, str]:
+    """:func:`_assess` after an inner solve, with the largest violation it measured and the
+    stop reason (``"interrupted"`` when an interrupt came during it: the point is then not
+    measured, and nothing is claimed of it)."""
+    try:
+        fresh, measured = _assess(problem, objective, hold=hold, constrained=constrained)
+    except KeyboardInterrupt:
+        stop_reason, measured = "interrupted", {}
+        objective.best["gradient_norm"] = math.inf
+    violation = max((report.violation for families in measured.values()
+                     for report, _, _ in families.values()),
+                    default=math.inf if constrained and not measured else 0.0)
+    return fresh, measured, violation, stop_reason
 
 
 def _assess(problem: Problem, objective: _Objective, *, hold: bool, constrained: bool
