@@ -99,8 +99,9 @@ class TransportPlan:
         """Join plans solved on consecutive chunks of a flattened batch; reshape to ``batch``."""
         def join(name):
             values = [getattr(part, name) for part in parts]
-            joined = (torch.cat(values) if isinstance(values[0], torch.Tensor)
-                      else np.concatenate(values))
+            joined = values[0] if len(values) == 1 else (
+                torch.cat(values) if isinstance(values[0], torch.Tensor)
+                else np.concatenate(values))
             return joined.reshape((*batch, *joined.shape[1:]))
         return TransportPlan(**{name: join(name) for name in (
             "targets", "row_mass", "spread", "offset", "assigned", "value", "bound")})

@@ -155,14 +155,16 @@ class ExactTransport:
         a = np.full(count, 1.0 / count)
         b = references.weights
         blocks = chunks(len(flat), count, references.count, budget=self.chunk_bytes)
+        assignment = is_assignment(a, b)
         if references.count == 2:
             self.statistics.closed_form += len(flat)
             parts = [self._two_point(flat[part], references.part(part), a) for part in blocks]
-        elif not self.reuse or (is_assignment(a, b) and not self.certify_assignments
+        elif not self.reuse or (assignment and not self.certify_assignments
                                 and count < self.warm_assignment_agents):
-            parts = [self._fresh(flat[part], references.part(part), a) for part in blocks]
+            parts = [self._fresh(flat[part], references.part(part), a, assignment=assignment)
+                     for part in blocks]
         else:
-            certify = is_assignment(a, b) and self.certify_assignments
+            certify = assignment and self.certify_assignments
             state = self._cache.setdefault(key, _Duals())
             previous = state.columns if certify else state.row_duals
             if previous is not None and len(previous) != len(flat):
@@ -180,10 +182,10 @@ class ExactTransport:
         value = (plans * costs).sum(dim=(-2, -1)).cpu().numpy()
         return dense_plan(plans, references, value=value), None
 
-    def _fresh(self, positions, references, a):
+    def _fresh(self, positions, references, a, *, assignment: bool):
         costs = squared_distances(positions, references.points)
         self.statistics.resolved += len(costs)
-        if is_assignment(a, references.weights):
+        if assignment:
             # Kept as column indices: a gather instead of (B, N, M) plan products.
             columns, totals = solve_assignments(costs.cpu().numpy())
             return assignment_plan(torch.as_tensor(columns, device=costs.device), references,
