@@ -280,21 +280,21 @@ Each in its own process, budget 300 s; shipped: held plans (scale-200 also preco
 The optimiser at scale, per transport solver, and time to a converged plan.
 
 - Command: `OMP_NUM_THREADS=1 python benchmarks/bench_scale.py --shows-only --show-sizes 25 200 1000`
-- Commit: `c71ad14db6f6`
-- Date: 2026-12-18 03:14 UTC, measuring for 1478.6 s
-- Machine: Linux-6.18.44-fc-v2836-x86_64-with-glibc2.36, AMD EPYC, 2 logical cores, 23.5 GiB memory, load average 1.65, 2.19, 2.62 (1, 5, 15 min) at the start
+- Commit: `0a8e54aea395`
+- Date: 2026-12-24 11:55 UTC, measuring for 1426.5 s
+- Machine: Linux-7.3.0-fc-v793-x86_64-with-glibc2.36, AMD EPYC, 2 logical cores, 23.5 GiB memory, load average 0.2, 0.91, 1.42 (1, 5, 15 min) at the start
 - Python 3.11.7; mascot-mj 0.2.0, torch 2.13.0+cpu, mujoco 4.1.0, pot 0.9.7.post1, numpy 2.4.6, scipy 1.17.1, lapx 0.11.1, geomloss 0.3.1, dask 2026.11.0, distributed 2026.11.0, mediapy 1.2.7
 
 ### Drone shows: shipped method against the previous one
 
 | N | method | s / evaluation | evaluations | seconds | converged | stop | relative gradient | violation | peak RSS (GB) | previous / shipped (s) |
 | ---: | --- | ---: | ---: | ---: | --- | --- | ---: | ---: | ---: | ---: |
-| 25 | shipped | 0.016 | 3839 | 60.0 | False | time budget | 1.1 | 0.00037 | 0.35 |  |
-| 25 | previous | 0.016 | 3170 | 49.9 | False | iterations | 26 |  | 0.35 | 1.01 |
-| 200 | shipped | 0.122 | 495 | 60.2 | False | time budget | 13 | 0.0039 | 0.49 |  |
-| 200 | previous | 0.079 | 756 | 60.0 | False | time budget | 26 |  | 0.47 | 0.65 |
-| 1000 | shipped | 0.674 | 895 | 602.9 | False | time budget | 0.41 | 0.0048 | 1.11 |  |
-| 1000 | previous | 0.726 | 828 | 600.8 | False | time budget | 2.5 |  | 1.08 | 1.08 |
+| 25 | shipped | 0.006 | 8465 | 47.0 | True | gradient | 0.00052 | 0.00049 | 0.36 |  |
+| 25 | previous | 0.006 | 6348 | 40.4 | False | iterations | 8.4 |  | 0.35 | 1.15 |
+| 200 | shipped | 0.034 | 1751 | 60.1 | False | time budget | 8.1 | 0.00084 | 0.50 |  |
+| 200 | previous | 0.035 | 1694 | 60.0 | False | time budget | 1.2e+02 |  | 0.48 | 1.03 |
+| 1000 | shipped | 0.182 | 3296 | 600.5 | False | time budget | 0.039 | 0.00037 | 1.13 |  |
+| 1000 | previous | 0.284 | 2114 | 600.4 | False | time budget | 11 |  | 1.06 | 1.56 |
 
 Each in its own process, straight-line initial guess, gtol 1e-3 for both, time budget 60 s (N <= 200), 600 s (1000), 3600 s (10 000); the ratio is of the seconds per evaluation (at N = 10 000 the previous method is one timed evaluation).
 
