@@ -25,6 +25,7 @@ import sys
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import scipy.optimize
@@ -207,6 +208,16 @@ class _ProgressLines:
               f"{rate:.2f} it/s", file=sys.stderr, flush=True)
 
 
+class _Evaluation(NamedTuple):
+    """What an evaluation of :class:`_Objective` leaves: the optimiser's variables (S, N, d),
+    J, its weighted terms and the controls (S, N, d) they map to."""
+
+    variables: torch.Tensor
+    cost: float
+    terms: dict
+    controls: torch.Tensor
+
+
 class _Objective:
     """The objective a solve's optimiser sees, and what every evaluation leaves behind.
 
@@ -233,15 +244,10 @@ class _Objective:
         self.iteration = 0  # completed iterations
         self.earlier = 0  # iterations of the solve's earlier inner solves (progress lines)
         self.floor = math.nan  # the relative gradient's J floor, set at the first evaluation
-        #: The last evaluation: its variables, J, terms and controls.
-        self.last: tuple[torch.Tensor, float, dict, torch.Tensor] | None = None
+        self.last: _Evaluation | None = None
 
     def controls(self, variables: torch.Tensor) -> torch.Tensor:
-        """The controls (S, N, d) of the optimiser's variables (S, N, d); those of the last
-        evaluation are kept (an iteration's end is its last evaluation, and at thousands of
-        agents the preconditioner's solve is a tenth of an evaluation)."""
-        if self.last is not None and torch.equal(self.last[0], variables):
-            return self.last[3]
+        """The controls (S, N, d) of the optimiser's variables (S, N, d)."""
         return _to_controls(self.precondition.parameters(variables), self.bound)
 
     def __call__(self, variables: torch.Tensor) -> tuple[float, torch.Tensor]:
@@ -259,7 +265,7 @@ class _Objective:
         if self.scale is None:
             steepest = gradient.abs().max().item()
             self.scale = 1.0 / steepest if steepest > 0 and np.isfinite(steepest) else 1.0
-        self.last = (variables.detach(), cost, terms, controls.detach())
+        self.last = _Evaluation(variables.detach(), cost, terms, controls.detach())
         if cost < self.best["cost"]:
             self.best.update(cost=cost, parameters=theta.detach().clone(),
                              gradient_norm=largest)
@@ -271,7 +277,7 @@ class _Objective:
 
     def record(self) -> None:
         """Append the last evaluation to the history."""
-        _, cost, terms, _ = self.last
+        cost, terms = self.last.cost, self.last.terms
         self.history["total"].append(cost)
         for name, value in terms.items():
             self.history[name].append(value.item())
@@ -318,12 +324,12 @@ def _lbfgs(objective: _Objective, theta: torch.Tensor, *, options, cap: int, bar
         nonlocal previous, reason
         objective.iteration += 1
         x = torch.from_numpy(intermediate_result.x).to(device=device, dtype=dtype).reshape(shape)
-        if not torch.equal(objective.last[0], x):
+        if not torch.equal(objective.last.variables, x):
             objective(x)  # L-BFGS-B ends a line search on its last trial; this is a safeguard
         objective.record()
         bar.update()
         bar.set_postfix(J=f"{objective.history['total'][-1]:.6g}")
-        controls = objective.controls(x)
+        controls = objective.last.controls  # the iterate's, evaluated just now
         if objective.best_passes(options.gtol):
             reason = "gradient"
         elif _stalled(options, objective.history["total"], controls, previous):
@@ -568,8 +574,7 @@ def _outer_solves(problem: Problem, theta: torch.Tensor, *, options, cap: int, b
                 options.constraint_tolerance)
             costs.append(objective.best["cost"])
             if not done and stop_reason not in FINAL_REASONS and _stalled_across(
-                    options, inner, costs, _to_controls(theta, bound),
-                    _to_controls(before, bound)):
+                    options, inner, costs, theta, before, bound=bound):
                 stop_reason = "tolerance"
             still = objective.iteration == 0  # a second inner solve in a row without a step
             if (done or stop_reason in FINAL_REASONS + ("tolerance",) or iterations >= cap
@@ -603,14 +608,15 @@ def _inner_options(options, tolerance: float):
     return dataclasses.replace(options, gtol=max(options.gtol, tolerance), ftol=0.0, xtol=0.0)
 
 
-def _stalled_across(options, inner, costs: list[float], controls: torch.Tensor,
-                    previous: torch.Tensor) -> bool:
+def _stalled_across(options, inner, costs: list[float], theta: torch.Tensor,
+                    before: torch.Tensor, *, bound: float) -> bool:
     """Whether the inner solve just ended (at ``inner``'s tolerance) stalled by ``options``'
-    ``ftol`` and ``xtol``: J after each inner solve ``costs``, its controls and those it started
-    from (S, N, d). Only at the final tolerance: before it, a short inner solve that barely
-    moves is the schedule tightening towards a point already close."""
+    ``ftol`` and ``xtol``: J after each inner solve ``costs``, the parameters it ended at and
+    those it started from (S, N, d). Only at the final tolerance: before it, a short inner
+    solve that barely moves is the schedule tightening towards a point already close."""
     return (math.isclose(inner.gtol, options.gtol, rel_tol=1e-9)
-            and _stalled(options, costs, controls, previous))
+            and _stalled(options, costs, _to_controls(theta, bound),
+                         _to_controls(before, bound)))
 
 
 def _constraint_report(outer: int, violation: float, measured: dict, options) -> dict:
