@@ -6,10 +6,11 @@ congestion kernel per step (vectorised over agent pairs within the step). Both a
 same run on the full cost of ``flying-v-obstacle`` (N = 25, S = 100: terminal shape with mean
 placement, terminal mean, terminal velocity, effort, running shape, congestion, obstacle), after
 checking that they give the same J at the same controls, both with the torch thread count a
-solve of this problem uses. Then the time to a converged plan for every shipped scenario up to
-50 agents, the three methods on the terminal-only scenarios, and the cold solve
-(``plan.wall_seconds`` of a fresh ``mascot-mj optimise`` process) with the whole process's wall
-time.
+solve of this problem uses. Then the two small kernels the evaluation rests on (squared
+norms, pairwise squared distances) against the plain torch forms they replaced, the time to a
+converged plan for every shipped scenario up to 50 agents, the three methods on the
+terminal-only scenarios, and the cold solve (``plan.wall_seconds`` of a fresh ``mascot-mj
+optimise`` process) with the whole process's wall time.
 
     python benchmarks/bench_optimiser.py [--repeats 30] [--skip-cold]
 """
@@ -149,6 +150,41 @@ def iteration_against_paper(record: Record, repeats: int) -> None:
     table.add(ours_seconds * 1e3, baseline_seconds * 1e3, baseline_seconds / ours_seconds)
 
 
+#: Shapes (batch, N, d) of the small-kernel table: a running shape of flying-v-obstacle, a
+#: 1000-drone show's path.
+KERNEL_SHAPES = ((100, 25, 2), (300, 1000, 3))
+#: Shapes (batch, N, d) of the pairwise distances timed: the congestion kernels at N = 25, 200.
+PAIRWISE_SHAPES = ((100, 25, 2), (100, 200, 2))
+
+
+def small_kernels(record: Record, repeats: int) -> None:
+    """The two rewrites the evaluation rests on, each against the plain torch form it replaced,
+    in the same run: squared norms as a product with ones (bitwise the same sum) against
+    ``.sum(dim=-1)``, forward and backward; and the congestion's pairwise squared distances as
+    one product of lifted points against a product plus a broadcast sum of the norms."""
+    from mascot_mj.plan.costs import _pairwise_squared_distances
+    from mascot_mj.plan.transport import squared_distances, squared_norms
+
+    table = record.table("Small kernels against the plain torch form", [
+        ("kernel", "", 20), ("shape", "", 16), ("plain (us)", ".1f"), ("ours (us)", ".1f"),
+        ("plain / ours", ".2f")],
+        note=f"medians of {repeats} after two warm-up calls, one torch thread")
+    rng = np.random.default_rng(0)
+    for shape in KERNEL_SHAPES:
+        vectors = torch.tensor(rng.normal(size=shape), requires_grad=True)
+        plain, ours = (time_iterations(lambda norms=norms, v=vectors: norms(v).sum().backward(),
+                                       repeats)
+                       for norms in (lambda v: (v ** 2).sum(dim=-1), squared_norms))
+        table.add("squared norms", "x".join(map(str, shape)), plain * 1e6, ours * 1e6,
+                  plain / ours)
+    for shape in PAIRWISE_SHAPES:
+        points = torch.tensor(rng.normal(size=shape))
+        plain = time_iterations(lambda p=points: squared_distances(p, p), repeats)
+        ours = time_iterations(lambda p=points: _pairwise_squared_distances(p), repeats)
+        table.add("pairwise distances", "x".join(map(str, shape)), plain * 1e6, ours * 1e6,
+                  plain / ours)
+
+
 def solve_row(solution) -> tuple:
     """A solve's figures in the order of :data:`SOLVE_COLUMNS`."""
     return (solution.method, solution.iterations, solution.evaluations, solution.wall_seconds,
@@ -164,6 +200,8 @@ def main() -> None:
     args = parser.parse_args()
     record = Record(__file__, __doc__)
     iteration_against_paper(record, args.repeats)
+    with optimise.intra_op_threads(Problem(pipeline.load(SCENARIO))):
+        small_kernels(record, max(args.repeats, 30))
 
     table = record.table("Time to a converged plan", [("scenario", "", 22), *SOLVE_COLUMNS],
                          note=f"every shipped scenario up to {PAPER_SCALE_AGENTS} agents, "

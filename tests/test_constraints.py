@@ -170,9 +170,9 @@ def _show_like(**optimiser):
 def test_a_constrained_show_passes_the_default_gtol_with_inner_solves_run_to_tolerance():
     """The stall test (J changed by at most ftol |J| and u by xtol |u| in one iteration) does
     not end inner solves: near a constrained optimum an iteration changes J by less than
-    1e-9, and cutting each inner solve there left one step per outer iteration (this problem
-    took 1480 iterations in 1322 inner solves). Run to their tolerances, the inner solves reach
-    gtol = 1e-6 within a 400-iteration cap, every limit within its tolerance."""
+    1e-9, and cutting each inner solve there leaves about one step per outer iteration, which
+    does not reach gtol = 1e-6 within a 400-iteration cap. Run to their tolerances, the inner
+    solves do, every limit within its tolerance."""
     scenario = _show_like(constraints="augmented-lagrangian", preconditioner="dynamics",
                           plans="held", gtol=1e-6, iterations=400)
     solution = solve(Problem(scenario), initial_controls=baseline_controls(scenario),

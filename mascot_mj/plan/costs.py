@@ -97,7 +97,7 @@ def _dense_kernel(flat, sigma, budget, values, gradient) -> None:
     count = flat.shape[-2]
     for part in chunks(len(flat), count, count, budget=budget):
         points = flat[part]
-        # In place: a fresh (B, N, N) array costs more in page faults than its exponentials.
+        # In place: one (B, N, N) array for the whole kernel.
         kernel = _pairwise_squared_distances(points).mul_(-0.5 / sigma ** 2).exp_()
         values[part] = kernel.sum(dim=(-2, -1)) - count
         if gradient is not None:
@@ -109,7 +109,7 @@ def _pairwise_squared_distances(points: torch.Tensor) -> torch.Tensor:
     """``|x_i - x_j|^2`` of points (B, N, d), (B, N, N), as one product of lifted points
     ``[x, |x|^2, 1] . [-2 x, 1, |x|^2]``: one (B, N, N) array, where adding the norms by
     broadcasting (:func:`~mascot_mj.plan.transport.plans.squared_distances`, whose rounding
-    the assignments keep) builds a second at several times the product's cost."""
+    the assignments keep) builds a second (``benchmarks/bench_optimiser.py`` times both)."""
     norms = squared_norms(points).unsqueeze(-1)
     ones = torch.ones_like(norms)
     left = torch.cat([points, norms, ones], dim=-1)

@@ -111,9 +111,8 @@ def squared_norms(vectors: torch.Tensor) -> torch.Tensor:
     """``|v|^2`` over the last axis, (..., d) -> (...), as the same sum ``.sum(dim=-1)`` gives.
 
     A product with a vector of ones: torch's reduction over a last axis of two or three
-    entries is several times slower than the matrix-vector product, whose dot product of
-    the squares adds them in the same order (``benchmarks/bench_optimiser.py`` times the
-    iteration that uses it)."""
+    entries is slower than the matrix-vector product, whose dot product of the squares adds
+    them in the same order (``benchmarks/bench_optimiser.py`` times both)."""
     return (vectors * vectors) @ vectors.new_ones(vectors.shape[-1])
 
 
