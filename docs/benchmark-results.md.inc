@@ -68,9 +68,9 @@ Median of 3 replays, each in a fresh interpreter, the releases taking turns; str
 One optimiser iteration (cost, gradient, step) against a paper-style baseline.
 
 - Command: `OMP_NUM_THREADS=1 python benchmarks/bench_optimiser.py`
-- Commit: `54d37602ff28`
-- Date: 2026-12-24 11:35 UTC, measuring for 25 s
-- Machine: Linux-7.3.0-fc-v793-x86_64-with-glibc2.36, AMD EPYC, 2 logical cores, 23.5 GiB memory, load average 0.91, 1.63, 1.68 (1, 5, 15 min) at the start
+- Commit: `48f6f00a45d6` with uncommitted changes to tracked files
+- Date: 2026-12-24 12:33 UTC, measuring for 34.2 s
+- Machine: Linux-7.3.0-fc-v793-x86_64-with-glibc2.36, AMD EPYC, 2 logical cores, 23.5 GiB memory, load average 1.11, 1.27, 1.31 (1, 5, 15 min) at the start
 - Python 3.11.7; mascot-mj 0.2.0, torch 2.13.0+cpu, mujoco 4.1.0, pot 0.9.7.post1, numpy 2.4.6, scipy 1.17.1, lapx 0.11.1, geomloss 0.3.1, dask 2026.11.0, distributed 2026.11.0, mediapy 1.2.7
 
 ### Same cost at the same controls
@@ -85,25 +85,36 @@ Random controls; the iterations are timed only when the relative difference is b
 
 | ours (ms) | paper-style (ms) | paper-style / ours |
 | ---: | ---: | ---: |
-| 4.08 | 86.8 | 21.3 |
+| 4.41 | 95.6 | 21.7 |
 
 Cost, gradient and Adam step; medians of 30 (paper-style: 3) after two warm-up calls; target: at least 50.
+
+### Small kernels against the plain torch form
+
+| kernel | shape | plain (us) | ours (us) | plain / ours |
+| --- | --- | ---: | ---: | ---: |
+| squared norms | 100x25x2 | 88.6 | 55.7 | 1.59 |
+| squared norms | 300x1000x3 | 16660.1 | 5221.7 | 3.19 |
+| pairwise distances | 100x25x2 | 116.2 | 97.7 | 1.19 |
+| pairwise distances | 100x200x2 | 22192.2 | 6134.7 | 3.62 |
+
+Medians of 30 after two warm-up calls, one torch thread.
 
 ### Time to a converged plan
 
 | scenario | method | iterations | evaluations | seconds | ms per iteration | stop | relative gradient | converged | J |
 | --- | --- | ---: | ---: | ---: | ---: | --- | ---: | --- | ---: |
-| circle-heavy | lbfgs | 34 | 42 | 0.08 | 2.22 | gradient | 1.0e-06 | True | 71.5054 |
-| circle-in-circle | lbfgs | 34 | 42 | 0.07 | 1.91 | gradient | 1.0e-06 | True | 71.5054 |
-| flying-v-obstacle | lbfgs | 367 | 384 | 1.76 | 4.81 | gradient | 9.1e-07 | True | 225.204 |
-| flying-v-wind | lbfgs | 51 | 55 | 0.14 | 2.80 | gradient | 5.8e-07 | True | 51.5578 |
-| flying-v | lbfgs | 64 | 72 | 0.19 | 2.95 | gradient | 9.3e-07 | True | 105.615 |
-| pincer-congestion | lbfgs | 216 | 229 | 0.58 | 2.67 | gradient | 7.5e-07 | True | 226.152 |
-| pincer-diff-drive | lbfgs | 291 | 306 | 0.72 | 2.48 | gradient | 1.0e-06 | True | 221.672 |
-| pincer-hidden-obstacle | lbfgs | 283 | 298 | 0.65 | 2.29 | gradient | 6.7e-07 | True | 265.677 |
-| pincer | lbfgs | 55 | 62 | 0.10 | 1.88 | gradient | 8.9e-07 | True | 146.157 |
-| split-push | lbfgs | 265 | 281 | 0.45 | 1.70 | gradient | 7.0e-07 | True | 230.571 |
-| split | lbfgs | 36 | 43 | 0.05 | 1.36 | gradient | 7.3e-07 | True | 99.4438 |
+| circle-heavy | lbfgs | 34 | 42 | 0.09 | 2.74 | gradient | 1.0e-06 | True | 71.5054 |
+| circle-in-circle | lbfgs | 34 | 42 | 0.06 | 1.89 | gradient | 1.0e-06 | True | 71.5054 |
+| flying-v-obstacle | lbfgs | 367 | 384 | 1.99 | 5.41 | gradient | 9.1e-07 | True | 225.204 |
+| flying-v-wind | lbfgs | 51 | 55 | 0.20 | 3.89 | gradient | 5.8e-07 | True | 51.5578 |
+| flying-v | lbfgs | 64 | 72 | 0.28 | 4.38 | gradient | 9.3e-07 | True | 105.615 |
+| pincer-congestion | lbfgs | 216 | 229 | 0.81 | 3.75 | gradient | 7.5e-07 | True | 226.152 |
+| pincer-diff-drive | lbfgs | 291 | 306 | 1.14 | 3.91 | gradient | 1.0e-06 | True | 221.672 |
+| pincer-hidden-obstacle | lbfgs | 283 | 298 | 1.21 | 4.28 | gradient | 6.7e-07 | True | 265.677 |
+| pincer | lbfgs | 55 | 62 | 0.22 | 4.00 | gradient | 8.9e-07 | True | 146.157 |
+| split-push | lbfgs | 265 | 281 | 0.85 | 3.22 | gradient | 7.0e-07 | True | 230.571 |
+| split | lbfgs | 36 | 43 | 0.09 | 2.60 | gradient | 7.3e-07 | True | 99.4438 |
 
 Every shipped scenario up to 50 agents, shipped settings, solved in this process.
 
@@ -111,12 +122,12 @@ Every shipped scenario up to 50 agents, shipped settings, solved in this process
 
 | scenario | method | iterations | evaluations | seconds | ms per iteration | stop | relative gradient | converged | J | J / J of L-BFGS - 1 |
 | --- | --- | ---: | ---: | ---: | ---: | --- | ---: | --- | ---: | ---: |
-| circle-in-circle | lbfgs | 34 | 42 | 0.05 | 1.46 | gradient | 1.0e-06 | True | 71.5054 | +0.0e+00 |
-| circle-in-circle | gd | 600 | 1798 | 1.34 | 2.23 | iterations | 4.7e-06 | False | 71.5054 | +3.6e-08 |
-| circle-in-circle | adam | 600 | 600 | 0.51 | 0.86 | iterations | 2.8e-03 | False | 74.1751 | +3.7e-02 |
-| split | lbfgs | 36 | 43 | 0.05 | 1.30 | gradient | 7.3e-07 | True | 99.4438 | +0.0e+00 |
-| split | gd | 600 | 1798 | 1.19 | 1.99 | iterations | 4.3e-06 | False | 99.4438 | +4.2e-08 |
-| split | adam | 600 | 600 | 0.48 | 0.80 | iterations | 2.5e-03 | False | 102.731 | +3.3e-02 |
+| circle-in-circle | lbfgs | 34 | 42 | 0.10 | 2.90 | gradient | 1.0e-06 | True | 71.5054 | +0.0e+00 |
+| circle-in-circle | gd | 600 | 1798 | 1.83 | 3.05 | iterations | 4.7e-06 | False | 71.5054 | +3.6e-08 |
+| circle-in-circle | adam | 600 | 600 | 0.75 | 1.26 | iterations | 2.8e-03 | False | 74.1751 | +3.7e-02 |
+| split | lbfgs | 36 | 43 | 0.09 | 2.64 | gradient | 7.3e-07 | True | 99.4438 | +0.0e+00 |
+| split | gd | 600 | 1798 | 1.81 | 3.01 | iterations | 4.3e-06 | False | 99.4438 | +4.2e-08 |
+| split | adam | 600 | 600 | 0.68 | 1.13 | iterations | 2.5e-03 | False | 102.731 | +3.3e-02 |
 
 Each method with its default settings.
 
@@ -124,12 +135,12 @@ Each method with its default settings.
 
 | scenario | plan.wall_seconds | warm here (s) | process (s) | stop |
 | --- | ---: | ---: | ---: | --- |
-| circle-in-circle | 0.06 | 0.07 | 1.86 | gradient |
-| split | 0.06 | 0.05 | 1.75 | gradient |
-| flying-v | 0.17 | 0.19 | 1.90 | gradient |
-| pincer | 0.12 | 0.10 | 1.81 | gradient |
-| pincer-congestion | 0.49 | 0.58 | 2.25 | gradient |
-| flying-v-obstacle | 1.17 | 1.76 | 2.91 | gradient |
+| circle-in-circle | 0.07 | 0.06 | 2.14 | gradient |
+| split | 0.07 | 0.09 | 2.15 | gradient |
+| flying-v | 0.21 | 0.28 | 2.37 | gradient |
+| pincer | 0.17 | 0.22 | 2.35 | gradient |
+| pincer-congestion | 0.65 | 0.81 | 2.84 | gradient |
+| flying-v-obstacle | 1.57 | 1.99 | 3.70 | gradient |
 
 `mascot-mj optimise NAME --out DIR --quiet`, each in a fresh process.
 
