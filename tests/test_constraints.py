@@ -182,6 +182,34 @@ def test_a_constrained_show_passes_the_default_gtol_with_inner_solves_run_to_tol
     assert solution.constraints["violation"] <= scenario.optimiser.constraint_tolerance
 
 
+def test_inner_iterations_cut_inner_solves_short_and_keep_their_tolerance(monkeypatch):
+    """With ``optimiser.inner_iterations`` no inner solve runs past it, the multipliers are
+    updated after each (one outer iteration per inner solve), the cap is shared, and an inner
+    solve cut short hands its tolerance on unchanged rather than tightened."""
+    from mascot_mj.plan import optimise
+
+    inner_solves = []
+    run_method = optimise._run_method
+
+    def recording(objective, theta, *, options, cap, bar):
+        reason = run_method(objective, theta, options=options, cap=cap, bar=bar)
+        inner_solves.append((cap, objective.iteration, options.gtol, reason))
+        return reason
+
+    monkeypatch.setattr(optimise, "_run_method", recording)
+    scenario = _show_like(constraints="augmented-lagrangian", preconditioner="dynamics",
+                          plans="held", gtol=1e-6, iterations=25, inner_iterations=10)
+    solution = solve(Problem(scenario), initial_controls=baseline_controls(scenario),
+                     progress=False)
+    assert [cap for cap, _, _, _ in inner_solves] == [10, 10, 5]
+    assert all(taken <= cap for cap, taken, _, _ in inner_solves)
+    assert solution.iterations == sum(taken for _, taken, _, _ in inner_solves) == 25
+    assert solution.constraints["outer_iterations"] == len(inner_solves)
+    tolerances = [gtol for _, _, gtol, _ in inner_solves]
+    for (_, _, gtol, reason), following in zip(inner_solves[:-1], tolerances[1:], strict=True):
+        assert following == (gtol if reason == "iterations" else max(1e-6, gtol / 10))
+
+
 def test_curvature_is_the_hessian_of_the_quadratic_terms():
     """H of the preconditioner is the exact Hessian of the shape (placed absolutely), velocity,
     hold and effort terms in one agent's controls along one axis, plans held fixed."""

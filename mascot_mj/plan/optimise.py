@@ -32,6 +32,7 @@ import scipy.optimize
 import torch
 from tqdm.auto import tqdm
 
+from mascot_mj.plan.allocator import reused_heap
 from mascot_mj.plan.constraints import Multipliers
 from mascot_mj.plan.costs import Problem
 from mascot_mj.plan.precondition import Identity, make_preconditioner
@@ -462,14 +463,15 @@ def solve(problem: Problem, *, initial_controls: np.ndarray | None = None,
     bar = tqdm(total=cap, desc=description, disable=None if progress else True, leave=False)
     lines = _ProgressLines(description, cap) if progress and bar.disable else None
     try:
-        if _outer(problem):
-            return _outer_solves(problem, theta, options=options, cap=cap, bar=bar,
-                                 lines=lines, started=start, time_budget=time_budget)
-        objective = _Objective(problem, theta, bound=bound, scaled=options.method != "adam",
-                               started=start, time_budget=time_budget, lines=lines,
-                               precondition=make_preconditioner(problem).at(theta,
-                                                                            bound=bound))
-        stop_reason = _run_method(objective, theta, options=options, cap=cap, bar=bar)
+        with reused_heap():
+            if _outer(problem):
+                return _outer_solves(problem, theta, options=options, cap=cap, bar=bar,
+                                     lines=lines, started=start, time_budget=time_budget)
+            objective = _Objective(problem, theta, bound=bound, scaled=options.method != "adam",
+                                   started=start, time_budget=time_budget, lines=lines,
+                                   precondition=make_preconditioner(problem).at(theta,
+                                                                                bound=bound))
+            stop_reason = _run_method(objective, theta, options=options, cap=cap, bar=bar)
     finally:
         bar.close()
     _check_started(objective)
@@ -560,8 +562,8 @@ def _outer_solves(problem: Problem, theta: torch.Tensor, *, options, cap: int, b
                 precondition=precondition.at(theta, bound=bound))
             objective.earlier = iterations
             inner = _inner_options(options, inner_tolerance)
-            stop_reason = _run_method(objective, theta, options=inner, cap=cap - iterations,
-                                      bar=bar)
+            stop_reason = _run_method(objective, theta, options=inner,
+                                      cap=_inner_cap(options, cap - iterations), bar=bar)
             _check_started(objective)
             _merge_history(history, objective.history, first=outer == 1)
             iterations += objective.iteration
@@ -583,7 +585,8 @@ def _outer_solves(problem: Problem, theta: torch.Tensor, *, options, cap: int, b
             stalled = still
             for name, families in measured.items():
                 problem.multipliers.update(name, families, tolerance=options.constraint_tolerance)
-            inner_tolerance = max(options.gtol, inner_tolerance / INNER_TOLERANCE_DECREASE)
+            if stop_reason != "iterations":  # one cut short keeps its tolerance
+                inner_tolerance = max(options.gtol, inner_tolerance / INNER_TOLERANCE_DECREASE)
         objective.history, objective.evaluations = history, evaluations
         return _solution(problem, objective, options=options, iterations=iterations,
                          stop_reason=stop_reason, started=started, outer=outer,
@@ -606,6 +609,12 @@ def _inner_options(options, tolerance: float):
     it, since an inner solve ends at its tolerance, and a step that changes J by 1e-9 there is
     progress on the rougher problem of its multipliers."""
     return dataclasses.replace(options, gtol=max(options.gtol, tolerance), ftol=0.0, xtol=0.0)
+
+
+def _inner_cap(options, remaining: int) -> int:
+    """Iterations the next inner solve may take: the ``remaining`` of the solve's cap, at most
+    ``options.inner_iterations`` when that is set."""
+    return min(remaining, options.inner_iterations) if options.inner_iterations else remaining
 
 
 def _stalled_across(options, inner, costs: list[float], theta: torch.Tensor,

@@ -247,6 +247,7 @@ class OptimiserOptions:
     gtol: float
     line_search: str
     history_size: int
+    inner_iterations: int
     preconditioner: str
     plans: str
     constraints: str

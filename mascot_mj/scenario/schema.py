@@ -238,6 +238,11 @@ SCHEMA: dict[str, Any] = {
                              "learning_rate of the paper), adam none",
                              choices=("strong-wolfe", "armijo", "none")),
         "history_size": Field("int", 20, doc="L-BFGS memory", minimum=1),
+        "inner_iterations": Field("int", 0, doc="iteration cap of each inner solve of a solve "
+                                  "in several (constraints, held plans, a preconditioner); 0: "
+                                  "none, each ends at its tolerance. Where the iteration cap "
+                                  "ends a solve before it converges, it makes room for "
+                                  "multiplier updates and fresh plans", minimum=0),
         "preconditioner": Field("str", "none", doc="none, or dynamics: optimise in "
                                 "coordinates where the quadratic terms (shapes, velocities, "
                                 "holds, effort) have unit curvature through the double "
