@@ -25,9 +25,12 @@
    process with the same time budget (the targets: 60 s up to N = 200, 10 minutes at 1000, an
    hour at 10 000) and the same gtol. At N = 10 000 the previous method is timed over one
    evaluation only (four 10 000 x 10 000 assignments solved afresh).
+5. Freed memory reused: seconds, kernel seconds and minor page faults per evaluation (plans held)
+   of the shows at N = 1000 and 10 000, inside ``mascot_mj.plan.allocator.reused_heap`` (as a
+   solve runs) and outside it (glibc's defaults), each in its own process.
 
-    python benchmarks/bench_scale.py [--quick] [--shows-only | --convergence-only]
-        [--show-out DIR]
+    python benchmarks/bench_scale.py [--quick] [--shows-only | --convergence-only |
+        --heap-only] [--show-out DIR]
 
 ``--quick`` stops the sizes at N = 400 and runs no convergence at N = 1000 and no show beyond
 N = 200. ``--show-out DIR`` keeps each shipped-method show plan as a run directory
@@ -38,6 +41,7 @@ is shared: compare the ratios within one run.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import resource
@@ -57,7 +61,8 @@ from bench_optimiser import iteration_against_paper  # noqa: E402
 from record import Record  # noqa: E402
 
 from mascot_mj import metrics, pipeline  # noqa: E402
-from mascot_mj.plan import Problem, solve  # noqa: E402
+from mascot_mj.plan import Problem, optimise, solve  # noqa: E402
+from mascot_mj.plan.allocator import reused_heap  # noqa: E402
 from mascot_mj.plan.transport import (  # noqa: E402
     ExactTransport,
     SinkhornTransport,
@@ -326,6 +331,60 @@ def shows(record: Record, sizes, out: str | None) -> None:
                       ratio)
 
 
+HEAP_SIZES = (1000, 10000)
+
+
+def held_evaluations(count: int, reuse: bool, evaluations: int) -> dict:
+    """Per evaluation (cost and gradient, plans held) of the ``count``-drone show at its
+    straight-line controls: wall and kernel seconds and minor page faults, inside
+    :func:`~mascot_mj.plan.allocator.reused_heap` when ``reuse``, after one evaluation that
+    grows the heap."""
+    from mascot_mj.show.baseline import baseline_controls
+
+    scenario = show_scenario(count)
+    problem = Problem(scenario)
+    controls = problem.tensor(baseline_controls(scenario))
+    plans = problem.evaluate(controls)[2]
+
+    def evaluate():
+        variables = controls.clone().requires_grad_(True)
+        problem.evaluate(variables, plans=plans)[0].backward()
+
+    with optimise.intra_op_threads(problem), (
+            reused_heap() if reuse else contextlib.nullcontext()):
+        evaluate()
+        before, start = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+        for _ in range(evaluations):
+            evaluate()
+        seconds = (time.perf_counter() - start) / evaluations
+        after = resource.getrusage(resource.RUSAGE_SELF)
+    return {"count": count, "reuse": reuse, "seconds": seconds,
+            "kernel": (after.ru_stime - before.ru_stime) / evaluations,
+            "faults": (after.ru_minflt - before.ru_minflt) / evaluations,
+            "peak_rss_gb": peak_rss_gb()}
+
+
+def heap(record: Record, sizes, evaluations: int) -> None:
+    """The table of freed memory reused (module notes, 5.)."""
+    table = record.table("Freed memory reused: evaluations with and without reused_heap", [
+        ("N", "d"), ("reused", ""), ("s / evaluation", ".3f"), ("kernel s", ".3f"),
+        ("page faults", ".0f"), ("peak RSS (GB)", ".2f"), ("default / reused", ".2f")],
+        note=f"show plans held, straight-line controls, mean of {evaluations} evaluations "
+        "after a first; each in its own process, with the solve's torch threads")
+    for count in sizes:
+        rows = {}
+        for reuse in (False, True):
+            row = _child("--heap", str(count), "yes" if reuse else "no", "--evaluations",
+                         str(evaluations))
+            if "error" in row:
+                table.remark(f"N = {count} reused = {reuse} failed: {row['error']}")
+                continue
+            rows[reuse] = row
+            ratio = rows[False]["seconds"] / row["seconds"] if reuse and False in rows else None
+            table.add(count, reuse, row["seconds"], row["kernel"], row["faults"],
+                      row["peak_rss_gb"], ratio)
+
+
 def _child(*arguments: str) -> dict:
     result = subprocess.run([sys.executable, __file__, *arguments], capture_output=True,
                             text=True, check=False)
@@ -351,7 +410,14 @@ def main() -> None:
     parser.add_argument("--show-out", metavar="DIR", help="keep the shipped-method show plans "
                         "as run directories DIR/show-N")
     parser.add_argument("--show", nargs=2, metavar=("N", "METHOD"), help=argparse.SUPPRESS)
+    parser.add_argument("--heap-only", action="store_true",
+                        help="only the table of freed memory reused")
+    parser.add_argument("--heap", nargs=2, metavar=("N", "REUSE"), help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.heap:
+        print(json.dumps(held_evaluations(int(args.heap[0]), args.heap[1] == "yes",
+                                          args.evaluations)))
+        return
     if args.show:
         print(json.dumps(one_show(int(args.show[0]), args.show[1], args.show_out)))
         return
@@ -366,12 +432,17 @@ def main() -> None:
         return
 
     show_sizes = args.show_sizes or [n for n in SHOW_SIZES if n <= (200 if args.quick else n)]
-    if args.shows_only or args.convergence_only:  # their own records, beside the full run's
-        record = Record(__file__, __doc__, variant="shows" if args.shows_only else "convergence")
+    heap_sizes = [n for n in HEAP_SIZES if n <= (1000 if args.quick else n)]
+    if args.shows_only or args.convergence_only or args.heap_only:  # their own records
+        variant = ("shows" if args.shows_only else "convergence" if args.convergence_only
+                   else "heap")
+        record = Record(__file__, __doc__, variant=variant)
         if args.shows_only:
             shows(record, show_sizes, args.show_out)
-        else:
+        elif args.convergence_only:
             convergence(record, CONVERGENCE_SOLVES)
+        else:
+            heap(record, heap_sizes, args.evaluations)
         record.write()
         return
     record = Record(__file__, __doc__)
@@ -411,6 +482,7 @@ def main() -> None:
 
     convergence(record, CONVERGENCE_SOLVES[:1] if args.quick else CONVERGENCE_SOLVES)
     shows(record, show_sizes, args.show_out)
+    heap(record, heap_sizes, args.evaluations)
     record.write()
 
 
