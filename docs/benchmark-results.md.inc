@@ -286,6 +286,27 @@ The optimiser at scale, per transport solver, and time to a converged plan.
 
 Each in its own process, budget 300 s; shipped: held plans (scale-200 also preconditioned), previous: plans solved at every evaluation; targets: 10 s at N = 200, 5 minutes and 4 GB at N = 1000, a non-negative minimum separation.
 
+## `bench_scale.py`, heap
+
+The optimiser at scale, per transport solver, and time to a converged plan.
+
+- Command: `python benchmarks/bench_scale.py --heap-only --evaluations 3`
+- Commit: `a04ec9a9d10a`
+- Date: 2026-12-25 11:34 UTC, measuring for 352.1 s
+- Machine: Linux-7.3.0-fc-v793-x86_64-with-glibc2.36, AMD EPYC, 2 logical cores, 23.5 GiB memory, load average 0.62, 1.75, 2.45 (1, 5, 15 min) at the start
+- Python 3.11.7; mascot-mj 0.2.0, torch 2.13.0+cpu, mujoco 4.1.0, pot 0.9.7.post1, numpy 2.4.6, scipy 1.17.1, lapx 0.11.1, geomloss 0.3.1, dask 2026.11.0, distributed 2026.11.0, mediapy 1.2.7
+
+### Freed memory reused: evaluations with and without reused_heap
+
+| N | reused | s / evaluation | kernel s | page faults | peak RSS (GB) | default / reused |
+| ---: | --- | ---: | ---: | ---: | ---: | ---: |
+| 1000 | False | 0.116 | 0.020 | 4562 | 0.50 |  |
+| 1000 | True | 0.103 | 0.003 | 1955 | 0.51 | 1.13 |
+| 10000 | False | 1.723 | 1.388 | 547119 | 5.07 |  |
+| 10000 | True | 0.989 | 0.045 | 17748 | 5.07 | 1.74 |
+
+Show plans held, straight-line controls, mean of 3 evaluations after a first; each in its own process, with the solve's torch threads.
+
 ## `bench_scale.py`, shows
 
 The optimiser at scale, per transport solver, and time to a converged plan.
