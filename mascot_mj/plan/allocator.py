@@ -3,8 +3,8 @@
 glibc serves an allocation above its mmap threshold (at most 32 MB on 64-bit systems) with a
 fresh ``mmap`` and unmaps it on free. An evaluation allocates its (S, N, d) temporaries anew,
 so at show scale (``show-10000``: 81 MB each) every evaluation faults its memory in page by
-page, zero-filled by the kernel: about half of an evaluation's time in ``show-10000`` went to
-the kernel (``benchmarks/bench_scale.py``'s allocator table measures it). Inside
+page, zero-filled by the kernel: at N = 10 000 most of an evaluation's time went to the kernel
+(the table "Freed memory reused" of ``benchmarks/bench_scale.py``). Inside
 :func:`reused_heap` such blocks come from the heap instead, which is not trimmed, so a block
 freed by one evaluation is reused by the next; on exit glibc's defaults return and the heap is
 trimmed. Elsewhere (macOS, musl) it does nothing.
@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import threading
 
 #: ``mallopt`` parameters and glibc's defaults (mallopt(3)).
 M_TRIM_THRESHOLD, M_TOP_PAD, M_MMAP_MAX = -1, -2, -4
@@ -42,25 +43,34 @@ def _glibc():
 
 
 _LIBC = _glibc()
-_depth = 0  # blocks entered and not left: only the outermost one sets and restores
+_open = 0  # blocks entered and not yet left, in any thread
+_lock = threading.Lock()
+
+
+def _apply(settings: dict[int, int]) -> None:
+    for parameter, value in settings.items():
+        _LIBC.mallopt(parameter, value)
 
 
 @contextlib.contextmanager
 def reused_heap():
     """Within the block, large allocations come from the heap and freed ones stay there for
-    reuse (no ``mmap``, no trimming); after it, glibc's defaults and a trimmed heap. Blocks
-    nest (a solve inside a tracked run)."""
-    global _depth
-    outermost = _depth == 0 and _LIBC is not None
-    if outermost:
-        for parameter, value in REUSE.items():
-            _LIBC.mallopt(parameter, value)
-    _depth += 1
+    reuse (no ``mmap``, no trimming); after it, glibc's defaults and a trimmed heap. The
+    settings are the process's: they hold while any block is open, nested or in another thread
+    (solves of a sweep on a thread pool), and the last block to close restores them."""
+    global _open
+    if _LIBC is None:
+        yield
+        return
+    with _lock:
+        _open += 1
+        if _open == 1:
+            _apply(REUSE)
     try:
         yield
     finally:
-        _depth -= 1
-        if outermost:
-            for parameter, value in DEFAULTS.items():
-                _LIBC.mallopt(parameter, value)
-            _LIBC.malloc_trim(0)
+        with _lock:
+            _open -= 1
+            if _open == 0:
+                _apply(DEFAULTS)
+                _LIBC.malloc_trim(0)
