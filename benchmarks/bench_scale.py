@@ -29,12 +29,14 @@
    of the shows at N = 1000 and 10 000, inside ``mascot_mj.plan.allocator.reused_heap`` (as a
    solve runs) and outside it (glibc's defaults), each in its own process.
 
-    python benchmarks/bench_scale.py [--quick] [--shows-only | --convergence-only |
-        --heap-only] [--show-out DIR]
+    python benchmarks/bench_scale.py [--quick] [--shows-only [--show-sizes N ...] |
+        --convergence-only | --heap-only] [--show-out DIR]
 
 ``--quick`` stops the sizes at N = 400 and runs no convergence at N = 1000 and no show beyond
 N = 200. ``--show-out DIR`` keeps each shipped-method show plan as a run directory
-``DIR/show-N`` (for ``mascot-mj simulate`` and ``check``). The machine these figures come from
+``DIR/show-N`` (for ``mascot-mj simulate`` and ``check``). ``--show-sizes`` other than the
+default writes its own record (``results/scale-shows-25-200-1000.json``), so the hour at
+N = 10 000 runs on its own. The machine these figures come from
 is shared: compare the ratios within one run.
 """
 
@@ -436,6 +438,8 @@ def main() -> None:
     if args.shows_only or args.convergence_only or args.heap_only:  # their own records
         variant = ("shows" if args.shows_only else "convergence" if args.convergence_only
                    else "heap")
+        if args.shows_only and tuple(show_sizes) != SHOW_SIZES:  # a record per set of sizes
+            variant += "".join(f"-{count}" for count in show_sizes)
         record = Record(__file__, __doc__, variant=variant)
         if args.shows_only:
             shows(record, show_sizes, args.show_out)
