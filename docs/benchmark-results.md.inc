@@ -307,7 +307,26 @@ The optimiser at scale, per transport solver, and time to a converged plan.
 
 Show plans held, straight-line controls, mean of 3 evaluations after a first; each in its own process, with the solve's torch threads.
 
-## `bench_scale.py`, shows
+## `bench_scale.py`, shows-10000
+
+The optimiser at scale, per transport solver, and time to a converged plan.
+
+- Command: `python benchmarks/bench_scale.py --shows-only --show-sizes 10000 --show-out /tmp/s10kr`
+- Commit: `af460b48a2ca` with uncommitted changes to tracked files
+- Date: 2026-12-25 13:11 UTC, measuring for 2669.9 s
+- Machine: Linux-7.3.0-fc-v793-x86_64-with-glibc2.36, AMD EPYC, 2 logical cores, 23.5 GiB memory, load average 0.44, 0.86, 1.24 (1, 5, 15 min) at the start
+- Python 3.11.7; mascot-mj 0.2.0, torch 2.13.0+cpu, mujoco 4.1.0, pot 0.9.7.post1, numpy 2.4.6, scipy 1.17.1, lapx 0.11.1, geomloss 0.3.1, dask 2026.11.0, distributed 2026.11.0, mediapy 1.2.7
+
+### Drone shows: shipped method against the previous one
+
+| N | method | s / evaluation | evaluations | seconds | converged | stop | relative gradient | violation | peak RSS (GB) | previous / shipped (s) |
+| ---: | --- | ---: | ---: | ---: | --- | --- | ---: | ---: | ---: | ---: |
+| 10000 | shipped | 2.082 | 1163 | 2421.7 | False | iterations | 9.9 | 0.0011 | 13.32 |  |
+| 10000 | previous | 23.958 |  |  |  |  |  |  | 5.07 | 11.51 |
+
+Each in its own process, straight-line initial guess, gtol 1e-3 for both, time budget 60 s (N <= 200), 600 s (1000), 3600 s (10 000); the ratio is of the seconds per evaluation (at N = 10 000 the previous method is one timed evaluation).
+
+## `bench_scale.py`, shows-25-200-1000
 
 The optimiser at scale, per transport solver, and time to a converged plan.
 
