@@ -36,8 +36,8 @@
 N = 200. ``--show-out DIR`` keeps each shipped-method show plan as a run directory
 ``DIR/show-N`` (for ``mascot-mj simulate`` and ``check``). ``--show-sizes`` other than the
 default writes its own record (``results/scale-shows-25-200-1000.json``), so the hour at
-N = 10 000 runs on its own. The machine these figures come from
-is shared: compare the ratios within one run.
+N = 10 000 runs on its own. The machine these figures come from is shared: compare the ratios
+within one run.
 """
 
 from __future__ import annotations
